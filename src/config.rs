@@ -1,0 +1,1 @@
+//! Run configuration (JSON files under configs/).

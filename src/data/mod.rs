@@ -1,0 +1,36 @@
+//! Datasets of rectified stereo pairs. Every source (the synthetic world, KITTI raw, Cityscapes,
+//! a folder of pairs) yields [`StereoPair`]s through the [`StereoDataset`] trait, so training and
+//! evaluation plug any of them in the same way (`--data synthetic | kitti:ROOT | cityscapes:ROOT | pairs:DIR`).
+use anyhow::Result;
+use tch::Tensor;
+
+pub mod synthetic;
+
+/// One rectified stereo pair at its stored resolution.
+pub struct StereoPair {
+    /// Left image `[3, H, W]`, float in [0, 1].
+    pub left: Tensor,
+    /// Right image `[3, H, W]`, float in [0, 1].
+    pub right: Tensor,
+    /// Ground-truth metric depth of the left view `[H, W]`, 0 where unknown.
+    pub depth_left: Option<Tensor>,
+    /// Ground-truth metric depth of the right view `[H, W]`, 0 where unknown.
+    pub depth_right: Option<Tensor>,
+    /// Horizontal focal length in pixels at this resolution.
+    pub fx: f64,
+    /// Stereo baseline in metres.
+    pub baseline: f64,
+    /// A name for messages and output files (e.g. the frame path).
+    pub name: String,
+}
+
+/// A finite, indexable collection of stereo pairs.
+pub trait StereoDataset: Send + Sync {
+    fn len(&self) -> usize;
+    fn get(&self, index: usize) -> Result<StereoPair>;
+    /// One line for logs, e.g. "synthetic world, 512 pairs, seed 0".
+    fn describe(&self) -> String;
+    fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}

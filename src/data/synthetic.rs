@@ -1,0 +1,1 @@
+//! Synthetic KITTI-like stereo world with ground truth.

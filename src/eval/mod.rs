@@ -1,0 +1,13 @@
+//! Evaluation: the 7 standard depth metrics and the community's protocols.
+use anyhow::Result;
+use tch::Tensor;
+
+pub mod metrics;
+
+/// Anything that turns a rectified pair into the network's disparity (1/D in the 0.1-baseline
+/// convention of [`crate::model::depth`]). A trained H-Net implements it; tests use stand-ins.
+pub trait DisparityPredictor {
+    /// `left`, `right`: `[3, H, W]` in [0, 1], any size. Returns the left view's disparity
+    /// `[H, W]`, resized (bilinear) back to the input size.
+    fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor>;
+}

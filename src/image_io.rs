@@ -1,0 +1,165 @@
+//! Reading and writing images as tensors, with errors that name the file, and atomic writes
+//! (temporary file + rename) so an interrupted run never leaves a torn output.
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use tch::{Kind, Tensor};
+
+/// Loads an 8- or 16-bit PNG/JPEG as a `[3, H, W]` float tensor in [0, 1]; greyscale is replicated.
+pub fn load_rgb(path: &Path) -> Result<Tensor> {
+    let img = image::open(path).with_context(|| format!("cannot read image {}", path.display()))?;
+    let rgb = img.to_rgb32f();
+    let (w, h) = rgb.dimensions();
+    if w == 0 || h == 0 {
+        bail!("image {} is empty", path.display());
+    }
+    let t = Tensor::from_slice(rgb.as_raw()).view([h as i64, w as i64, 3]).permute([2, 0, 1]);
+    Ok(t.contiguous())
+}
+
+/// Loads a single-channel 16-bit PNG as raw integer values `[H, W]` (f32), e.g. KITTI depth ×256.
+pub fn load_png16(path: &Path) -> Result<Tensor> {
+    let img = image::open(path).with_context(|| format!("cannot read 16-bit PNG {}", path.display()))?;
+    let l = img.to_luma16();
+    let (w, h) = l.dimensions();
+    let v: Vec<f32> = l.as_raw().iter().map(|&x| x as f32).collect();
+    Ok(Tensor::from_slice(&v).view([h as i64, w as i64]))
+}
+
+/// A sibling temporary path in the same folder, so `rename` is atomic.
+pub fn temp_path(path: &Path) -> PathBuf {
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+}
+
+/// Writes with `write` into a temporary file, then renames it over `path`.
+pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
+    if let Some(dir) = path.parent() {
+        if !dir.as_os_str().is_empty() {
+            std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
+        }
+    }
+    let tmp = temp_path(path);
+    let result = write(&tmp).and_then(|_| {
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    });
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Flattens a float tensor to a Vec<f32> (any shape).
+pub fn to_vec_f32(t: &Tensor) -> Result<Vec<f32>> {
+    let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view([-1]);
+    Ok(Vec::<f32>::try_from(&t)?)
+}
+
+/// Saves a `[3, H, W]` tensor in [0, 1] as an 8-bit RGB PNG.
+pub fn save_rgb(path: &Path, t: &Tensor) -> Result<()> {
+    let (c, h, w) = t.size3()?;
+    if c != 3 {
+        bail!("save_rgb expects 3 channels, got {c}");
+    }
+    let hwc = to_vec_f32(&t.permute([1, 2, 0]))?;
+    let bytes: Vec<u8> = hwc.iter().map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8).collect();
+    let img = image::RgbImage::from_raw(w as u32, h as u32, bytes).context("rgb buffer size")?;
+    write_atomic(path, |tmp| Ok(img.save_with_format(tmp, image::ImageFormat::Png)?))
+}
+
+/// Saves an `[H, W]` tensor as a 16-bit greyscale PNG of `round(value * scale)`, clamped to u16.
+pub fn save_png16(path: &Path, t: &Tensor, scale: f64) -> Result<()> {
+    let (h, w) = t.size2()?;
+    let v = to_vec_f32(t)?;
+    let px: Vec<u16> = v.iter().map(|x| ((*x as f64) * scale).round().clamp(0.0, 65535.0) as u16).collect();
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(w as u32, h as u32, px)
+        .context("png16 buffer size")?;
+    write_atomic(path, |tmp| Ok(img.save_with_format(tmp, image::ImageFormat::Png)?))
+}
+
+/// Saves an `[H, W]` float tensor as a float32 `.npy`.
+pub fn save_npy(path: &Path, t: &Tensor) -> Result<()> {
+    let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous();
+    write_atomic(path, |tmp| Ok(t.write_npy(tmp)?))
+}
+
+/// Magma-like colour map (piecewise linear through 6 anchors of matplotlib's magma), x in [0, 1].
+pub fn magma(x: f32) -> [u8; 3] {
+    const ANCHORS: [[f32; 3]; 6] = [
+        [0.001, 0.000, 0.014],
+        [0.232, 0.060, 0.437],
+        [0.550, 0.161, 0.506],
+        [0.868, 0.288, 0.409],
+        [0.994, 0.624, 0.427],
+        [0.987, 0.991, 0.750],
+    ];
+    let x = if x.is_finite() { x.clamp(0.0, 1.0) } else { 0.0 };
+    let pos = x * (ANCHORS.len() - 1) as f32;
+    let i = (pos.floor() as usize).min(ANCHORS.len() - 2);
+    let f = pos - i as f32;
+    let mut out = [0u8; 3];
+    for c in 0..3 {
+        out[c] = ((ANCHORS[i][c] * (1.0 - f) + ANCHORS[i + 1][c] * f) * 255.0).round() as u8;
+    }
+    out
+}
+
+/// Colour-maps an inverse-depth-like map `[H, W]` (near = large = bright), normalised by its
+/// 95th percentile as monodepth2's pictures are, into an RGB tensor `[3, H, W]` in [0, 1].
+pub fn colorize_inverse(inv: &Tensor) -> Result<Tensor> {
+    let (h, w) = inv.size2()?;
+    let v = to_vec_f32(inv)?;
+    let mut sorted: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
+    sorted.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let lo = sorted.first().copied().unwrap_or(0.0);
+    let hi = sorted.get(((sorted.len() as f32 * 0.95) as usize).min(sorted.len().saturating_sub(1))).copied().unwrap_or(1.0);
+    let span = (hi - lo).max(1e-12);
+    let mut rgb = Vec::with_capacity(v.len() * 3);
+    for x in &v {
+        let c = magma((x - lo) / span);
+        rgb.extend(c.iter().map(|&b| b as f32 / 255.0));
+    }
+    Ok(Tensor::from_slice(&rgb).view([h, w, 3]).permute([2, 0, 1]).contiguous())
+}
+
+/// Checks that a file exists and is readable, naming it otherwise.
+pub fn require_file(path: &Path, what: &str) -> Result<()> {
+    if !path.is_file() {
+        bail!("{what} {} does not exist or is not a file", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rgb_and_png16_round_trip() {
+        let dir = tempfile::tempdir().unwrap();
+        let t = Tensor::arange(3 * 4 * 5, (Kind::Float, tch::Device::Cpu)).view([3, 4, 5]) / 59.0;
+        let p = dir.path().join("a.png");
+        save_rgb(&p, &t).unwrap();
+        let back = load_rgb(&p).unwrap();
+        assert_eq!(back.size(), vec![3, 4, 5]);
+        assert!((back - &t).abs().max().double_value(&[]) < 0.5 / 255.0 + 1e-6);
+        let d = Tensor::from_slice(&[1.5f32, 80.0, 0.0, 255.99]).view([2, 2]);
+        let p16 = dir.path().join("d.png");
+        save_png16(&p16, &d, 256.0).unwrap();
+        let raw = load_png16(&p16).unwrap();
+        assert_eq!(to_vec_f32(&raw).unwrap(), vec![384.0, 20480.0, 0.0, 65533.0]);
+    }
+
+    #[test]
+    fn missing_image_names_the_file() {
+        let err = load_rgb(Path::new("/no/such/left.png")).unwrap_err();
+        assert!(format!("{err:#}").contains("/no/such/left.png"));
+    }
+
+    #[test]
+    fn magma_is_dark_to_bright() {
+        let a = magma(0.0);
+        let b = magma(1.0);
+        assert!(a.iter().map(|&x| x as u32).sum::<u32>() < 20);
+        assert!(b.iter().map(|&x| x as u32).sum::<u32>() > 600);
+    }
+}

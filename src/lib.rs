@@ -1,0 +1,18 @@
+//! hnet: H-Net, unsupervised attention-based stereo depth estimation (Huang et al., ICCV 2021),
+//! on libtorch through tch-rs. The module layout follows the paper:
+//! - [`model`]: Siamese ResNet18 encoder, fusion, Mutual Epipolar Attention, Sinkhorn OT, decoder (§3.1–3.3)
+//! - [`warp`] and [`loss`]: view synthesis and the self-supervised loss (§3.4)
+//! - [`data`]: the synthetic stereo world, KITTI, Cityscapes, folders of pairs
+//! - [`eval`]: depth and disparity metrics and the community's evaluation protocols
+//! - [`train`]: the training loop, checkpoints, resume
+//! - [`cli`]: the `hnet` subcommands
+pub mod cli;
+pub mod config;
+pub mod data;
+pub mod eval;
+pub mod image_io;
+pub mod loss;
+pub mod model;
+pub mod rng;
+pub mod train;
+pub mod warp;

@@ -1,0 +1,1 @@
+//! The self-supervised loss of §3.4.

@@ -1,0 +1,48 @@
+//! Conversions between the network's sigmoid output, its depth and disparity, and pixels (§3.1).
+//!
+//! Convention (monodepth2's stereo convention): the network's depth `D = 1/(aΩ+b)` is for a
+//! virtual baseline of [`STEREO_T`] = 0.1 and a normalised focal length [`FOCAL_NORM`] = 0.58
+//! (KITTI's fx / width). So its "disparity" `d = 1/D` is `d = aΩ+b`, one pixel disparity is
+//! `FOCAL_NORM · STEREO_T · width · d`, and for a rig with focal `fx` px and baseline `B` m the
+//! metric depth is `fx · B / (pixel disparity)`; for KITTI that is `5.4 / d`.
+use tch::Tensor;
+
+/// Virtual stereo baseline of the network's depth units.
+pub const STEREO_T: f64 = 0.1;
+/// Normalised focal length (fx / width) the network's depth units assume (KITTI's average).
+pub const FOCAL_NORM: f64 = 0.58;
+
+/// `D = 1/(aΩ+b)` with a, b chosen so D spans [min_depth, max_depth]; returns the disparity aΩ+b.
+pub fn sigmoid_to_disp(sigmoid: &Tensor, min_depth: f64, max_depth: f64) -> Tensor {
+    let min_disp = 1.0 / max_depth;
+    let max_disp = 1.0 / min_depth;
+    sigmoid * (max_disp - min_disp) + min_disp
+}
+
+/// Network disparity (1/D) → horizontal shift in pixels for an image `width` pixels wide.
+pub fn disp_to_pixels(disp: &Tensor, width: i64) -> Tensor {
+    disp * (FOCAL_NORM * STEREO_T * width as f64)
+}
+
+/// Network disparity → metric depth for a rig with focal `fx_px` (at `width`) and `baseline` metres.
+pub fn disp_to_metric_depth(disp: &Tensor, width: i64, fx_px: f64, baseline: f64) -> Tensor {
+    (disp_to_pixels(disp, width).clamp_min(1e-6)).reciprocal() * (fx_px * baseline)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kitti_convention_gives_5_4_over_disp() {
+        let d = Tensor::from_slice(&[0.1f32, 1.0, 5.0]);
+        let width = 1242;
+        let depth = disp_to_metric_depth(&d, width, FOCAL_NORM * width as f64, 0.54);
+        let expect = Tensor::from_slice(&[54.0f32, 5.4, 1.08]);
+        assert!((depth - expect).abs().max().double_value(&[]) < 1e-4);
+        let s = Tensor::from_slice(&[0.0f32, 1.0]);
+        let disp = sigmoid_to_disp(&s, 0.1, 100.0);
+        assert!((disp.double_value(&[0]) - 0.01).abs() < 1e-7);
+        assert!((disp.double_value(&[1]) - 10.0).abs() < 1e-5);
+    }
+}

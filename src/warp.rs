@@ -1,0 +1,1 @@
+//! View synthesis (§3.4): bilinear sampling along the epipolar line.
