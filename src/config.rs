@@ -1,1 +1,316 @@
-//! Run configuration (JSON files under configs/).
+//! Run configuration: a JSON file under `configs/` with a `variant` (one of the paper's ablation
+//! rows), and optional `model`, `train` and `data` sections whose keys override the variant's preset
+//! and the training defaults. Unknown keys are errors that name the key and the file.
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+use std::path::Path;
+
+/// The paper's ablation variants (Table 2/3).
+pub const VARIANTS: [&str; 6] = ["backbone", "se-sd", "se-sd-eg-mnl", "se-sd-eg-mea", "se-sd-ot-mnl", "hnet"];
+
+/// How two views' features are matched inside a mutual attention block.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Matching {
+    /// No attention block.
+    None,
+    /// Embedded Gaussian, Eq. 2: softmax of C1(X1)ᵀC2(X2).
+    Eg,
+    /// Optimal transport, Eq. 4–5, solved by unrolled Sinkhorn.
+    Ot,
+}
+
+/// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scope {
+    Mea,
+    Mnl,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Two views in, Siamese encoder + per-scale fusion + Siamese decoder (§3.1). False = Monodepth2 backbone.
+    pub siamese: bool,
+    pub matching: Matching,
+    pub scope: Scope,
+    /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
+    pub encoder_attention: Vec<usize>,
+    /// Decoder up-blocks (4 = first, at 1/16 … 0 = last) followed by an attention block; the paper: [4, 3, 2].
+    pub decoder_attention: Vec<usize>,
+    /// Attention embedding width = channels / reduction (Wang et al.'s non-local blocks use 2).
+    pub attention_reduction: i64,
+    /// Unrolled Sinkhorn iterations for OT matching.
+    pub sinkhorn_iters: i64,
+    /// Entropic regularisation ε of the OT problem (cost e^{1-sim} lies in [1, e²]).
+    pub sinkhorn_eps: f64,
+    /// Initial bias of the sigmoid disparity heads; −4 starts at ≈1 % of the width (see docs).
+    pub disp_head_bias: f64,
+    /// Depth range of D = 1/(aΩ+b), §3.1.
+    pub min_depth: f64,
+    pub max_depth: f64,
+}
+
+impl ModelConfig {
+    /// The preset for one of [`VARIANTS`].
+    pub fn preset(variant: &str) -> Result<Self> {
+        let base = ModelConfig {
+            siamese: true,
+            matching: Matching::None,
+            scope: Scope::Mea,
+            encoder_attention: vec![],
+            decoder_attention: vec![],
+            attention_reduction: 2,
+            sinkhorn_iters: 10,
+            sinkhorn_eps: 0.1,
+            disp_head_bias: -4.0,
+            min_depth: 0.1,
+            max_depth: 100.0,
+        };
+        let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
+            matching,
+            scope,
+            encoder_attention: enc.to_vec(),
+            decoder_attention: dec.to_vec(),
+            ..base.clone()
+        };
+        Ok(match variant {
+            "backbone" => ModelConfig { siamese: false, ..base },
+            "se-sd" => base,
+            // Global matching is quadratic in h·w, so MNL blocks sit on the encoder levels only
+            // (which is also what the paper's +0.3M vs +0.6M parameter counts suggest).
+            "se-sd-eg-mnl" => with(Matching::Eg, Scope::Mnl, &[2, 3, 4], &[]),
+            "se-sd-eg-mea" => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            "se-sd-ot-mnl" => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
+            "hnet" => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
+        })
+    }
+
+    /// Checks ranges; errors name the offending key.
+    pub fn validate(&self) -> Result<()> {
+        if self.sinkhorn_iters < 1 {
+            bail!("model.sinkhorn_iters must be at least 1, got {}", self.sinkhorn_iters);
+        }
+        if !(self.sinkhorn_eps > 0.0 && self.sinkhorn_eps.is_finite()) {
+            bail!("model.sinkhorn_eps must be positive, got {}", self.sinkhorn_eps);
+        }
+        if self.attention_reduction < 1 {
+            bail!("model.attention_reduction must be at least 1, got {}", self.attention_reduction);
+        }
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
+            bail!("model.min_depth/max_depth must satisfy 0 < min_depth < max_depth");
+        }
+        if let Some(l) = self.encoder_attention.iter().find(|&&l| !(2..=4).contains(&l)) {
+            bail!("model.encoder_attention level {l} is out of range 2..=4");
+        }
+        if let Some(l) = self.decoder_attention.iter().find(|&&l| l > 4) {
+            bail!("model.decoder_attention up-block {l} is out of range 0..=4");
+        }
+        let has_blocks = !self.encoder_attention.is_empty() || !self.decoder_attention.is_empty();
+        if self.matching != Matching::None && !self.siamese {
+            bail!("model.matching needs two views: set model.siamese to true");
+        }
+        if self.matching == Matching::None && has_blocks {
+            bail!("model.encoder_attention/decoder_attention are set but model.matching is \"none\"");
+        }
+        Ok(())
+    }
+
+    /// True when attention blocks are built.
+    pub fn has_attention(&self) -> bool {
+        self.matching != Matching::None
+    }
+}
+
+/// Training settings; defaults are the paper's (§4.1) except the image size and batch.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    pub height: i64,
+    pub width: i64,
+    pub batch_size: i64,
+    pub epochs: usize,
+    /// Optimiser steps per epoch; 0 = one pass over the training set.
+    pub steps_per_epoch: usize,
+    pub lr: f64,
+    /// The learning rate is multiplied by `lr_decay` from this epoch on (paper: 15 of 20, ×0.1).
+    pub lr_decay_epoch: usize,
+    pub lr_decay: f64,
+    /// γ of Eq. 7 (SSIM vs L1 weighting).
+    pub ssim_weight: f64,
+    /// λ of Eq. 9 (edge-aware smoothness).
+    pub smoothness: f64,
+    /// Number of output scales in the loss (m of Eq. 9).
+    pub scales: usize,
+    /// monodepth2's per-pixel minimum reprojection with auto-masking (not in the paper).
+    pub automask: bool,
+    /// Probability of a horizontal flip that swaps the views.
+    pub flip_prob: f64,
+    /// Colour jitter of the network input (brightness, contrast, saturation), 0 = off.
+    pub color_jitter: f64,
+    /// Synthetic world: training and validation pair counts.
+    pub synthetic_train: usize,
+    pub synthetic_val: usize,
+    /// Fraction of a folder of pairs held out for validation.
+    pub val_fraction: f64,
+    pub seed: u64,
+    /// Optional torchvision resnet18 weights (safetensors) for the encoder.
+    pub pretrained_encoder: Option<String>,
+    /// Save a checkpoint every this many steps (0 = only at epoch ends).
+    pub checkpoint_every: usize,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        TrainConfig {
+            height: 192,
+            width: 640,
+            batch_size: 8,
+            epochs: 20,
+            steps_per_epoch: 0,
+            lr: 1e-4,
+            lr_decay_epoch: 15,
+            lr_decay: 0.1,
+            ssim_weight: 0.85,
+            smoothness: 1e-3,
+            scales: 4,
+            automask: false,
+            flip_prob: 0.5,
+            color_jitter: 0.2,
+            synthetic_train: 2000,
+            synthetic_val: 32,
+            val_fraction: 0.1,
+            seed: 0,
+            pretrained_encoder: None,
+            checkpoint_every: 0,
+        }
+    }
+}
+
+impl TrainConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.height < 32 || self.width < 32 {
+            bail!("train.height and train.width must be at least 32, got {}x{}", self.width, self.height);
+        }
+        if self.batch_size < 1 {
+            bail!("train.batch_size must be at least 1, got {}", self.batch_size);
+        }
+        if !(self.lr > 0.0 && self.lr.is_finite()) {
+            bail!("train.lr must be positive, got {}", self.lr);
+        }
+        if !(1..=4).contains(&self.scales) {
+            bail!("train.scales must be 1..=4, got {}", self.scales);
+        }
+        if !(0.0..=1.0).contains(&self.ssim_weight) {
+            bail!("train.ssim_weight must be in [0, 1], got {}", self.ssim_weight);
+        }
+        if !(0.0..1.0).contains(&self.val_fraction) {
+            bail!("train.val_fraction must be in [0, 1), got {}", self.val_fraction);
+        }
+        Ok(())
+    }
+}
+
+/// A whole run: variant, model, training settings and the data source.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RunConfig {
+    pub variant: String,
+    pub model: ModelConfig,
+    pub train: TrainConfig,
+    /// `synthetic`, `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`.
+    pub data: String,
+}
+
+impl RunConfig {
+    /// A run of `variant` with default training settings.
+    pub fn for_variant(variant: &str) -> Result<Self> {
+        Ok(RunConfig {
+            variant: variant.to_string(),
+            model: ModelConfig::preset(variant)?,
+            train: TrainConfig::default(),
+            data: "synthetic".into(),
+        })
+    }
+
+    /// Parses a config from JSON text; `origin` names it in errors.
+    pub fn from_json(text: &str, origin: &str) -> Result<Self> {
+        let value: Value = serde_json::from_str(text).with_context(|| format!("{origin} is not valid JSON"))?;
+        let obj = value.as_object().with_context(|| format!("{origin}: expected a JSON object"))?;
+        for key in obj.keys() {
+            if !["variant", "model", "train", "data"].contains(&key.as_str()) {
+                bail!("{origin}: unknown key `{key}` (expected variant, model, train, data)");
+            }
+        }
+        let variant = match obj.get("variant") {
+            Some(Value::String(s)) => s.clone(),
+            Some(_) => bail!("{origin}: key `variant` must be a string"),
+            None => bail!("{origin}: missing key `variant` (one of {})", VARIANTS.join(", ")),
+        };
+        let mut run = RunConfig::for_variant(&variant).with_context(|| format!("{origin}: key `variant`"))?;
+        if let Some(m) = obj.get("model") {
+            run.model = merged(&run.model, m).with_context(|| format!("{origin}: section `model`"))?;
+        }
+        if let Some(t) = obj.get("train") {
+            run.train = merged(&run.train, t).with_context(|| format!("{origin}: section `train`"))?;
+        }
+        if let Some(d) = obj.get("data") {
+            run.data = d.as_str().with_context(|| format!("{origin}: key `data` must be a string"))?.to_string();
+        }
+        run.validate().with_context(|| format!("invalid config {origin}"))?;
+        Ok(run)
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        Self::from_json(&text, &path.display().to_string())
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.model.validate()?;
+        self.train.validate()
+    }
+}
+
+/// `base` with the keys of the JSON object `overrides` replaced, re-read with unknown keys rejected.
+fn merged<T: Serialize + serde::de::DeserializeOwned>(base: &T, overrides: &Value) -> Result<T> {
+    let mut v = serde_json::to_value(base)?;
+    let (Some(dst), Some(src)) = (v.as_object_mut(), overrides.as_object()) else {
+        bail!("expected a JSON object");
+    };
+    for (k, val) in src {
+        if !dst.contains_key(k) {
+            bail!("unknown key `{k}`");
+        }
+        dst.insert(k.clone(), val.clone());
+    }
+    serde_json::from_value(v).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_variant_has_a_valid_preset() {
+        for v in VARIANTS {
+            RunConfig::for_variant(v).unwrap().validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn overrides_apply_and_bad_keys_are_named() {
+        let run = RunConfig::from_json(r#"{"variant":"hnet","model":{"sinkhorn_iters":3},"train":{"width":320}}"#, "t").unwrap();
+        assert_eq!(run.model.sinkhorn_iters, 3);
+        assert_eq!(run.train.width, 320);
+        let err = |s: &str| format!("{:#}", RunConfig::from_json(s, "cfg.json").unwrap_err());
+        assert!(err(r#"{"variant":"hnet","model":{"sinkhorn_iter":3}}"#).contains("sinkhorn_iter"));
+        assert!(err(r#"{"variant":"hnet","train":{"bogus":1}}"#).contains("bogus"));
+        assert!(err(r#"{"variant":"resnet-xl"}"#).contains("resnet-xl"));
+        assert!(err(r#"{"variant":"hnet","model":{"sinkhorn_iters":-2}}"#).contains("sinkhorn_iters"));
+        assert!(err(r#"{"variant":"hnet","extra":1}"#).contains("extra"));
+        assert!(err(r#"{"variant":"hnet","model":{"sinkhorn_iters":"ten"}}"#).contains("cfg.json"));
+    }
+}

@@ -1,2 +1,13 @@
 //! The H-Net network (§3.1–3.3).
+pub mod attention;
+pub mod decoder;
 pub mod depth;
+pub mod encoder;
+pub mod fusion;
+pub mod hnet;
+pub mod layers;
+pub mod params;
+pub mod pretrained;
+pub mod sinkhorn;
+
+pub use hnet::{HNet, HNetOutput};

@@ -1,0 +1,207 @@
+//! Mutual attention between the two branches (§3.2–3.3): Mutual Epipolar Attention (MEA, matching
+//! restricted to the same row of a rectified pair, M ∈ h×w×w) or Mutual Non-Local (MNL, global,
+//! M ∈ hw×hw), with Embedded-Gaussian (Eq. 2) or optimal-transport (Eq. 4–5) matching.
+//!
+//! Eq. 1: `Y¹→² = Ψ(X¹) ⊗ Φ(X¹, X²)`, i.e. `Y[c, k] = Σ_j Ψ(X¹)[c, j] · M[j, k]`: for each
+//! position k of view 2, a combination of view 1's values. So
+//! - EG normalises M over j (softmax along the view-1 axis): each column is a weighted average;
+//! - OT's plan has column sums Θ(X²)_k (Eq. 5); we multiply it by the number of positions so
+//!   uniform masses give columns summing to 1, and low-mass (e.g. occluded) positions receive less.
+//!
+//! `Y¹→²` lives on view 2's grid, so it is added to branch 2 through a 1×1 output projection that
+//! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
+//! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
+use super::layers::{conv1x1, conv1x1_zero, swap_views};
+use super::sinkhorn::sinkhorn_log;
+use crate::config::{Matching, Scope};
+use tch::{nn, nn::Module, Kind, Tensor};
+
+#[derive(Clone, Copy, Debug)]
+pub struct AttentionConfig {
+    pub matching: Matching,
+    pub scope: Scope,
+    pub reduction: i64,
+    pub sinkhorn_iters: i64,
+    pub sinkhorn_eps: f64,
+}
+
+/// One mutual attention block applied to both directions l→r and r→l.
+#[derive(Debug)]
+pub struct MutualAttention {
+    cfg: AttentionConfig,
+    /// C₁, C₂ of Eq. 2 (for OT, followed by channel-wise L2 normalisation: C′ of Eq. 4).
+    query: nn::Conv2D,
+    key: nn::Conv2D,
+    /// Ψ of Eq. 3.
+    value: nn::Conv2D,
+    /// Θ of Eq. 4 (OT only): conv → ReLU → pixel-wise L1 normalisation.
+    mass: Option<nn::Conv2D>,
+    /// Zero-initialised output projection back to the branch's channels.
+    out: nn::Conv2D,
+}
+
+/// `[N, C, H, W]` → `[G, P, C]`: MEA groups are image rows (G = N·H, P = W), MNL groups are
+/// whole images (G = N, P = H·W).
+fn to_groups(x: &Tensor, scope: Scope) -> Tensor {
+    let (n, c, h, w) = x.size4().expect("4-d feature map");
+    match scope {
+        Scope::Mea => x.permute([0, 2, 3, 1]).reshape([n * h, w, c]),
+        Scope::Mnl => x.reshape([n, c, h * w]).permute([0, 2, 1]),
+    }
+}
+
+/// Inverse of [`to_groups`] for `[G, P, C]`.
+fn from_groups(y: &Tensor, scope: Scope, n: i64, h: i64, w: i64) -> Tensor {
+    let c = y.size()[2];
+    match scope {
+        Scope::Mea => y.reshape([n, h, w, c]).permute([0, 3, 1, 2]),
+        Scope::Mnl => y.permute([0, 2, 1]).reshape([n, c, h, w]),
+    }
+}
+
+impl MutualAttention {
+    pub fn new(vs: nn::Path, channels: i64, cfg: AttentionConfig) -> Self {
+        let inner = (channels / cfg.reduction).max(1);
+        let mass = (cfg.matching == Matching::Ot).then(|| conv1x1(&vs / "theta", channels, 1));
+        MutualAttention {
+            cfg,
+            query: conv1x1(&vs / "query", channels, inner),
+            key: conv1x1(&vs / "key", channels, inner),
+            value: conv1x1(&vs / "value", channels, inner),
+            mass,
+            out: conv1x1_zero(&vs / "out", inner, channels),
+        }
+    }
+
+    /// Φ(X¹, X²): the matching matrix `[G, P, P]` (rows: view-1 positions j, columns: view-2 k).
+    pub fn matching(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+        let scope = self.cfg.scope;
+        match self.cfg.matching {
+            Matching::Eg => {
+                let q = to_groups(&x1.apply(&self.query), scope);
+                let k = to_groups(&x2.apply(&self.key), scope);
+                q.matmul(&k.transpose(1, 2)).softmax(1, Kind::Float)
+            }
+            Matching::Ot => {
+                let unit = |t: Tensor| {
+                    let norm = t.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
+                    t / norm
+                };
+                let q = to_groups(&unit(x1.apply(&self.query)), scope);
+                let k = to_groups(&unit(x2.apply(&self.key)), scope);
+                let cost = (q.matmul(&k.transpose(1, 2)).neg() + 1.0).exp();
+                let (mu, nu) = (self.masses(x1), self.masses(x2));
+                sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters)
+            }
+            Matching::None => unreachable!("no attention block is built for matching = none"),
+        }
+    }
+
+    /// Θ(X): transported mass per position `[G, P]`, summing to 1 over each group.
+    fn masses(&self, x: &Tensor) -> Tensor {
+        let theta = self.mass.as_ref().expect("OT block has Θ");
+        let m = to_groups(&x.apply(theta).relu(), self.cfg.scope).squeeze_dim(2) + 1e-6;
+        &m / m.sum_dim_intlist(1i64, true, Kind::Float)
+    }
+
+    /// Y¹→² of Eq. 1 on view 2's grid, before the output projection: `[N, C', H, W]`.
+    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+        let (n, _, h, w) = x1.size4().expect("4-d feature map");
+        let mut m = self.matching(x1, x2);
+        if self.cfg.matching == Matching::Ot {
+            let positions = m.size()[1] as f64;
+            m = m * positions;
+        }
+        let v = to_groups(&x1.apply(&self.value), self.cfg.scope); // [G, P, C']
+        let y = m.transpose(1, 2).matmul(&v); // [G, Q, C']: Y[k] = Σ_j M[j,k] V[j]
+        from_groups(&y, self.cfg.scope, n, h, w)
+    }
+
+    /// Both directions on a `[2B, C, H, W]` batch holding (left, right): returns the updated
+    /// (left + W(Y^{r→l}), right + W(Y^{l→r})).
+    pub fn forward_pair(&self, x: &Tensor) -> Tensor {
+        // Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}.
+        let x2 = swap_views(x);
+        let y = self.aggregate(x, &x2);
+        swap_views(&(x2 + self.out.forward(&y)))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
+        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1 };
+        MutualAttention::new(vs.root() / "att", c, cfg)
+    }
+
+    /// Gives the output projection non-zero weights so changes become visible.
+    fn randomise_out(vs: &nn::VarStore) {
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                if name.contains("out") {
+                    let _ = t.copy_(&(Tensor::randn_like(&t) * 0.5));
+                }
+            }
+        });
+    }
+
+    #[test]
+    fn fresh_block_is_identity() {
+        for matching in [Matching::Eg, Matching::Ot] {
+            for scope in [Scope::Mea, Scope::Mnl] {
+                let vs = nn::VarStore::new(Device::Cpu);
+                let b = block(&vs, matching, scope, 8);
+                let x = Tensor::randn([4, 8, 3, 5], (Kind::Float, Device::Cpu));
+                let y = b.forward_pair(&x);
+                assert_eq!((y - &x).abs().max().double_value(&[]), 0.0, "{matching:?} {scope:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn mea_is_row_local_and_mnl_is_global() {
+        tch::manual_seed(11);
+        for matching in [Matching::Eg, Matching::Ot] {
+            for (scope, local) in [(Scope::Mea, true), (Scope::Mnl, false)] {
+                let vs = nn::VarStore::new(Device::Cpu);
+                let b = block(&vs, matching, scope, 8);
+                randomise_out(&vs);
+                let x = Tensor::randn([2, 8, 4, 6], (Kind::Float, Device::Cpu));
+                // Change row 2 of the right view's features (batch index 1).
+                let x2 = x.copy();
+                let _ = x2.get(1).narrow(1, 2, 1).g_add_scalar_(3.0);
+                let diff = (b.forward_pair(&x) - b.forward_pair(&x2)).abs();
+                // The left branch (index 0) receives Y^{r→l}: per-row change.
+                let per_row = diff.get(0).sum_dim_intlist(&[0, 2][..], false, Kind::Float);
+                let rows: Vec<f64> = (0..4).map(|r| per_row.double_value(&[r])).collect();
+                assert!(rows[2] > 1e-4, "{matching:?} {scope:?}: row 2 unchanged {rows:?}");
+                let others = rows[0] + rows[1] + rows[3];
+                if local {
+                    assert_eq!(others, 0.0, "{matching:?} MEA leaked to other rows: {rows:?}");
+                } else {
+                    assert!(others > 1e-4, "{matching:?} MNL should change other rows: {rows:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn eg_columns_are_distributions_and_ot_columns_carry_mass() {
+        tch::manual_seed(5);
+        let x1 = Tensor::randn([1, 8, 2, 5], (Kind::Float, Device::Cpu));
+        let x2 = Tensor::randn([1, 8, 2, 5], (Kind::Float, Device::Cpu));
+        let vs = nn::VarStore::new(Device::Cpu);
+        let m = block(&vs, Matching::Eg, Scope::Mea, 8).matching(&x1, &x2);
+        assert_eq!(m.size(), vec![2, 5, 5]);
+        let cols = m.sum_dim_intlist(1i64, false, Kind::Float);
+        assert!((cols - 1.0).abs().max().double_value(&[]) < 1e-5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let ot = block(&vs, Matching::Ot, Scope::Mea, 8);
+        let plan = ot.matching(&x1, &x2);
+        let total = plan.sum_dim_intlist(&[1, 2][..], false, Kind::Float);
+        assert!((total - 1.0).abs().max().double_value(&[]) < 1e-4, "each row's plan carries unit mass");
+    }
+}

@@ -1,0 +1,205 @@
+//! The H-Net (§3.1, Fig. 1): Siamese ResNet18 encoder with mutual attention after the three
+//! deeper stages, per-scale fusion of the branches, and a Siamese decoder with mutual attention
+//! after its first three up-blocks. Both views run as one batch `[2B, …]` (left first), which is
+//! how the branches share weights. The `backbone` variant is monodepth2: each view alone.
+use super::attention::{AttentionConfig, MutualAttention};
+use super::decoder::{DepthDecoder, NUM_SCALES};
+use super::depth::sigmoid_to_disp;
+use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
+use super::fusion::StereoFusion;
+use super::decoder::DECODER_CHANNELS;
+use super::layers::split_views;
+use crate::config::ModelConfig;
+use anyhow::{bail, Result};
+use tch::{nn, nn::Module, Tensor};
+
+#[derive(Debug)]
+pub struct HNet {
+    pub cfg: ModelConfig,
+    encoder: ResnetEncoder,
+    fusion: Vec<StereoFusion>,
+    /// Attention after encoder level i (index = level).
+    encoder_attention: Vec<Option<MutualAttention>>,
+    decoder: DepthDecoder,
+    /// Attention after decoder up-block i (index = block).
+    decoder_attention: Vec<Option<MutualAttention>>,
+}
+
+/// Sigmoid outputs Ω at scales 0 (full) … 3 (1/8), each `[2B, 1, h_s, w_s]`, left views first.
+pub struct HNetOutput {
+    pub sigmoids: Vec<Tensor>,
+}
+
+impl HNetOutput {
+    /// (left, right) sigmoid maps at `scale`.
+    pub fn views(&self, scale: usize) -> (Tensor, Tensor) {
+        split_views(&self.sigmoids[scale])
+    }
+}
+
+impl HNet {
+    pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
+        let att_cfg = AttentionConfig {
+            matching: cfg.matching,
+            scope: cfg.scope,
+            reduction: cfg.attention_reduction,
+            sinkhorn_iters: cfg.sinkhorn_iters,
+            sinkhorn_eps: cfg.sinkhorn_eps,
+        };
+        let block = |path: nn::Path, on: bool, c: i64| (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, att_cfg));
+        let encoder_attention = (0..5)
+            .map(|l| block(vs / "attention" / format!("encoder{l}"), cfg.encoder_attention.contains(&l), ENCODER_CHANNELS[l]))
+            .collect();
+        let decoder_attention = (0..5)
+            .map(|i| block(vs / "attention" / format!("decoder{i}"), cfg.decoder_attention.contains(&i), DECODER_CHANNELS[i]))
+            .collect();
+        let fusion = if cfg.siamese {
+            (0..5).map(|l| StereoFusion::new(vs / "fusion" / l.to_string(), ENCODER_CHANNELS[l])).collect()
+        } else {
+            vec![]
+        };
+        HNet {
+            cfg: cfg.clone(),
+            encoder: ResnetEncoder::new(vs / "encoder"),
+            fusion,
+            encoder_attention,
+            decoder: DepthDecoder::new(vs / "decoder", cfg.disp_head_bias),
+            decoder_attention,
+        }
+    }
+
+    /// Rejects inputs the network cannot take, naming the problem.
+    pub fn check_input(left: &Tensor, right: &Tensor) -> Result<()> {
+        let (ls, rs) = (left.size(), right.size());
+        if ls.len() != 4 || ls[1] != 3 {
+            bail!("expected images as [B, 3, H, W], got {ls:?}");
+        }
+        if ls != rs {
+            bail!("left and right batches differ in size: {ls:?} vs {rs:?}");
+        }
+        if ls[2] < 32 || ls[3] < 32 {
+            bail!("images must be at least 32×32 pixels, got {}×{}", ls[3], ls[2]);
+        }
+        Ok(())
+    }
+
+    /// Sigmoid disparity maps for both views at all scales. Sizes need not be multiples of 32.
+    pub fn forward_t(&self, left: &Tensor, right: &Tensor, train: bool) -> HNetOutput {
+        let x = Tensor::cat(&[left, right], 0);
+        let (h, w) = (x.size()[2], x.size()[3]);
+        let mut feats = vec![self.encoder.stem(&x, train)];
+        for level in 1..=4 {
+            let mut f = self.encoder.stage(level, &feats[level - 1], train);
+            if let Some(att) = &self.encoder_attention[level] {
+                f = att.forward_pair(&f);
+            }
+            feats.push(f);
+        }
+        if self.cfg.siamese {
+            feats = feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect();
+        }
+        let mut y = feats[4].shallow_clone();
+        let mut sigmoids: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
+        for i in (0..5).rev() {
+            let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
+            y = self.decoder.up_block(i, &y, skip, (h, w));
+            if let Some(att) = &self.decoder_attention[i] {
+                y = att.forward_pair(&y);
+            }
+            if i < NUM_SCALES {
+                sigmoids[i] = self.decoder.disp_head(i, &y);
+            }
+        }
+        HNetOutput { sigmoids }
+    }
+
+    /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.
+    pub fn predict_disp(&self, left: &Tensor, right: &Tensor) -> (Tensor, Tensor) {
+        let out = tch::no_grad(|| self.forward_t(left, right, false));
+        let (l, r) = out.views(0);
+        (self.to_disp(&l), self.to_disp(&r))
+    }
+
+    /// Ω → d = aΩ + b (§3.1).
+    pub fn to_disp(&self, sigmoid: &Tensor) -> Tensor {
+        sigmoid_to_disp(sigmoid, self.cfg.min_depth, self.cfg.max_depth)
+    }
+
+    /// The attention block after encoder level `level` or decoder block `block`, if any.
+    pub fn encoder_block(&self, level: usize) -> Option<&MutualAttention> {
+        self.encoder_attention.get(level).and_then(|b| b.as_ref())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::VARIANTS;
+    use tch::{Device, Kind};
+
+    fn images(b: i64, h: i64, w: i64) -> (Tensor, Tensor) {
+        let o = (Kind::Float, Device::Cpu);
+        (Tensor::rand([b, 3, h, w], o), Tensor::rand([b, 3, h, w], o))
+    }
+
+    #[test]
+    fn output_shapes_for_every_variant_and_odd_sizes() {
+        tch::manual_seed(0);
+        for v in VARIANTS {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            for (h, w) in [(64, 96), (70, 100)] {
+                let (l, r) = images(2, h, w);
+                let out = net.forward_t(&l, &r, false);
+                for s in 0..NUM_SCALES {
+                    let expect_h = if s == 0 { h } else { (h as f64 / 2f64.powi(s as i32)).ceil() as i64 };
+                    let expect_w = if s == 0 { w } else { (w as f64 / 2f64.powi(s as i32)).ceil() as i64 };
+                    assert_eq!(out.sigmoids[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
+                }
+                let (dl, _) = net.predict_disp(&l, &r);
+                assert_eq!(dl.size(), vec![2, 1, h, w]);
+            }
+        }
+    }
+
+    #[test]
+    fn heads_start_near_one_percent_of_width() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &ModelConfig::preset("hnet").unwrap());
+        let (l, r) = images(1, 64, 128);
+        let (d, _) = net.predict_disp(&l, &r);
+        let px = crate::model::depth::disp_to_pixels(&d, 128).mean(Kind::Float).double_value(&[]);
+        assert!(px > 0.5 && px < 2.5, "mean starting disparity {px} px of 128");
+    }
+
+    #[test]
+    fn gradients_are_finite_for_every_variant() {
+        tch::manual_seed(1);
+        for v in VARIANTS {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            let (l, r) = images(1, 64, 64);
+            let out = net.forward_t(&l, &r, true);
+            let loss = out.sigmoids.iter().map(|s| s.mean(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b);
+            loss.backward();
+            let mut with_grad = 0;
+            for t in vs.trainable_variables() {
+                let g = t.grad();
+                if g.defined() {
+                    assert_eq!(g.isfinite().all().int64_value(&[]), 1, "{v}: non-finite gradient");
+                    with_grad += 1;
+                }
+            }
+            assert!(with_grad > 10, "{v}: gradients reached only {with_grad} tensors");
+        }
+    }
+
+    #[test]
+    fn mismatched_inputs_are_rejected() {
+        let (l, _) = images(1, 64, 64);
+        let (_, r) = images(1, 64, 96);
+        assert!(format!("{}", HNet::check_input(&l, &r).unwrap_err()).contains("differ"));
+        let (s, t) = images(1, 16, 64);
+        assert!(HNet::check_input(&s, &t).is_err());
+    }
+}

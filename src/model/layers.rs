@@ -1,0 +1,78 @@
+//! Small building blocks shared by the encoder, decoder and fusion layers.
+use tch::{nn, nn::Module, Tensor};
+
+/// 3×3 convolution on a reflection-padded input (monodepth2's `Conv3x3`), keeps the size.
+#[derive(Debug)]
+pub struct ReflectConv3x3 {
+    conv: nn::Conv2D,
+}
+
+impl ReflectConv3x3 {
+    pub fn new(vs: nn::Path, c_in: i64, c_out: i64) -> Self {
+        ReflectConv3x3 { conv: nn::conv2d(vs / "conv", c_in, c_out, 3, Default::default()) }
+    }
+
+    /// Sets the bias to a constant and scales the weights, so a disparity head starts near
+    /// sigmoid(bias) everywhere instead of wherever the random features push it.
+    pub fn init_head(&mut self, bias: f64, weight_scale: f64) {
+        tch::no_grad(|| {
+            if let Some(b) = self.conv.bs.as_mut() {
+                let _ = b.fill_(bias);
+            }
+            let _ = self.conv.ws.g_mul_scalar_(weight_scale);
+        });
+    }
+}
+
+impl Module for ReflectConv3x3 {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        x.reflection_pad2d([1, 1, 1, 1]).apply(&self.conv)
+    }
+}
+
+/// Reflection-padded 3×3 convolution followed by ELU (monodepth2's `ConvBlock`).
+#[derive(Debug)]
+pub struct ConvBlock {
+    conv: ReflectConv3x3,
+}
+
+impl ConvBlock {
+    pub fn new(vs: nn::Path, c_in: i64, c_out: i64) -> Self {
+        ConvBlock { conv: ReflectConv3x3::new(vs / "conv", c_in, c_out) }
+    }
+}
+
+impl Module for ConvBlock {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.conv.forward(x).elu()
+    }
+}
+
+/// 1×1 convolution with bias.
+pub fn conv1x1(vs: nn::Path, c_in: i64, c_out: i64) -> nn::Conv2D {
+    nn::conv2d(vs, c_in, c_out, 1, Default::default())
+}
+
+/// 1×1 convolution whose weight and bias start at zero, so a residual branch starts as identity.
+pub fn conv1x1_zero(vs: nn::Path, c_in: i64, c_out: i64) -> nn::Conv2D {
+    let cfg = nn::ConvConfig { ws_init: nn::Init::Const(0.0), bs_init: nn::Init::Const(0.0), ..Default::default() };
+    nn::conv2d(vs, c_in, c_out, 1, cfg)
+}
+
+/// Resizes `x` to `(h, w)` with nearest-neighbour sampling (the decoder's ×2 upsampling,
+/// generalised so sizes that are not multiples of 32 still line up with the skips).
+pub fn upsample_nearest_to(x: &Tensor, h: i64, w: i64) -> Tensor {
+    x.upsample_nearest2d([h, w], None, None)
+}
+
+/// Splits a batch `[2B, …]` holding (left, right) into its halves.
+pub fn split_views(x: &Tensor) -> (Tensor, Tensor) {
+    let b = x.size()[0] / 2;
+    (x.narrow(0, 0, b), x.narrow(0, b, b))
+}
+
+/// Swaps the halves of a `[2B, …]` batch: (left, right) → (right, left).
+pub fn swap_views(x: &Tensor) -> Tensor {
+    let (l, r) = split_views(x);
+    Tensor::cat(&[r, l], 0)
+}

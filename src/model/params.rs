@@ -1,0 +1,116 @@
+//! Parameter counts per variant and component, beside the paper's Table 3.
+use super::HNet;
+use crate::config::{ModelConfig, VARIANTS};
+use anyhow::Result;
+use serde::Serialize;
+use tch::{nn, Device};
+
+/// The paper's Table 3 (millions): SE-SD total, and the attention variants' deltas over it.
+pub fn paper_millions(variant: &str) -> Option<(f64, bool)> {
+    match variant {
+        "se-sd" => Some((30.7, false)),
+        "se-sd-eg-mnl" | "se-sd-ot-mnl" => Some((0.3, true)),
+        "se-sd-eg-mea" | "hnet" => Some((0.6, true)),
+        _ => None,
+    }
+}
+
+#[derive(Debug, Serialize)]
+pub struct ParamCount {
+    pub variant: String,
+    pub total: i64,
+    pub encoder: i64,
+    pub fusion: i64,
+    pub attention: i64,
+    pub decoder: i64,
+    /// total − SE-SD's total.
+    pub delta_over_se_sd: i64,
+    /// The paper's figure in millions (SE-SD: total; others: delta), if it gives one.
+    pub paper_millions: Option<f64>,
+}
+
+/// Trainable parameters of `cfg`'s network, by top-level component.
+pub fn count(variant: &str, cfg: &ModelConfig) -> (i64, i64, i64, i64, i64) {
+    let vs = nn::VarStore::new(Device::Cpu);
+    let _net = HNet::new(&vs.root(), cfg);
+    let (mut enc, mut fus, mut att, mut dec) = (0, 0, 0, 0);
+    for (name, t) in vs.variables() {
+        if !t.requires_grad() {
+            continue; // BatchNorm running statistics are buffers, not parameters
+        }
+        let n = t.numel() as i64;
+        match name.split('.').next() {
+            Some("encoder") => enc += n,
+            Some("fusion") => fus += n,
+            Some("attention") => att += n,
+            Some("decoder") => dec += n,
+            _ => panic!("unexpected variable {name} in {variant}"),
+        }
+    }
+    (enc + fus + att + dec, enc, fus, att, dec)
+}
+
+/// Counts for every variant of the paper.
+pub fn all_variants() -> Result<Vec<ParamCount>> {
+    let se_sd = count("se-sd", &ModelConfig::preset("se-sd")?).0;
+    VARIANTS
+        .iter()
+        .map(|v| {
+            let (total, encoder, fusion, attention, decoder) = count(v, &ModelConfig::preset(v)?);
+            Ok(ParamCount {
+                variant: v.to_string(),
+                total,
+                encoder,
+                fusion,
+                attention,
+                decoder,
+                delta_over_se_sd: total - se_sd,
+                paper_millions: paper_millions(v).map(|(m, _)| m),
+            })
+        })
+        .collect()
+}
+
+/// The human-readable table printed by `hnet params`.
+pub fn table(rows: &[ParamCount]) -> String {
+    let m = |n: i64| format!("{:.2}M", n as f64 / 1e6);
+    let mut s = format!(
+        "{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>12} {:>14}\n",
+        "variant", "total", "encoder", "fusion", "attention", "decoder", "Δ vs SE-SD", "paper (Tab. 3)"
+    );
+    for r in rows {
+        let delta = if r.variant == "se-sd" || r.variant == "backbone" { "-".into() } else { format!("+{}", m(r.delta_over_se_sd)) };
+        let paper = match paper_millions(&r.variant) {
+            Some((v, true)) => format!("+{v:.1}M"),
+            Some((v, false)) => format!("{v:.1}M"),
+            None => "-".into(),
+        };
+        s += &format!(
+            "{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>12} {:>14}\n",
+            r.variant, m(r.total), m(r.encoder), m(r.fusion), m(r.attention), m(r.decoder), delta, paper
+        );
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn counts_add_up_and_attention_is_small() {
+        let rows = all_variants().unwrap();
+        let get = |v: &str| rows.iter().find(|r| r.variant == v).unwrap();
+        // torchvision resnet18 without its fc layer has 11,176,512 parameters.
+        assert_eq!(get("backbone").encoder, 11_176_512);
+        assert_eq!(get("backbone").fusion, 0);
+        assert_eq!(get("se-sd").attention, 0);
+        assert!(get("se-sd").fusion > 0);
+        for r in &rows {
+            assert_eq!(r.total, r.encoder + r.fusion + r.attention + r.decoder);
+        }
+        let hnet = get("hnet");
+        assert!(hnet.delta_over_se_sd > 0 && (hnet.delta_over_se_sd as f64) < 0.05 * get("se-sd").total as f64);
+        assert!(get("se-sd-eg-mnl").delta_over_se_sd < get("se-sd-eg-mea").delta_over_se_sd);
+    }
+}

@@ -1,0 +1,100 @@
+//! Entropic optimal transport (Eq. 4–5) solved by unrolled Sinkhorn iterations in the log domain,
+//! so it neither overflows nor underflows and stays differentiable end to end (autograd flows
+//! through every iteration to the cost and to the masses).
+use tch::Tensor;
+
+/// Transport plan `M [G, P, Q]` minimising ⟨M, C⟩ − ε H(M) subject to `Σ_k M[g,j,k] = mu[g,j]`
+/// and `Σ_j M[g,j,k] = nu[g,k]` (Eq. 5), after `iters` alternating dual updates.
+///
+/// `cost [G, P, Q]`, `mu [G, P]`, `nu [G, Q]` (each summing to the same total per group).
+/// After the last update the column sums equal `nu` exactly and the row sums approach `mu`.
+pub fn sinkhorn_log(cost: &Tensor, mu: &Tensor, nu: &Tensor, eps: f64, iters: i64) -> Tensor {
+    let log_k = cost / (-eps);
+    // Masses may be zero after ReLU; a floor keeps log finite without changing the plan visibly.
+    let log_mu = mu.clamp_min(1e-30).log();
+    let log_nu = nu.clamp_min(1e-30).log();
+    let mut f = Tensor::zeros_like(&log_mu);
+    let mut g = Tensor::zeros_like(&log_nu);
+    for _ in 0..iters {
+        f = &log_mu - (&log_k + g.unsqueeze(1)).logsumexp([2], false);
+        g = &log_nu - (&log_k + f.unsqueeze(2)).logsumexp([1], false);
+    }
+    (log_k + f.unsqueeze(2) + g.unsqueeze(1)).exp()
+}
+
+/// Largest absolute deviation of the plan's row and column sums from the masses.
+pub fn marginal_error(plan: &Tensor, mu: &Tensor, nu: &Tensor) -> (f64, f64) {
+    let rows = (plan.sum_dim_intlist(2i64, false, plan.kind()) - mu).abs().max().double_value(&[]);
+    let cols = (plan.sum_dim_intlist(1i64, false, plan.kind()) - nu).abs().max().double_value(&[]);
+    (rows, cols)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::{Device, Kind};
+
+    fn masses(g: i64, n: i64, seed: i64) -> Tensor {
+        tch::manual_seed(seed);
+        let m = Tensor::rand([g, n], (Kind::Double, Device::Cpu)) + 0.1;
+        &m / m.sum_dim_intlist(1i64, true, Kind::Double)
+    }
+
+    #[test]
+    fn marginals_are_met() {
+        tch::manual_seed(0);
+        let cost = (Tensor::rand([3, 7, 7], (Kind::Double, Device::Cpu)) * -2.0 + 1.0).exp();
+        let (mu, nu) = (masses(3, 7, 1), masses(3, 7, 2));
+        let plan = sinkhorn_log(&cost, &mu, &nu, 0.1, 200);
+        let (r, c) = marginal_error(&plan, &mu, &nu);
+        assert!(r < 1e-6 && c < 1e-9, "row err {r}, col err {c}");
+        assert!(plan.min().double_value(&[]) >= 0.0);
+    }
+
+    #[test]
+    fn finite_for_extreme_similarities() {
+        // ε tiny against a cost spread of e²−1: naive exp(−C/ε) underflows to 0 everywhere.
+        let sim = Tensor::from_slice(&[1.0f32, -1.0, -1.0, 1.0, -1.0, 1.0, 1.0, 1.0, -1.0]).view([1, 3, 3]);
+        let cost = (sim.neg() + 1.0).exp();
+        let u = Tensor::full([1, 3], 1.0 / 3.0, (Kind::Float, Device::Cpu));
+        for eps in [1e-4, 1e-2, 10.0] {
+            let plan = sinkhorn_log(&cost, &u, &u, eps, 50);
+            assert!(plan.isfinite().all().int64_value(&[]) == 1, "eps {eps}");
+            let (_, c) = marginal_error(&plan, &u, &u);
+            assert!(c < 1e-5, "eps {eps}: col err {c}");
+        }
+        let z = Tensor::from_slice(&[0.0f32, 0.5, 0.5]).view([1, 3]);
+        let plan = sinkhorn_log(&cost, &z, &u, 0.1, 20);
+        assert!(plan.isfinite().all().int64_value(&[]) == 1, "zero mass");
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences() {
+        tch::manual_seed(3);
+        let opts = (Kind::Double, Device::Cpu);
+        let cost = (Tensor::rand([1, 3, 4], opts) * 2.0).set_requires_grad(true);
+        let mu = masses(1, 3, 4).set_requires_grad(true);
+        let nu = masses(1, 4, 5);
+        let weights = Tensor::rand([1, 3, 4], opts);
+        let objective = |c: &Tensor, m: &Tensor| (sinkhorn_log(c, m, &nu, 0.5, 30) * &weights).sum(Kind::Double);
+        let loss = objective(&cost, &mu);
+        let grads = Tensor::run_backward(&[loss], &[&cost, &mu], false, false);
+        let h = 1e-6;
+        for (which, (param, grad)) in [(&cost, &grads[0]), (&mu, &grads[1])].into_iter().enumerate() {
+            let n = param.numel() as i64;
+            for i in 0..n {
+                let bump = |d: f64| {
+                    let p = tch::no_grad(|| {
+                        let flat = param.detach().copy().view([-1]);
+                        let _ = flat.get(i).g_add_scalar_(d);
+                        flat.view_as(param)
+                    });
+                    if which == 0 { objective(&p, &mu.detach()) } else { objective(&cost.detach(), &p) }.double_value(&[])
+                };
+                let numeric = (bump(h) - bump(-h)) / (2.0 * h);
+                let analytic = grad.view([-1]).double_value(&[i]);
+                assert!((numeric - analytic).abs() < 1e-6 + 1e-4 * analytic.abs(), "param {which} [{i}]: {numeric} vs {analytic}");
+            }
+        }
+    }
+}
