@@ -1,0 +1,112 @@
+//! Adam (Kingma & Ba 2015) over a VarStore's trainable variables, with its moments kept here so
+//! they can be saved and restored exactly on resume (tch's optimiser does not expose them).
+use anyhow::{bail, Context, Result};
+use std::path::Path;
+use tch::{nn, Kind, Tensor};
+
+pub struct Adam {
+    /// (name, variable) of every trainable variable, sorted by name.
+    params: Vec<(String, Tensor)>,
+    m: Vec<Tensor>,
+    v: Vec<Tensor>,
+    pub step: i64,
+    pub lr: f64,
+    beta1: f64,
+    beta2: f64,
+    eps: f64,
+}
+
+impl Adam {
+    pub fn new(vs: &nn::VarStore, lr: f64) -> Self {
+        let mut params: Vec<(String, Tensor)> = vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+        params.sort_by(|a, b| a.0.cmp(&b.0));
+        let m = params.iter().map(|(_, t)| Tensor::zeros_like(t)).collect();
+        let v = params.iter().map(|(_, t)| Tensor::zeros_like(t)).collect();
+        Adam { params, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+
+    pub fn zero_grad(&mut self) {
+        for (_, p) in &mut self.params {
+            p.zero_grad();
+        }
+    }
+
+    /// One update with bias-corrected moments; variables without a gradient are left alone.
+    pub fn step(&mut self) {
+        self.step += 1;
+        let t = self.step as i32;
+        let bc1 = 1.0 - self.beta1.powi(t);
+        let bc2 = 1.0 - self.beta2.powi(t);
+        tch::no_grad(|| {
+            for ((_, p), (m, v)) in self.params.iter_mut().zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+                let g = p.grad();
+                if !g.defined() {
+                    continue;
+                }
+                let _ = m.g_mul_scalar_(self.beta1).g_add_(&(&g * (1.0 - self.beta1)));
+                let _ = v.g_mul_scalar_(self.beta2).g_add_(&(&g * &g * (1.0 - self.beta2)));
+                let denom = (&*v / bc2).sqrt() + self.eps;
+                let update = (&*m / bc1) / denom * self.lr;
+                let _ = p.g_sub_(&update);
+            }
+        });
+    }
+
+    /// Writes the moments and the step count as safetensors (`m.<name>`, `v.<name>`, `step`).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut named: Vec<(String, Tensor)> = Vec::with_capacity(2 * self.params.len() + 1);
+        for ((name, _), (m, v)) in self.params.iter().zip(self.m.iter().zip(&self.v)) {
+            named.push((format!("m.{name}"), m.shallow_clone()));
+            named.push((format!("v.{name}"), v.shallow_clone()));
+        }
+        named.push(("step".into(), Tensor::from(self.step)));
+        Tensor::write_safetensors(&named, path).with_context(|| format!("cannot write optimizer state {}", path.display()))
+    }
+
+    /// Restores what [`Adam::save`] wrote; every variable's moments must be present.
+    pub fn load(&mut self, path: &Path) -> Result<()> {
+        let file: std::collections::HashMap<String, Tensor> = Tensor::read_safetensors(path)
+            .with_context(|| format!("cannot read optimizer state {}", path.display()))?
+            .into_iter()
+            .collect();
+        let step = file.get("step").with_context(|| format!("{}: no `step` entry", path.display()))?;
+        for ((name, p), (m, v)) in self.params.iter().zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+            for (prefix, dst) in [("m", &mut *m), ("v", &mut *v)] {
+                let key = format!("{prefix}.{name}");
+                let src = file.get(&key).with_context(|| format!("{}: missing `{key}`", path.display()))?;
+                if src.size() != p.size() {
+                    bail!("{}: `{key}` has shape {:?}, expected {:?}", path.display(), src.size(), p.size());
+                }
+                tch::no_grad(|| dst.copy_(&src.to_kind(Kind::Float).to_device(p.device())));
+            }
+        }
+        self.step = step.int64_value(&[]);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn minimises_a_quadratic_and_round_trips() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[3], nn::Init::Const(5.0));
+        let mut opt = Adam::new(&vs, 0.1);
+        for _ in 0..300 {
+            opt.zero_grad();
+            (&x * &x).sum(Kind::Float).backward();
+            opt.step();
+        }
+        assert!(x.abs().max().double_value(&[]) < 0.05, "{x:?}");
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("opt.safetensors");
+        opt.save(&p).unwrap();
+        let mut other = Adam::new(&vs, 0.1);
+        other.load(&p).unwrap();
+        assert_eq!(other.step, 300);
+        assert!(other.m[0].equal(&opt.m[0]) && other.v[0].equal(&opt.v[0]));
+    }
+}

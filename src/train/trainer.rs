@@ -1,0 +1,235 @@
+//! The training loop of §3.4/§4.1: Adam, a step learning-rate schedule, view-synthesis loss on
+//! both views, augmentation, validation each epoch, JSON-lines metrics, checkpoints and resume.
+use super::adam::Adam;
+use super::checkpoint::{self, CheckpointMeta};
+use super::validate::validate;
+use crate::config::RunConfig;
+use crate::data::augmentation::Augmentation;
+use crate::data::StereoDataset;
+use crate::eval::metrics::DepthMetrics;
+use crate::loss::{stereo_loss, LossConfig};
+use crate::model::HNet;
+use crate::rng::Rng;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+use tch::{nn, Device, Kind, Tensor};
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Makes Ctrl-C request a checkpoint and a clean stop instead of killing the process.
+pub fn install_interrupt_handler() {
+    let _ = ctrlc::set_handler(|| {
+        if INTERRUPTED.swap(true, Ordering::SeqCst) {
+            std::process::exit(130); // a second Ctrl-C exits at once
+        }
+        eprintln!("\ninterrupt: saving a checkpoint, then stopping (Ctrl-C again to quit now)");
+    });
+}
+
+pub struct TrainOptions {
+    pub config: RunConfig,
+    pub run_dir: PathBuf,
+    /// A run or checkpoint folder to continue from (same step, same optimiser state).
+    pub resume: Option<PathBuf>,
+    /// Stop after this many optimiser steps in total (None = all epochs).
+    pub max_steps: Option<i64>,
+    pub progress: bool,
+    pub device: Device,
+}
+
+pub struct TrainSummary {
+    pub steps: i64,
+    pub epochs: usize,
+    pub checkpoint: PathBuf,
+    pub val: Option<DepthMetrics>,
+    pub interrupted: bool,
+}
+
+/// Learning rate at `epoch`: `lr`, multiplied by `lr_decay` from `lr_decay_epoch` on.
+pub fn learning_rate(cfg: &crate::config::TrainConfig, epoch: usize) -> f64 {
+    if epoch >= cfg.lr_decay_epoch { cfg.lr * cfg.lr_decay } else { cfg.lr }
+}
+
+/// Deterministic order of training pairs in `epoch` (Fisher–Yates from the run's seed).
+fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = Rng::for_item(seed, epoch as u64);
+    for i in (1..n).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    order
+}
+
+/// Resizes a `[3, H, W]` image to `(h, w)` (bilinear) if needed.
+fn fit(t: &Tensor, h: i64, w: i64) -> Tensor {
+    let s = t.size();
+    if s[1] == h && s[2] == w {
+        return t.to_kind(Kind::Float);
+    }
+    t.to_kind(Kind::Float).unsqueeze(0).upsample_bilinear2d([h, w], false, None, None).squeeze_dim(0)
+}
+
+struct Batch {
+    left: Tensor,
+    right: Tensor,
+    left_in: Tensor,
+    right_in: Tensor,
+}
+
+fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunConfig, device: Device) -> Result<Batch> {
+    let t = &cfg.train;
+    let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter };
+    let mut rng = Rng::for_item(t.seed ^ 0x5EED_A06E, step as u64);
+    let spe = steps_per_epoch(t, data.len());
+    let within = (step as usize) % spe;
+    let (mut l, mut r, mut li, mut ri) = (vec![], vec![], vec![], vec![]);
+    for k in 0..t.batch_size as usize {
+        let idx = order[(within * t.batch_size as usize + k) % order.len()];
+        let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
+        let a = aug.apply(&fit(&pair.left, t.height, t.width), &fit(&pair.right, t.height, t.width), &mut rng);
+        l.push(a.left);
+        r.push(a.right);
+        li.push(a.left_in);
+        ri.push(a.right_in);
+    }
+    let st = |v: Vec<Tensor>| Tensor::stack(&v, 0).to_device(device);
+    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri) })
+}
+
+pub fn steps_per_epoch(t: &crate::config::TrainConfig, n: usize) -> usize {
+    if t.steps_per_epoch > 0 { t.steps_per_epoch } else { (n / t.batch_size as usize).max(1) }
+}
+
+/// One optimiser step on a batch; returns (total, photometric, smoothness).
+pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, left_in: &Tensor, right_in: &Tensor, left: &Tensor, right: &Tensor) -> Result<(f64, f64, f64)> {
+    let out = net.forward_t(left_in, right_in, true);
+    let disps: Vec<(Tensor, Tensor)> = (0..loss_cfg.scales).map(|s| {
+        let (l, r) = out.views(s);
+        (net.to_disp(&l), net.to_disp(&r))
+    }).collect();
+    let terms = stereo_loss(loss_cfg, &disps, left, right);
+    let total = terms.total.double_value(&[]);
+    if !total.is_finite() {
+        bail!("non-finite loss ({total})");
+    }
+    opt.zero_grad();
+    terms.total.backward();
+    opt.step();
+    Ok((total, terms.photometric, terms.smoothness))
+}
+
+pub fn loss_config(cfg: &RunConfig) -> LossConfig {
+    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask }
+}
+
+fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)
+        .with_context(|| format!("cannot open metrics log {}", path.display()))?;
+    writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", path.display()))
+}
+
+/// Trains on `train_set`, validating on `val_set` at each epoch end.
+pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option<&dyn StereoDataset>) -> Result<TrainSummary> {
+    if train_set.is_empty() {
+        bail!("training set `{}` is empty", train_set.describe());
+    }
+    std::fs::create_dir_all(&opts.run_dir).with_context(|| format!("cannot create run folder {}", opts.run_dir.display()))?;
+    let mut cfg = opts.config.clone();
+    let mut vs = nn::VarStore::new(opts.device);
+    let mut start_step = 0i64;
+    let net;
+    let mut opt;
+    if let Some(resume) = &opts.resume {
+        let dir = checkpoint::resolve(resume)?;
+        let meta = checkpoint::load_meta(&dir)?;
+        if meta.config.model != cfg.model {
+            bail!("--resume {}: its model config differs from this run's (variant `{}` vs `{}`)", dir.display(), meta.variant, cfg.variant);
+        }
+        cfg.train.seed = meta.config.train.seed;
+        net = HNet::new(&vs.root(), &cfg.model);
+        vs.load(dir.join(checkpoint::MODEL_FILE)).with_context(|| format!("cannot load weights from {}", dir.display()))?;
+        opt = Adam::new(&vs, cfg.train.lr);
+        opt.load(&dir.join(checkpoint::OPTIMIZER_FILE))?;
+        start_step = meta.step;
+        tracing::info!("resuming from {} at step {}", dir.display(), start_step);
+    } else {
+        tch::manual_seed(cfg.train.seed as i64);
+        net = HNet::new(&vs.root(), &cfg.model);
+        if let Some(p) = &cfg.train.pretrained_encoder {
+            let n = crate::model::pretrained::load_encoder(&vs, Path::new(p))?;
+            tracing::info!("loaded {n} pretrained encoder tensors from {p}");
+        }
+        opt = Adam::new(&vs, cfg.train.lr);
+    }
+    let t = cfg.train.clone();
+    let loss_cfg = loss_config(&cfg);
+    let spe = steps_per_epoch(&t, train_set.len());
+    let total_steps = (spe * t.epochs) as i64;
+    let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
+    let log = opts.run_dir.join("metrics.jsonl");
+    std::fs::write(opts.run_dir.join("config.json"), serde_json::to_string_pretty(&cfg)?)?;
+    tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
+
+    let meta_at = |step: i64| CheckpointMeta {
+        variant: cfg.variant.clone(),
+        config: cfg.clone(),
+        epoch: step as usize / spe,
+        step,
+        height: t.height,
+        width: t.width,
+        hnet_version: env!("CARGO_PKG_VERSION").into(),
+        libtorch_version: "2.13.0".into(),
+    };
+    let bar = if opts.progress { ProgressBar::new((end_step - start_step).max(0) as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").unwrap());
+    let mut last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(start_step))?;
+    let mut val = None;
+    let mut order_epoch = usize::MAX;
+    let mut order = Vec::new();
+    let started = Instant::now();
+    let mut step = start_step;
+    let mut interrupted = false;
+    while step < end_step {
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        let epoch = step as usize / spe;
+        if epoch != order_epoch {
+            order = epoch_order(train_set.len(), t.seed, epoch);
+            order_epoch = epoch;
+        }
+        opt.lr = learning_rate(&t, epoch);
+        let b = load_batch(train_set, &order, step, &cfg, opts.device)?;
+        let (loss, photo, smooth) = train_step(&net, &mut opt, &loss_cfg, &b.left_in, &b.right_in, &b.left, &b.right)
+            .map_err(|e| e.context(format!("training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}", last_ckpt.display())))?;
+        step += 1;
+        let rate = ((step - start_step) * t.batch_size) as f64 / started.elapsed().as_secs_f64();
+        bar.inc(1);
+        bar.set_message(format!("epoch {epoch} loss {loss:.4} {rate:.1} pairs/s"));
+        append_jsonl(&log, &json!({"step": step, "epoch": epoch, "loss": loss, "photometric": photo, "smoothness": smooth, "lr": opt.lr, "pairs_per_s": rate}))?;
+        let epoch_done = step as usize % spe == 0;
+        if epoch_done || step == end_step || (t.checkpoint_every > 0 && step as usize % t.checkpoint_every == 0) {
+            last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(step))?;
+        }
+        if epoch_done || step == end_step {
+            if let Some(v) = val_set {
+                let m = validate(&net, opts.device, v)?;
+                bar.println(format!("step {step} epoch {epoch} validation:\n{}", m.table()));
+                append_jsonl(&log, &json!({"step": step, "epoch": epoch, "val": m}))?;
+                val = Some(m);
+            }
+        }
+    }
+    if interrupted {
+        last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(step))?;
+        bar.println(format!("interrupted at step {step}: checkpoint {}", last_ckpt.display()));
+    }
+    bar.finish_and_clear();
+    Ok(TrainSummary { steps: step, epochs: step as usize / spe, checkpoint: last_ckpt, val, interrupted })
+}

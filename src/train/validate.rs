@@ -1,0 +1,65 @@
+//! Validation on pairs with ground-truth depth: the 7 standard metrics (depth capped at 80 m),
+//! and the best constant prediction (every pixel at the median ground-truth depth) for scale.
+use crate::data::StereoDataset;
+use crate::eval::metrics::{valid_pairs, DepthMetrics};
+use crate::image_io::to_vec_f32;
+use crate::model::depth::disp_to_metric_depth;
+use crate::model::HNet;
+use anyhow::{bail, Result};
+use tch::{Device, Kind, Tensor};
+
+pub const MIN_DEPTH: f32 = 1e-3;
+pub const MAX_DEPTH: f32 = 80.0;
+
+/// Metric depth of the left view `[H, W]` predicted by `net` for pair `left`, `right` `[3, H, W]`.
+pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64) -> Tensor {
+    let (_, _, w) = left.size3().expect("[3, H, W]");
+    let prep = |t: &Tensor| t.to_kind(Kind::Float).to_device(device).unsqueeze(0);
+    let (d, _) = net.predict_disp(&prep(left), &prep(right));
+    disp_to_metric_depth(&d.squeeze_dim(0).squeeze_dim(0), w, fx, baseline).to_device(Device::Cpu)
+}
+
+/// Mean per-image metrics of `net` on every pair of `data` that has `depth_left`.
+pub fn validate(net: &HNet, device: Device, data: &dyn StereoDataset) -> Result<DepthMetrics> {
+    let mut per_image = Vec::new();
+    for i in 0..data.len() {
+        let pair = data.get(i)?;
+        let Some(gt) = &pair.depth_left else { continue };
+        let depth = predict_metric_depth(net, device, &pair.left, &pair.right, pair.fx, pair.baseline);
+        let depth = if depth.size() != gt.size() {
+            let s = gt.size();
+            depth.view([1, 1, depth.size()[0], depth.size()[1]]).upsample_bilinear2d([s[0], s[1]], false, None, None).view([s[0], s[1]])
+        } else {
+            depth
+        };
+        let (g, p) = valid_pairs(&to_vec_f32(gt)?, &to_vec_f32(&depth)?, MIN_DEPTH, MAX_DEPTH);
+        if let Some(m) = DepthMetrics::compute(&g, &p) {
+            per_image.push(m);
+        }
+    }
+    match DepthMetrics::mean(&per_image) {
+        Some(m) => Ok(m),
+        None => bail!("validation set `{}` has no pixels with ground-truth depth", data.describe()),
+    }
+}
+
+/// Metrics of predicting the median ground-truth depth of the whole set at every pixel.
+pub fn constant_median_baseline(data: &dyn StereoDataset) -> Result<DepthMetrics> {
+    let mut gts = Vec::new();
+    for i in 0..data.len() {
+        if let Some(gt) = data.get(i)?.depth_left {
+            let v = to_vec_f32(&gt)?;
+            let (g, _) = valid_pairs(&v, &v, MIN_DEPTH, MAX_DEPTH);
+            gts.push(g);
+        }
+    }
+    let mut all: Vec<f32> = gts.iter().flatten().copied().collect();
+    if all.is_empty() {
+        bail!("no ground-truth depth in `{}`", data.describe());
+    }
+    all.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    let median = all[all.len() / 2];
+    let per_image: Vec<DepthMetrics> =
+        gts.iter().filter_map(|g| DepthMetrics::compute(g, &vec![median; g.len()])).collect();
+    DepthMetrics::mean(&per_image).ok_or_else(|| anyhow::anyhow!("no ground truth"))
+}
