@@ -5,6 +5,8 @@ use anyhow::Result;
 use tch::Tensor;
 
 pub mod augmentation;
+pub mod cache;
+pub mod source;
 pub mod synthetic;
 
 /// One rectified stereo pair at its stored resolution.

@@ -1,0 +1,97 @@
+//! `hnet bench`: median time of one training step (forward + backward + Adam) and one inference
+//! for a variant, resolution and batch, after warm-up, and the process's peak memory.
+use crate::config::{RunConfig, VARIANTS};
+use crate::model::HNet;
+use crate::train::adam::Adam;
+use crate::train::trainer::{loss_config, train_step};
+use anyhow::{bail, Result};
+use clap::Args;
+use serde_json::json;
+use std::time::Instant;
+use tch::{nn, Device, Kind, Tensor};
+
+#[derive(Args, Debug)]
+pub struct BenchArgs {
+    /// Variant to time (one of backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet).
+    #[arg(long, default_value = "hnet")]
+    pub variant: String,
+    #[arg(long, default_value_t = 192)]
+    pub height: i64,
+    #[arg(long, default_value_t = 640)]
+    pub width: i64,
+    #[arg(long, default_value_t = 2)]
+    pub batch: i64,
+    /// Timed repetitions (the median is reported).
+    #[arg(long, default_value_t = 5)]
+    pub reps: usize,
+    /// Untimed warm-up repetitions.
+    #[arg(long, default_value_t = 2)]
+    pub warmup: usize,
+    /// libtorch intra-op threads (default: libtorch's choice).
+    #[arg(long)]
+    pub threads: Option<i32>,
+    /// Print one JSON object instead of text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// Peak resident set size of this process in bytes (Linux `VmHWM`), if available.
+pub fn peak_rss_bytes() -> Option<u64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb * 1024)
+}
+
+fn median_seconds(reps: usize, warmup: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
+    for _ in 0..warmup {
+        f()?;
+    }
+    let mut times = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let t = Instant::now();
+        f()?;
+        times.push(t.elapsed().as_secs_f64());
+    }
+    times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    Ok(times[times.len() / 2])
+}
+
+pub fn run(args: BenchArgs) -> Result<()> {
+    if !VARIANTS.contains(&args.variant.as_str()) {
+        bail!("unknown --variant `{}` (expected one of {})", args.variant, VARIANTS.join(", "));
+    }
+    if args.reps == 0 || args.batch < 1 || args.height < 32 || args.width < 32 {
+        bail!("--reps and --batch must be at least 1 and the size at least 32x32");
+    }
+    if let Some(t) = args.threads {
+        tch::set_num_threads(t);
+    }
+    let device = Device::cuda_if_available();
+    let cfg = RunConfig::for_variant(&args.variant)?;
+    let vs = nn::VarStore::new(device);
+    let net = HNet::new(&vs.root(), &cfg.model);
+    let mut opt = Adam::new(&vs, 1e-4);
+    let loss_cfg = loss_config(&cfg);
+    tch::manual_seed(0);
+    let img = |_: u8| Tensor::rand([args.batch, 3, args.height, args.width], (Kind::Float, device));
+    let (l, r) = (img(0), img(1));
+    let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &l, &r, &l, &r).map(|_| ()))?;
+    let infer_s = median_seconds(args.reps, args.warmup, || {
+        let _ = net.predict_disp(&l, &r);
+        Ok(())
+    })?;
+    let threads = tch::get_num_threads();
+    let peak = peak_rss_bytes();
+    if args.json {
+        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}")}));
+    } else {
+        println!("{} {}x{} batch {} on {:?} ({} threads), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, args.reps);
+        println!("  train step (forward + backward + Adam): {train_s:.3} s");
+        println!("  inference (both views):                 {infer_s:.3} s");
+        if let Some(p) = peak {
+            println!("  peak RSS: {:.2} GiB", p as f64 / (1u64 << 30) as f64);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,100 @@
+//! `hnet demo`: the README's main job. Renders the synthetic stereo world, measures the untrained
+//! network and the best constant prediction, trains H-Net for a few minutes on the CPU, measures
+//! again, and writes example depth maps, so a newcomer sees the network learn depth unsupervised.
+use crate::config::RunConfig;
+use crate::data::source;
+use crate::data::StereoDataset;
+use crate::eval::metrics::DepthMetrics;
+use crate::image_io::{colorize_inverse, save_rgb, write_atomic};
+use crate::train::checkpoint::load_model;
+use crate::train::validate::{constant_median_baseline, predict_metric_depth, validate};
+use crate::train::{install_interrupt_handler, train, TrainOptions};
+use anyhow::{bail, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+use tch::{Device, Tensor};
+
+#[derive(Args, Debug)]
+pub struct DemoArgs {
+    /// Demo configuration.
+    #[arg(long, default_value = "configs/demo.json")]
+    pub config: PathBuf,
+    /// Training steps (overrides the config's steps_per_epoch × epochs).
+    #[arg(long)]
+    pub steps: Option<usize>,
+    /// Run folder (default: runs/demo-<unix time>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+}
+
+fn write_metrics(path: &Path, m: &DepthMetrics) -> Result<()> {
+    write_atomic(path, |p| Ok(std::fs::write(p, serde_json::to_string_pretty(m)?)?))
+}
+
+/// A picture per example: left image, ground-truth depth and predicted depth, stacked.
+fn write_examples(dir: &Path, run: &Path, val: &dyn StereoDataset, count: usize) -> Result<Vec<PathBuf>> {
+    let model = load_model(run, Device::cuda_if_available())?;
+    let mut written = Vec::new();
+    for i in 0..count.min(val.len()) {
+        let pair = val.get(i)?;
+        let depth = predict_metric_depth(&model.net, model.vs.device(), &pair.left, &pair.right, pair.fx, pair.baseline);
+        let pred = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
+        let mut rows = vec![pair.left.shallow_clone()];
+        if let Some(gt) = &pair.depth_left {
+            // Unknown / far ground truth (0 or ≥ 80 m) is drawn dark.
+            let inv = gt.clamp_min(1e-3).reciprocal() * gt.gt(0.0).to_kind(tch::Kind::Float);
+            rows.push(colorize_inverse(&inv)?);
+        }
+        rows.push(pred);
+        let path = dir.join(format!("example_{i:02}.png"));
+        save_rgb(&path, &Tensor::cat(&rows, 1))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
+pub fn run(args: DemoArgs) -> Result<()> {
+    let mut cfg = RunConfig::load(&args.config)?;
+    if let Some(s) = args.steps {
+        cfg.train.epochs = 1;
+        cfg.train.steps_per_epoch = s;
+    }
+    let steps = (cfg.train.epochs * cfg.train.steps_per_epoch.max(1)) as i64;
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| super::train::default_run_dir("demo"));
+    let (train_set, val_set) = source::synthetic(&cfg.train);
+    let val_set = val_set.expect("synthetic data has a validation set");
+    println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());
+    println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
+    let device = Device::cuda_if_available();
+    let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), progress: false, device };
+    train(&opts, train_set.as_ref(), None)?;
+    let before = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref())?;
+    let constant = constant_median_baseline(val_set.as_ref())?;
+    println!("untrained network:\n{}\n", before.table());
+    println!("best constant prediction (median ground-truth depth everywhere):\n{}\n", constant.table());
+    write_metrics(&run_dir.join("metrics_before.json"), &before)?;
+    write_metrics(&run_dir.join("metrics_constant.json"), &constant)?;
+
+    install_interrupt_handler();
+    opts.resume = Some(run_dir.clone());
+    opts.max_steps = Some(steps);
+    opts.progress = true;
+    let summary = train(&opts, train_set.as_ref(), None)?;
+    let after = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref())?;
+    write_metrics(&run_dir.join("metrics_after.json"), &after)?;
+    let examples = write_examples(&run_dir.join("examples"), &run_dir, val_set.as_ref(), 4)?;
+    println!("after {} training steps:\n{}\n", summary.steps, after.table());
+    println!("abs_rel: untrained {:.4} -> trained {:.4} (constant median {:.4})", before.abs_rel, after.abs_rel, constant.abs_rel);
+    for e in &examples {
+        println!("example depth map: {}", e.display());
+    }
+    println!("run folder: {}", run_dir.display());
+    if summary.interrupted {
+        bail!("demo interrupted at step {}", summary.steps);
+    }
+    if !(after.abs_rel <= 0.5 * before.abs_rel && after.abs_rel < constant.abs_rel) {
+        bail!("the demo did not learn enough: abs_rel {:.4} (needs <= {:.4} and < {:.4})", after.abs_rel, 0.5 * before.abs_rel, constant.abs_rel);
+    }
+    println!("learned: abs_rel is {:.0}% of the untrained network's and below the constant prediction's", 100.0 * after.abs_rel / before.abs_rel);
+    Ok(())
+}

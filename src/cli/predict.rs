@@ -1,0 +1,102 @@
+//! `hnet predict`: depth maps for one pair or two folders of pairs, as a colour-mapped PNG
+//! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
+use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb};
+use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
+use crate::train::checkpoint::load_model;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::{Path, PathBuf};
+
+#[derive(Args, Debug)]
+pub struct PredictArgs {
+    /// A checkpoint: a run folder (its latest checkpoint) or a checkpoint folder.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Left image, or a folder of left images.
+    #[arg(long)]
+    pub left: PathBuf,
+    /// Right image, or a folder of right images with the same file names.
+    #[arg(long)]
+    pub right: PathBuf,
+    /// Output folder.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also write the right view's depth.
+    #[arg(long)]
+    pub both: bool,
+    /// Stereo baseline of your rig in metres (default KITTI's 0.54).
+    #[arg(long, default_value_t = 0.54)]
+    pub baseline: f64,
+    /// Focal length in pixels at the input size (default 0.58 × width, KITTI's ratio).
+    #[arg(long)]
+    pub fx: Option<f64>,
+}
+
+const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
+
+fn is_image(p: &Path) -> bool {
+    p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTS.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// (left, right) files: the pair itself, or folders matched by file name. Checks every file
+/// exists and that both images of a pair have the same size before anything is written.
+pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
+    let pairs = if left.is_dir() {
+        if !right.is_dir() {
+            bail!("--left {} is a folder, so --right {} must be one too", left.display(), right.display());
+        }
+        let mut lefts: Vec<PathBuf> = std::fs::read_dir(left)
+            .with_context(|| format!("cannot list {}", left.display()))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| is_image(p))
+            .collect();
+        lefts.sort();
+        if lefts.is_empty() {
+            bail!("no images in {}", left.display());
+        }
+        let missing: Vec<String> = lefts.iter().filter(|l| !right.join(l.file_name().unwrap()).is_file()).map(|l| l.display().to_string()).collect();
+        if !missing.is_empty() {
+            bail!("{} left images have no partner of the same name in {}: {}", missing.len(), right.display(), missing[..missing.len().min(5)].join(", "));
+        }
+        lefts.into_iter().map(|l| { let r = right.join(l.file_name().unwrap()); (l, r) }).collect()
+    } else {
+        require_file(left, "left image")?;
+        require_file(right, "right image")?;
+        vec![(left.to_path_buf(), right.to_path_buf())]
+    };
+    for (l, r) in &pairs {
+        let dl = image::image_dimensions(l).with_context(|| format!("cannot read image {}", l.display()))?;
+        let dr = image::image_dimensions(r).with_context(|| format!("cannot read image {}", r.display()))?;
+        if dl != dr {
+            bail!("pair sizes differ: {} is {}x{} but {} is {}x{}", l.display(), dl.0, dl.1, r.display(), dr.0, dr.1);
+        }
+    }
+    Ok(pairs)
+}
+
+/// Writes `<stem>_depth.png`, `<stem>_depth16.png` and `<stem>_depth.npy` for a depth map.
+pub fn write_depth(out: &Path, stem: &str, depth: &tch::Tensor) -> Result<()> {
+    save_rgb(&out.join(format!("{stem}_depth.png")), &colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?)?;
+    save_png16(&out.join(format!("{stem}_depth16.png")), depth, 256.0)?;
+    save_npy(&out.join(format!("{stem}_depth.npy")), depth)
+}
+
+pub fn run(args: PredictArgs) -> Result<()> {
+    let pairs = collect_pairs(&args.left, &args.right)?;
+    let model = load_model(&args.checkpoint, tch::Device::cuda_if_available())?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    for (l, r) in &pairs {
+        let (left, right) = (load_rgb(l)?, load_rgb(r)?);
+        let w = left.size()[2];
+        let fx = args.fx.unwrap_or(FOCAL_NORM * w as f64);
+        let (dl, dr) = model.predict_pair(&left, &right)?;
+        let stem = l.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
+        write_depth(&args.out, &stem, &disp_to_metric_depth(&dl, w, fx, args.baseline))?;
+        if args.both {
+            write_depth(&args.out, &format!("{stem}_right"), &disp_to_metric_depth(&dr, w, fx, args.baseline))?;
+        }
+        println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display());
+    }
+    Ok(())
+}

@@ -1,0 +1,126 @@
+//! `hnet train`: self-supervised training from a config, with flags that override it.
+use crate::config::RunConfig;
+use crate::data::source;
+use crate::train::{install_interrupt_handler, train, TrainOptions};
+use anyhow::{Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct TrainArgs {
+    /// Run configuration (JSON, see configs/). Without it, `--variant` with default settings.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Variant when no --config is given: backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet.
+    #[arg(long, default_value = "hnet")]
+    pub variant: String,
+    /// Training data: `synthetic` (built-in world), `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`
+    /// (a folder with left/ and right/; images are resized to the training size). Overrides the config.
+    #[arg(long)]
+    pub data: Option<String>,
+    /// KITTI split for `kitti:ROOT` (eigen_zhou, eigen_full, or a split file's path).
+    #[arg(long, default_value = "eigen_zhou")]
+    pub split: String,
+    #[arg(long)]
+    pub height: Option<i64>,
+    #[arg(long)]
+    pub width: Option<i64>,
+    #[arg(long)]
+    pub batch_size: Option<i64>,
+    #[arg(long)]
+    pub epochs: Option<usize>,
+    /// Optimiser steps per epoch (0 = one pass over the data).
+    #[arg(long)]
+    pub steps_per_epoch: Option<usize>,
+    #[arg(long)]
+    pub lr: Option<f64>,
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// torchvision resnet18 weights as safetensors, loaded into the encoder.
+    #[arg(long)]
+    pub pretrained_encoder: Option<String>,
+    /// Stop after this many optimiser steps in total.
+    #[arg(long)]
+    pub max_steps: Option<i64>,
+    /// Where the run's checkpoints and metrics.jsonl go (default: runs/<variant>-<unix time>).
+    #[arg(long)]
+    pub run_dir: Option<PathBuf>,
+    /// Continue a run (its folder or one of its checkpoints) at the same step and optimiser state.
+    #[arg(long)]
+    pub resume: Option<PathBuf>,
+    /// Hide the progress bar.
+    #[arg(long)]
+    pub no_progress: bool,
+}
+
+impl TrainArgs {
+    /// The config file (or variant preset) with this command's overrides applied.
+    pub fn run_config(&self) -> Result<RunConfig> {
+        let mut cfg = match &self.config {
+            Some(p) => RunConfig::load(p)?,
+            None => RunConfig::for_variant(&self.variant).context("--variant")?,
+        };
+        let t = &mut cfg.train;
+        macro_rules! set {
+            ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { t.$field = v; } )* };
+        }
+        set!(height, width, batch_size, epochs, steps_per_epoch, lr, seed);
+        if let Some(p) = &self.pretrained_encoder {
+            t.pretrained_encoder = Some(p.clone());
+        }
+        if let Some(d) = &self.data {
+            cfg.data = d.clone();
+        }
+        cfg.validate().context("invalid settings")?;
+        Ok(cfg)
+    }
+}
+
+pub fn default_run_dir(variant: &str) -> PathBuf {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from("runs").join(format!("{variant}-{secs}"))
+}
+
+pub fn run(args: TrainArgs) -> Result<()> {
+    let mut cfg = args.run_config()?;
+    if let Some(r) = &args.resume {
+        // A resumed run keeps its own config unless flags override it.
+        let dir = crate::train::checkpoint::resolve(r)?;
+        let meta = crate::train::checkpoint::load_meta(&dir)?;
+        if args.config.is_none() {
+            cfg = meta.config;
+        }
+    }
+    let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split)?;
+    let run_dir = match (&args.run_dir, &args.resume) {
+        (Some(d), _) => d.clone(),
+        (None, Some(r)) => run_dir_of(r),
+        (None, None) => default_run_dir(&cfg.variant),
+    };
+    install_interrupt_handler();
+    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume: args.resume.clone(), max_steps: args.max_steps, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
+    let summary = train(&opts, train_set.as_ref(), val_set.as_deref())?;
+    println!("run folder: {}", run_dir.display());
+    println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);
+    if let Some(m) = summary.val {
+        println!("validation:\n{}", m.table());
+    }
+    if summary.interrupted {
+        std::process::exit(130);
+    }
+    Ok(())
+}
+
+/// The run folder a `--resume` path belongs to (…/RUN/checkpoints/step-N → …/RUN).
+fn run_dir_of(path: &std::path::Path) -> PathBuf {
+    let mut p = path.to_path_buf();
+    for _ in 0..3 {
+        if p.join("checkpoints").is_dir() {
+            return p;
+        }
+        if !p.pop() {
+            break;
+        }
+    }
+    path.to_path_buf()
+}
