@@ -4,6 +4,8 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod calib;
+pub mod pairs;
 pub mod synthetic;
 
 /// One rectified stereo pair at its stored resolution.
