@@ -2,6 +2,8 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod disparity;
+pub mod disparity_gt;
 pub mod metrics;
 
 /// Anything that turns a rectified pair into the network's disparity (1/D in the 0.1-baseline
