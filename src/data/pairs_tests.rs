@@ -17,7 +17,7 @@ fn open(dir: &Path) -> Result<PairsDataset> {
 }
 
 fn err_text(r: Result<PairsDataset>) -> String {
-    format!("{:#}", r.err().expect("expected an error"))
+    format!("{:#}", r.expect_err("expected an error"))
 }
 
 #[test]
