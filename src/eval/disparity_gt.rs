@@ -184,10 +184,12 @@ mod tests {
         image::GrayImage::from_raw(4, 3, bytes).unwrap().save(p("a8.png")).unwrap();
         t.write_npy(p("a32.npy")).unwrap();
         t.to_kind(Kind::Double).write_npy(p("a64.npy")).unwrap();
+        let nan_holes: Vec<f32> = v.iter().map(|x| if x.is_finite() { *x } else { f32::NAN }).collect();
+        Tensor::from_slice(&nan_holes).view([3, 4]).write_npy(p("nan.npy")).unwrap();
         let other = Tensor::zeros([2, 2], (Kind::Float, tch::Device::Cpu));
         Tensor::write_npz(&[("first", &other), ("disp", &t)], p("named.npz")).unwrap();
         Tensor::write_npz(&[("arr_0", &t.to_kind(Kind::Double))], p("first.npz")).unwrap();
-        for name in ["a.pfm", "a16.png", "a32.npy", "a64.npy", "named.npz", "first.npz"] {
+        for name in ["a.pfm", "a16.png", "a32.npy", "a64.npy", "nan.npy", "named.npz", "first.npz"] {
             // the values are multiples of 1/256, so the 16-bit PNG holds them exactly too
             check(&load_gt_disparity(&p(name)).unwrap(), &v, &valid, false);
         }

@@ -182,4 +182,28 @@ fn motorcycle_npz_loads() {
     println!("arrays {names:?}, shape {:?}, valid {} of {}, min {min}, max {max}", t.size(), valid.len(), v.len());
     assert_eq!(t.size(), vec![500, 741]);
     assert!(min >= 7.0 && max <= 61.0, "{min} {max}");
+
+    // end to end on the real pair: a predictor that returns the ground truth itself (as network
+    // disparity, unknown pixels as 0) must score EPE ~0 and abs_rel ~0
+    let src = Path::new(&path).parent().unwrap();
+    let dir = tempfile::tempdir().unwrap();
+    let (data, gt_dir) = (dir.path().join("data"), dir.path().join("gt"));
+    for (side, file) in [("left", "motorcycle_left.png"), ("right", "motorcycle_right.png")] {
+        std::fs::create_dir_all(data.join(side)).unwrap();
+        std::fs::copy(src.join(file), data.join(side).join("motorcycle.png")).unwrap();
+    }
+    std::fs::write(data.join("calib.json"), r#"{"fx": 994.978, "baseline": 0.193001, "doffs": 31.086}"#).unwrap();
+    std::fs::create_dir_all(&gt_dir).unwrap();
+    std::fs::copy(&path, gt_dir.join("motorcycle.npz")).unwrap();
+    struct Echo(Tensor);
+    impl DisparityPredictor for Echo {
+        fn predict_left(&mut self, _: &Tensor, _: &Tensor) -> Result<Tensor> {
+            Ok(self.0.nan_to_num(0.0, None, None) / (FOCAL_NORM * STEREO_T * 741.0))
+        }
+    }
+    let ds = PairsDataset::open(&data, &PairsOptions::default()).unwrap();
+    let report = evaluate_pairs(&ds, &gt_dir, &mut Echo(t)).unwrap();
+    println!("{}", report.table());
+    assert!(report.epe < 1e-4 && report.bad1 == 0.0, "{report:?}");
+    assert!(report.depth.unwrap().abs_rel < 1e-5);
 }
