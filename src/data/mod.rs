@@ -6,6 +6,8 @@ use tch::Tensor;
 
 pub mod augmentation;
 pub mod cache;
+pub mod calib;
+pub mod pairs;
 pub mod source;
 pub mod synthetic;
 
