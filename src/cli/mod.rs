@@ -2,6 +2,8 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod synth;
+
 #[derive(Parser, Debug)]
 #[command(name = "hnet", version, about = "H-Net: unsupervised stereo depth estimation (train, evaluate, predict) on libtorch")]
 pub struct Cli {
@@ -10,8 +12,13 @@ pub struct Cli {
 }
 
 #[derive(Subcommand, Debug)]
-pub enum Command {}
+pub enum Command {
+    /// Render the synthetic stereo world with ground-truth depth to a folder of pairs
+    Synth(synth::SynthArgs),
+}
 
 pub fn run(cli: Cli) -> Result<()> {
-    match cli.command {}
+    match cli.command {
+        Command::Synth(args) => synth::run(args),
+    }
 }

@@ -1,1 +1,0 @@
-//! Synthetic KITTI-like stereo world with ground truth.
