@@ -13,7 +13,6 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
-    /// Render the synthetic stereo world with ground-truth depth to a folder of pairs
     Synth(synth::SynthArgs),
 }
 
