@@ -2,10 +2,22 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod bench;
+mod demo;
 mod params;
+mod predict;
+mod synth;
+pub mod train;
 
 #[derive(Parser, Debug)]
-#[command(name = "hnet", version, about = "H-Net: unsupervised stereo depth estimation (train, evaluate, predict) on libtorch")]
+#[command(
+    name = "hnet",
+    version,
+    about = "H-Net: unsupervised stereo depth estimation (train, evaluate, predict) on libtorch",
+    long_about = "H-Net (Huang et al., ICCV 2021): a Siamese ResNet18 encoder-decoder with Mutual Epipolar \
+Attention and optimal-transport matching, trained without depth labels by view synthesis on rectified \
+stereo pairs. Start with `hnet demo`; see README.md."
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -13,12 +25,27 @@ pub struct Cli {
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
+    /// Train on the synthetic world for a few minutes and show before/after metrics and depth maps.
+    Demo(demo::DemoArgs),
+    /// Self-supervised training (synthetic world, KITTI, Cityscapes or a folder of pairs).
+    Train(train::TrainArgs),
+    /// Depth maps (colour PNG, 16-bit PNG, .npy) for a pair or two folders of pairs.
+    Predict(predict::PredictArgs),
+    /// Render the synthetic stereo world to disk (images, 16-bit depth, calib.json).
+    Synth(synth::SynthArgs),
+    /// Time a training step and an inference; report peak memory.
+    Bench(bench::BenchArgs),
     /// Parameter counts of every variant next to the paper's Table 3.
     Params(params::ParamsArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
     match cli.command {
+        Command::Demo(a) => demo::run(a),
+        Command::Train(a) => train::run(a),
+        Command::Predict(a) => predict::run(a),
+        Command::Synth(a) => synth::run(a),
+        Command::Bench(a) => bench::run(a),
         Command::Params(a) => params::run(a),
     }
 }
