@@ -1,0 +1,117 @@
+//! End-to-end training behaviour on the synthetic world at a tiny size: learning on a fixed batch,
+//! exact save/load, exact resume, and a clear stop on a non-finite loss.
+use anyhow::Result;
+use hnet::config::RunConfig;
+use hnet::data::synthetic::{render_pair, SyntheticConfig};
+use hnet::data::{source, StereoDataset, StereoPair};
+use hnet::model::HNet;
+use hnet::train::adam::Adam;
+use hnet::train::checkpoint::load_model;
+use hnet::train::trainer::{loss_config, train_step};
+use hnet::train::{train, TrainOptions};
+use tch::{nn, Device, Tensor};
+
+fn tiny(variant: &str) -> RunConfig {
+    let mut cfg = RunConfig::for_variant(variant).unwrap();
+    cfg.model.sinkhorn_iters = 3;
+    let t = &mut cfg.train;
+    t.height = 64;
+    t.width = 96;
+    t.batch_size = 2;
+    t.epochs = 2;
+    t.steps_per_epoch = 2;
+    t.synthetic_train = 6;
+    t.synthetic_val = 2;
+    t.lr = 1e-3;
+    cfg
+}
+
+#[test]
+fn two_steps_reduce_the_loss_on_a_fixed_batch() {
+    tch::manual_seed(0);
+    let cfg = tiny("hnet");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = HNet::new(&vs.root(), &cfg.model);
+    let mut opt = Adam::new(&vs, 1e-4);
+    let sc = SyntheticConfig { width: 96, height: 64, seed: 3, count: 2 };
+    let pairs: Vec<StereoPair> = (0..2).map(|i| render_pair(&sc, i)).collect();
+    let l = Tensor::stack(&pairs.iter().map(|p| p.left.shallow_clone()).collect::<Vec<_>>(), 0);
+    let r = Tensor::stack(&pairs.iter().map(|p| p.right.shallow_clone()).collect::<Vec<_>>(), 0);
+    let lc = loss_config(&cfg);
+    let first = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
+    train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap();
+    let third = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
+    assert!(third < first, "loss did not fall: {first} -> {third}");
+}
+
+fn weights(path: &std::path::Path) -> Vec<(String, Tensor)> {
+    let m = load_model(path, Device::Cpu).unwrap();
+    let mut v: Vec<(String, Tensor)> = m.vs.variables().into_iter().collect();
+    v.sort_by(|a, b| a.0.cmp(&b.0));
+    v
+}
+
+#[test]
+fn resume_continues_exactly_and_checkpoints_reload_identically() {
+    tch::set_num_threads(1);
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = tiny("hnet");
+    let (train_set, _) = source::synthetic(&cfg.train);
+    let opts = |run: &str, resume: Option<std::path::PathBuf>, max: i64| TrainOptions {
+        config: cfg.clone(),
+        run_dir: dir.path().join(run),
+        resume,
+        max_steps: Some(max),
+        progress: false,
+        device: Device::Cpu,
+    };
+    let straight = train(&opts("straight", None, 4), train_set.as_ref(), None).unwrap();
+    assert_eq!(straight.steps, 4);
+    train(&opts("split", None, 2), train_set.as_ref(), None).unwrap();
+    let resumed = train(&opts("split", Some(dir.path().join("split")), 4), train_set.as_ref(), None).unwrap();
+    assert_eq!(resumed.steps, 4);
+    let (a, b) = (weights(&dir.path().join("straight")), weights(&dir.path().join("split")));
+    assert_eq!(a.len(), b.len());
+    for ((na, ta), (nb, tb)) in a.iter().zip(&b) {
+        assert_eq!(na, nb);
+        let diff = (ta - tb).abs().max().double_value(&[]);
+        assert!(diff <= 1e-6, "{na} differs by {diff} after resume");
+    }
+    // Save → load → identical outputs.
+    let m1 = load_model(&dir.path().join("straight"), Device::Cpu).unwrap();
+    let m2 = load_model(&straight.checkpoint, Device::Cpu).unwrap();
+    let p = train_set.get(0).unwrap();
+    let (d1, _) = m1.predict_pair(&p.left, &p.right).unwrap();
+    let (d2, _) = m2.predict_pair(&p.left, &p.right).unwrap();
+    assert!(d1.equal(&d2));
+    assert_eq!(m1.meta.step, 4);
+    assert_eq!((m1.meta.height, m1.meta.width), (64, 96));
+    let log = std::fs::read_to_string(dir.path().join("split/metrics.jsonl")).unwrap();
+    assert_eq!(log.lines().filter(|l| l.contains("\"loss\"")).count(), 4);
+}
+
+/// A dataset whose images are NaN.
+struct Poisoned;
+impl StereoDataset for Poisoned {
+    fn len(&self) -> usize {
+        4
+    }
+    fn get(&self, _: usize) -> Result<StereoPair> {
+        let nan = Tensor::full([3, 64, 96], f64::NAN, (tch::Kind::Float, Device::Cpu));
+        Ok(StereoPair { left: nan.copy(), right: nan, depth_left: None, depth_right: None, fx: 50.0, baseline: 0.54, name: "nan".into() })
+    }
+    fn describe(&self) -> String {
+        "poisoned".into()
+    }
+}
+
+#[test]
+fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
+    let dir = tempfile::tempdir().unwrap();
+    let opts = TrainOptions { config: tiny("backbone"), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), progress: false, device: Device::Cpu };
+    let err = format!("{:#}", train(&opts, &Poisoned, None).err().expect("training on NaN must fail"));
+    assert!(err.contains("non-finite loss") && err.contains("step 0"), "{err}");
+    assert!(err.contains("step-00000000"), "names the last good checkpoint: {err}");
+    let m = load_model(dir.path(), Device::Cpu).unwrap();
+    assert_eq!(m.meta.step, 0);
+}
