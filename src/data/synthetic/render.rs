@@ -111,15 +111,41 @@ fn ground_colour(g: &Ground, p: [f64; 3], fp: f64) -> Rgb {
 fn backdrop_colour(b: &Backdrop, p: [f64; 3], fp: f64) -> (Rgb, f64) {
     let skyline = b.skyline_y + b.skyline_amplitude * 2.0 * (fbm([p[0], 0.0, 0.0], 0.01, 4, 0.5, fp, b.salt) - 0.5);
     let sky_weight = ((skyline - p[1]) / fp + 0.5).clamp(0.0, 1.0);
-    let colour = match sky_weight {
-        w if w == 0.0 => b.scenery.colour(p, fp),
-        w if w == 1.0 => b.sky.colour(p, fp),
-        w => {
-            let (scenery, sky) = (b.scenery.colour(p, fp), b.sky.colour(p, fp));
-            [0, 1, 2].map(|c| scenery[c] + (sky[c] - scenery[c]) * w)
-        }
+    let colour = if sky_weight == 0.0 {
+        b.scenery.colour(p, fp)
+    } else if sky_weight == 1.0 {
+        b.sky.colour(p, fp)
+    } else {
+        let (scenery, sky) = (b.scenery.colour(p, fp), b.sky.colour(p, fp));
+        [0, 1, 2].map(|c| scenery[c] + (sky[c] - scenery[c]) * sky_weight)
     };
     (colour, sky_weight)
+}
+
+/// For every object, the ground rectangle [x0, x1, z0, z1] its shadow can fall on (the bounding
+/// corners pushed down to the ground along the sun direction).
+fn shadow_bounds(scene: &Scene) -> Vec<[f64; 4]> {
+    let s = scene.sun;
+    scene
+        .objects
+        .iter()
+        .map(|obj| {
+            let mut r = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+            for c in obj.shape.bounding_corners() {
+                let mu = (c[1] - CAMERA_HEIGHT) / s[1];
+                let (x, z) = (c[0] - mu * s[0], c[2] - mu * s[2]);
+                r = [r[0].min(x), r[1].max(x), r[2].min(z), r[3].max(z)];
+            }
+            r
+        })
+        .collect()
+}
+
+/// Whether ground point `p` has an object between it and the sun (hard shadows, same in both views).
+fn in_shadow(scene: &Scene, bounds: &[[f64; 4]], p: [f64; 3]) -> bool {
+    scene.objects.iter().zip(bounds).any(|(obj, r)| {
+        p[0] >= r[0] && p[0] <= r[1] && p[2] >= r[2] && p[2] <= r[3] && intersect(&obj.shape, p, scene.sun, f64::INFINITY).is_some()
+    })
 }
 
 /// Renders the scene from a camera at `(cam_x, 0, 0)` looking along +z with intrinsics `k`.
@@ -141,6 +167,7 @@ pub fn render_view(scene: &Scene, k: &Intrinsics, cam_x: f64, width: usize, heig
             [b[0] - 1.0, b[1] + 1.0, b[2] - 1.0, b[3] + 1.0]
         })
         .collect();
+    let shadows = shadow_bounds(scene);
     let origin = [cam_x, 0.0, 0.0];
     let mut row_objects = Vec::with_capacity(scene.objects.len());
     for v in 0..height {
@@ -184,7 +211,11 @@ pub fn render_view(scene: &Scene, k: &Intrinsics, cam_x: f64, width: usize, heig
                 Surface::Ground => (ground_colour(&scene.ground, p, footprint), 0.0),
                 Surface::Backdrop => backdrop_colour(&scene.backdrop, p, footprint),
             };
-            let lit = AMBIENT + DIFFUSE * dot(normal, scene.sun).max(0.0);
+            let sunlit = match hit {
+                Surface::Ground => !in_shadow(scene, &shadows, p),
+                _ => true,
+            };
+            let lit = AMBIENT + if sunlit { DIFFUSE * dot(normal, scene.sun).max(0.0) } else { 0.0 };
             let shade = lit + (1.0 - lit) * self_lit;
             let haze = 1.0 - (-t_best / HAZE_DISTANCE).exp();
             let pix = v * width + u;
@@ -217,5 +248,23 @@ mod tests {
         let (t, n, _) = intersect(&pole, [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], 1e9).unwrap();
         assert!((t - 4.5).abs() < 1e-9 && (n[2] + 1.0).abs() < 1e-9);
         assert!(intersect(&pole, [1.0, 0.0, 0.0], [0.0, -1.0, 1.0], 1e9).is_none(), "passes above its top");
+    }
+
+    #[test]
+    fn objects_cast_shadows_on_the_ground_along_the_sun() {
+        let mut scene = super::super::scene::random_scene(&mut crate::rng::Rng::new(1));
+        let half = [1.0, 1.0, 1.0];
+        scene.objects.truncate(1);
+        scene.objects[0].shape = Shape::Cuboid { centre: [0.0, CAMERA_HEIGHT - 1.0, 20.0], half, cos_yaw: 1.0, sin_yaw: 0.0 };
+        // Sun 45 degrees up, towards +x: the 2 m box's shadow reaches 2 m to its -x side.
+        let r = std::f64::consts::FRAC_1_SQRT_2;
+        scene.sun = [r, -r, 0.0];
+        let bounds = shadow_bounds(&scene);
+        let ground = |x: f64, z: f64| [x, CAMERA_HEIGHT, z];
+        assert!(in_shadow(&scene, &bounds, ground(-1.5, 20.0)));
+        assert!(in_shadow(&scene, &bounds, ground(-2.9, 20.5)));
+        assert!(!in_shadow(&scene, &bounds, ground(-3.1, 20.0)), "beyond the shadow's tip");
+        assert!(!in_shadow(&scene, &bounds, ground(1.5, 20.0)), "on the sunny side");
+        assert!(!in_shadow(&scene, &bounds, ground(-1.5, 22.0)), "behind the box");
     }
 }

@@ -219,7 +219,7 @@ pub fn random_scene(rng: &mut Rng) -> Scene {
         salt: rng.next_u64() as u32,
     };
     let elevation = rng.range(0.5, 1.2);
-    let azimuth = rng.range(-1.2, 1.2);
+    let azimuth = rng.range(-std::f64::consts::PI, std::f64::consts::PI);
     let sun = [elevation.cos() * azimuth.sin(), -elevation.sin(), -elevation.cos() * azimuth.cos()];
     Scene { objects, ground, backdrop, sun }
 }

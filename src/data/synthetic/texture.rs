@@ -159,11 +159,7 @@ impl Material {
         };
         let detail = fbm(p, self.noise_freq * 2.0, 5, 0.6, fp, self.salt ^ 0xDE7A);
         let m = 1.0 + self.detail * 2.0 * (detail - 0.5);
-        let mut out = [0.0; 3];
-        for c in 0..3 {
-            out[c] = ((self.a[c] + (self.b[c] - self.a[c]) * t) * m).clamp(0.0, 1.0);
-        }
-        out
+        [0, 1, 2].map(|c| ((self.a[c] + (self.b[c] - self.a[c]) * t) * m).clamp(0.0, 1.0))
     }
 }
 
