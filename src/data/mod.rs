@@ -4,6 +4,7 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod kitti;
 pub mod synthetic;
 
 /// One rectified stereo pair at its stored resolution.
