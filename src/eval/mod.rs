@@ -2,7 +2,9 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod kitti;
 pub mod metrics;
+pub mod protocol;
 
 /// Anything that turns a rectified pair into the network's disparity (1/D in the 0.1-baseline
 /// convention of [`crate::model::depth`]). A trained H-Net implements it; tests use stand-ins.
