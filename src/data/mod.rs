@@ -4,6 +4,7 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod cityscapes;
 pub mod kitti;
 pub mod synthetic;
 

@@ -2,6 +2,7 @@
 use anyhow::Result;
 use tch::Tensor;
 
+pub mod cityscapes;
 pub mod kitti;
 pub mod metrics;
 pub mod protocol;

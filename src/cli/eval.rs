@@ -1,0 +1,173 @@
+//! `hnet eval`: depth evaluation on KITTI (Eigen split, improved benchmark GT, or a split file)
+//! and Cityscapes, from a checkpoint or a `.npy` of predicted disparities (see docs/kitti.md).
+use crate::data::cityscapes::Cityscapes;
+use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth};
+use crate::data::kitti::KittiRaw;
+use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
+use anyhow::{bail, Context, Result};
+use clap::{ArgGroup, Args};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// The evaluation split: a named protocol or a KITTI split file (evaluated like `eigen`).
+#[derive(Clone, Debug, PartialEq)]
+pub enum EvalSplit {
+    Eigen,
+    EigenBenchmark,
+    Cityscapes,
+    Pairs,
+    File(PathBuf),
+}
+
+fn parse_eval_split(s: &str) -> Result<EvalSplit, String> {
+    Ok(match s {
+        "eigen" => EvalSplit::Eigen,
+        "eigen_benchmark" => EvalSplit::EigenBenchmark,
+        "cityscapes" => EvalSplit::Cityscapes,
+        "pairs" => EvalSplit::Pairs,
+        other if Path::new(other).is_file() => EvalSplit::File(PathBuf::from(other)),
+        other => return Err(format!("{other:?} is not eigen, eigen_benchmark, cityscapes, pairs or an existing split file")),
+    })
+}
+
+#[derive(Args, Debug)]
+#[command(group(ArgGroup::new("predictions").required(true).args(["checkpoint", "pred_disps"])))]
+pub struct EvalArgs {
+    /// eigen | eigen_benchmark | cityscapes | pairs | a KITTI split file.
+    #[arg(long, value_parser = parse_eval_split)]
+    pub split: EvalSplit,
+    /// Dataset root (KITTI raw or Cityscapes).
+    #[arg(long)]
+    pub data_path: Option<PathBuf>,
+    /// A trained H-Net checkpoint to run on every frame.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// An N×H×W float32 .npy of network disparities (d = 1/D) in split order.
+    #[arg(long)]
+    pub pred_disps: Option<PathBuf>,
+    /// Folder of ground-truth disparities (the `pairs` protocol).
+    #[arg(long)]
+    pub gt_disp: Option<PathBuf>,
+    /// Ground-truth cache (default: <data-path>/gt_depths_<split>.safetensors if present).
+    #[arg(long)]
+    pub gt_cache: Option<PathBuf>,
+    /// Scale each prediction by median(gt)/median(pred) (off by default for stereo).
+    #[arg(long)]
+    pub median_scaling: bool,
+    /// Evaluate the frames whose files exist and report how many were skipped.
+    #[arg(long)]
+    pub skip_missing: bool,
+    /// Cityscapes subset to evaluate.
+    #[arg(long, default_value = "test")]
+    pub cityscapes_subset: String,
+    /// Write the mean metrics as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Write per-image metrics here (CSV if the name ends in .csv, else JSON lines).
+    #[arg(long)]
+    pub per_image: Option<PathBuf>,
+}
+
+pub fn run(args: EvalArgs) -> Result<()> {
+    if args.split == EvalSplit::Pairs {
+        bail!("--split pairs: the pairs protocol is not in this branch");
+    }
+    if args.gt_disp.is_some() {
+        bail!("--gt-disp is only used with --split pairs");
+    }
+    if let Some(path) = &args.checkpoint {
+        // TODO(merge): let mut predictor = crate::train::checkpoint::load_predictor(&path)?;
+        // then pass `&mut *predictor` to evaluate_predictor / Predictions::Predictor.
+        let _ = path;
+        bail!("--checkpoint: model loading is not built in this branch yet");
+    }
+    let root = args.data_path.clone().context("--data-path is required for this split")?;
+    let npy = args.pred_disps.clone().context("--pred-disps is required")?;
+    let mut protocol = match &args.split {
+        EvalSplit::EigenBenchmark => Protocol::eigen_benchmark(),
+        EvalSplit::Cityscapes => Protocol::cityscapes(),
+        _ => Protocol::eigen(),
+    };
+    protocol.median_scaling = args.median_scaling;
+    let (label, report) = match &args.split {
+        EvalSplit::Cityscapes => {
+            let ds = Cityscapes::open(&root, &args.cityscapes_subset)?;
+            let disps = load_pred_disps(&npy, ds.frames().len())?;
+            let r = crate::eval::cityscapes::evaluate(&ds, crate::eval::cityscapes::Predictions::Array(disps), &protocol, args.skip_missing)?;
+            (format!("cityscapes {}", args.cityscapes_subset), r)
+        }
+        split => {
+            let name = match split {
+                EvalSplit::Eigen => "eigen".to_string(),
+                EvalSplit::EigenBenchmark => "eigen_benchmark".to_string(),
+                EvalSplit::File(p) => p.display().to_string(),
+                _ => unreachable!(),
+            };
+            let ds = KittiRaw::open(&root, &name)?;
+            let gt = kitti_ground_truth(&ds, &name, args.gt_cache.as_deref(), args.skip_missing)?;
+            let disps = load_pred_disps(&npy, ds.entries().len())?;
+            (format!("kitti {name}"), crate::eval::kitti::evaluate_npy(&ds, &gt, &disps, &protocol)?)
+        }
+    };
+    report_results(&label, &report, args.json.as_deref(), args.per_image.as_deref())
+}
+
+/// The cache if present (it must match the split), else GT computed now. Frames recorded as
+/// missing need `--skip-missing`.
+fn kitti_ground_truth(ds: &KittiRaw, split: &str, cache: Option<&Path>, skip_missing: bool) -> Result<GroundTruth> {
+    let path = cache.map(Path::to_path_buf).unwrap_or_else(|| default_cache_path(ds.root(), split));
+    let gt = if path.is_file() {
+        tracing::info!("using ground-truth cache {}", path.display());
+        GroundTruth::load(&path, ds.entries())?
+    } else if cache.is_some() {
+        bail!("ground-truth cache {} does not exist", path.display());
+    } else {
+        tracing::info!("no ground-truth cache at {}; computing (run `hnet export-gt` to cache it)", path.display());
+        compute_ground_truth(ds, super::export_gt::gt_kind(split), skip_missing)?.0
+    };
+    let missing = gt.maps.iter().filter(|m| m.is_none()).count();
+    if missing > 0 && !skip_missing {
+        bail!("ground-truth cache {} records {missing} frames as missing; pass --skip-missing to evaluate the rest", path.display());
+    }
+    Ok(gt)
+}
+
+/// Prints the table and writes the optional JSON and per-image files.
+pub fn report_results(label: &str, r: &EvalReport, json: Option<&Path>, per_image: Option<&Path>) -> Result<()> {
+    println!("{label}: {} images evaluated", r.frames.len());
+    if !r.skipped.is_empty() {
+        println!("skipped {} frames with missing files", r.skipped.len());
+    }
+    if let Some((m, s)) = r.ratio_mean_std {
+        println!("median scaling ratio: mean {m:.3}, std {s:.3}");
+    }
+    println!("{}", r.mean.table());
+    if let Some(path) = json {
+        let mut v = serde_json::to_value(r.mean)?;
+        v["n"] = r.frames.len().into();
+        v["skipped"] = r.skipped.len().into();
+        if let Some((m, s)) = r.ratio_mean_std {
+            v["ratio_mean"] = m.into();
+            v["ratio_std"] = s.into();
+        }
+        let text = serde_json::to_string_pretty(&v)?;
+        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &text).with_context(|| format!("cannot write {}", tmp.display())))?;
+    }
+    if let Some(path) = per_image {
+        let csv = path.extension().is_some_and(|e| e == "csv");
+        let mut out = Vec::new();
+        if csv {
+            writeln!(out, "index,name,{},ratio,pixels", crate::eval::metrics::DepthMetrics::NAMES.join(","))?;
+        }
+        for f in &r.frames {
+            if csv {
+                let vals: Vec<String> = f.metrics.values().iter().map(|v| format!("{v}")).collect();
+                writeln!(out, "{},{},{},{},{}", f.index, f.name, vals.join(","), f.ratio.map(|x| x.to_string()).unwrap_or_default(), f.pixels)?;
+            } else {
+                writeln!(out, "{}", serde_json::to_string(f)?)?;
+            }
+        }
+        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &out).with_context(|| format!("cannot write {}", tmp.display())))?;
+    }
+    Ok(())
+}

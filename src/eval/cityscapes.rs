@@ -1,0 +1,93 @@
+//! Cityscapes depth evaluation: GT depth = baseline·fx / disparity, the bottom 25% of rows
+//! (car bonnet) dropped as is customary, and each image's own fx and baseline for metric depth.
+use super::protocol::{evaluate_frames, DispToDepth, EvalReport, Protocol};
+use super::DisparityPredictor;
+use crate::data::cityscapes::Cityscapes;
+use crate::data::StereoDataset;
+use anyhow::{bail, Result};
+use tch::Tensor;
+
+/// Predictions of the network: from an `N×H×W` array in frame order, or a predictor.
+pub enum Predictions<'a> {
+    Array(Tensor),
+    Predictor(&'a mut dyn DisparityPredictor),
+}
+
+/// Evaluates Cityscapes frames; frames with missing files are an error listing them, or
+/// skipped with `skip_missing`.
+pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_missing: bool) -> Result<EvalReport> {
+    let frames = ds.frames();
+    let need_images = matches!(preds, Predictions::Predictor(_));
+    let missing: Vec<_> = frames.iter().map(|f| ds.missing_files(f, need_images)).collect();
+    let bad: Vec<usize> = (0..frames.len()).filter(|&i| !missing[i].is_empty()).collect();
+    if !bad.is_empty() && !skip_missing {
+        let first: Vec<String> = bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
+        bail!("{} of {} Cityscapes frames have missing files (pass --skip-missing to evaluate the rest); first missing:\n{}", bad.len(), frames.len(), first.join("\n"));
+    }
+    if let Predictions::Array(a) = &preds {
+        if a.dim() != 3 || a.size()[0] as usize != frames.len() {
+            bail!("predicted disparities have shape {:?}; expected {}×H×W (frames sorted by city, then name)", a.size(), frames.len());
+        }
+    }
+    let mut gts = Vec::with_capacity(frames.len());
+    let mut rigs = Vec::with_capacity(frames.len());
+    for i in 0..frames.len() {
+        if bad.contains(&i) {
+            gts.push(None);
+            rigs.push(DispToDepth::StereoScale(1.0));
+            continue;
+        }
+        let (depth, fx, baseline) = ds.depth(i)?;
+        gts.push(Some(depth));
+        rigs.push(DispToDepth::Rig { fx, baseline });
+    }
+    let names: Vec<String> = frames.iter().map(|f| format!("{}/{}", f.city, f.name)).collect();
+    let mut preds = preds;
+    let mut disp_for = |i: usize| -> Result<Tensor> {
+        match &mut preds {
+            Predictions::Array(a) => Ok(a.get(i as i64)),
+            Predictions::Predictor(pr) => {
+                let pair = ds.get(i)?;
+                tch::no_grad(|| pr.predict_left(&pair.left, &pair.right))
+            }
+        }
+    };
+    evaluate_frames(&gts, &names, &mut disp_for, &|i| rigs[i], p)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::data::cityscapes::write_fixture;
+    use tch::{Device, Kind};
+
+    #[test]
+    fn oracle_scores_zero_and_bonnet_rows_are_ignored() {
+        let dir = tempfile::tempdir().unwrap();
+        write_fixture(dir.path(), "test", &[("bonn", "bonn_000001_000019", 12.0), ("bonn", "bonn_000002_000019", 25.0)], 64, 32).unwrap();
+        let ds = Cityscapes::open(dir.path(), "test").unwrap();
+        // Network disparity whose metric depth through each frame's own rig is the GT; the
+        // bottom quarter is garbage that the protocol must not see.
+        let mut maps = Vec::new();
+        for i in 0..2 {
+            let (gt, fx, b) = ds.depth(i).unwrap();
+            let d = (gt.reciprocal() * (fx * b / (0.058 * 64.0))).to_kind(Kind::Float);
+            let _ = d.narrow(0, 24, 8).fill_(1e-4);
+            maps.push(d);
+        }
+        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::cityscapes(), false).unwrap();
+        assert!(r.mean.abs_rel < 1e-5 && r.mean.a1 == 1.0, "{:?}", r.mean);
+        assert_eq!(r.frames[0].pixels, 24 * 64);
+        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::eigen_benchmark(), false).unwrap();
+        assert!(r.mean.abs_rel > 0.1, "without the crop the bonnet rows count");
+        // Missing files and a wrong count.
+        std::fs::remove_file(dir.path().join("camera/test/bonn/bonn_000002_000019_camera.json")).unwrap();
+        let ones = Tensor::ones([2, 8, 16], (Kind::Float, Device::Cpu));
+        let msg = format!("{:#}", evaluate(&ds, Predictions::Array(ones.shallow_clone()), &Protocol::cityscapes(), false).err().unwrap());
+        assert!(msg.contains("1 of 2") && msg.contains("bonn_000002_000019_camera.json"), "{msg}");
+        let r = evaluate(&ds, Predictions::Array(ones), &Protocol::cityscapes(), true).unwrap();
+        assert_eq!((r.frames.len(), r.skipped.len()), (1, 1));
+        let three = Tensor::ones([3, 8, 16], (Kind::Float, Device::Cpu));
+        assert!(evaluate(&ds, Predictions::Array(three), &Protocol::cityscapes(), true).is_err());
+    }
+}

@@ -1,0 +1,168 @@
+//! End-to-end `hnet export-gt` and `hnet eval` on a small synthetic KITTI-format tree.
+use hnet::data::kitti::fixture::{wall_depth, write_fixture};
+use std::path::Path;
+use std::process::{Command, Output};
+use tch::{Device, Kind, Tensor};
+
+const SPLIT: &str = "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l\n\
+                     2011_09_26/2011_09_26_drive_0002_sync 5 l\n\
+                     2011_10_03/2011_10_03_drive_0047_sync 0000000002 l\n";
+const FRAMES: [u32; 3] = [1, 5, 2];
+
+fn hnet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().unwrap()
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// The fixture tree, its split file, and `.npy` disparities 5.4 / (factor · wall depth) at 64×200.
+fn setup(factor: f64) -> (tempfile::TempDir, String, String) {
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("kitti");
+    write_fixture(&root, SPLIT, &[("2011_09_26", 1242, 375), ("2011_10_03", 1241, 376)]).unwrap();
+    let split = dir.path().join("test_files.txt");
+    std::fs::write(&split, SPLIT).unwrap();
+    let maps: Vec<Tensor> =
+        FRAMES.iter().map(|&f| Tensor::full([64, 200], 5.4 / (factor * wall_depth(f) as f64), (Kind::Float, Device::Cpu))).collect();
+    let npy = dir.path().join("disps.npy");
+    Tensor::stack(&maps, 0).write_npy(&npy).unwrap();
+    (dir, split.display().to_string(), root.display().to_string())
+}
+
+fn read_json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+#[test]
+fn export_gt_then_eval_uses_the_cache_and_writes_results() {
+    let (dir, split, root) = setup(1.1);
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root]);
+    assert!(o.status.success(), "{}", text(&o));
+    let cache = Path::new(&root).join("gt_depths_test_files.safetensors");
+    assert!(cache.is_file(), "{}", text(&o));
+    // With the cache in place eval needs no velodyne scans.
+    for f in FRAMES {
+        let drive = if f == 2 { "2011_10_03/2011_10_03_drive_0047_sync" } else { "2011_09_26/2011_09_26_drive_0002_sync" };
+        std::fs::remove_file(Path::new(&root).join(drive).join(format!("velodyne_points/data/{f:010}.bin"))).unwrap();
+    }
+    let (json, per) = (dir.path().join("m.json"), dir.path().join("per.jsonl"));
+    let npy = dir.path().join("disps.npy");
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(),
+                   "--json", json.to_str().unwrap(), "--per-image", per.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("abs_rel") && text(&o).contains("3 images"), "{}", text(&o));
+    let v = read_json(&json);
+    assert!((v["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{v}");
+    assert_eq!(v["a1"].as_f64().unwrap(), 1.0);
+    assert_eq!(v["n"].as_u64().unwrap(), 3);
+    for k in ["sq_rel", "rmse", "rmse_log", "a2", "a3"] {
+        assert!(v[k].is_number(), "{k}");
+    }
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&per).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    assert_eq!(lines.len(), 3);
+    assert!(lines[2]["name"].as_str().unwrap().contains("2011_10_03_drive_0047_sync 0000000002"));
+    // Median scaling undoes the 1.1 and reports the ratio; CSV per-image output.
+    let csv = dir.path().join("per.csv");
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(),
+                   "--median-scaling", "--json", json.to_str().unwrap(), "--per-image", csv.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("median scaling ratio: mean 0.909"), "{}", text(&o));
+    assert!(read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5);
+    assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 4);
+}
+
+#[test]
+fn missing_frames_fail_with_a_list_or_are_skipped() {
+    let (dir, split, root) = setup(1.0);
+    std::fs::remove_file(Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000005.bin")).unwrap();
+    let npy = dir.path().join("disps.npy");
+    let base = ["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap()];
+    let o = hnet(&base);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("1 of 3 test frames") && text(&o).contains("velodyne_points/data/0000000005.bin"), "{}", text(&o));
+    let json = dir.path().join("m.json");
+    let mut args = base.to_vec();
+    args.extend(["--skip-missing", "--json", json.to_str().unwrap()]);
+    let o = hnet(&args);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("skipped 1 frames"), "{}", text(&o));
+    let v = read_json(&json);
+    assert_eq!((v["n"].as_u64(), v["skipped"].as_u64()), (Some(2), Some(1)));
+    assert!(v["abs_rel"].as_f64().unwrap() < 1e-5);
+    // The built-in Eigen split against a tree that lacks almost all of it.
+    let o = hnet(&["eval", "--split", "eigen", "--data-path", &root, "--pred-disps", npy.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("697 of 697 test frames"), "{}", text(&o));
+    // export-gt with --skip-missing records the gap; eval then needs --skip-missing too.
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--skip-missing"]);
+    assert!(o.status.success() && text(&o).contains("skipped 1"), "{}", text(&o));
+    let o = hnet(&base);
+    assert!(!o.status.success() && text(&o).contains("records 1 frames as missing"), "{}", text(&o));
+}
+
+#[test]
+fn bad_inputs_fail_cleanly() {
+    let (dir, split, root) = setup(1.0);
+    let npy = dir.path().join("disps.npy");
+    let out = dir.path().join("m.json");
+    let eval = |extra: &[&str], pred: &Path| {
+        let mut a = vec!["eval", "--split", &split, "--data-path", &root, "--pred-disps", pred.to_str().unwrap(), "--json", out.to_str().unwrap()];
+        a.extend_from_slice(extra);
+        hnet(&a)
+    };
+    // Wrong count and wrong rank of the .npy.
+    let two = dir.path().join("two.npy");
+    Tensor::ones([2, 8, 8], (Kind::Float, Device::Cpu)).write_npy(&two).unwrap();
+    let o = eval(&[], &two);
+    assert!(!o.status.success() && text(&o).contains("hold 2 maps") && text(&o).contains("3 frames"), "{}", text(&o));
+    let flat = dir.path().join("flat.npy");
+    Tensor::ones([3, 8], (Kind::Float, Device::Cpu)).write_npy(&flat).unwrap();
+    let o = eval(&[], &flat);
+    assert!(!o.status.success() && text(&o).contains("N×H×W"), "{}", text(&o));
+    assert!(!out.exists(), "no output after a failure");
+    // Corrupt velodyne scan.
+    let scan = Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000001.bin");
+    let good = std::fs::read(&scan).unwrap();
+    std::fs::write(&scan, &good[..good.len() - 3]).unwrap();
+    let o = eval(&[], &npy);
+    assert!(!o.status.success() && text(&o).contains("0000000001.bin") && text(&o).contains("multiple of 16"), "{}", text(&o));
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root]);
+    assert!(!o.status.success() && text(&o).contains("multiple of 16"), "{}", text(&o));
+    assert!(!Path::new(&root).join("gt_depths_test_files.safetensors").exists());
+    std::fs::write(&scan, &good).unwrap();
+    // Calibration without a key.
+    let calib = Path::new(&root).join("2011_10_03/calib_velo_to_cam.txt");
+    let t = std::fs::read_to_string(&calib).unwrap();
+    std::fs::write(&calib, t.replace("R: ", "Q: ")).unwrap();
+    let o = eval(&[], &npy);
+    assert!(!o.status.success() && text(&o).contains("2011_10_03/calib_velo_to_cam.txt has no key R"), "{}", text(&o));
+    std::fs::write(&calib, t).unwrap();
+    assert!(eval(&[], &npy).status.success());
+    // Not built in this branch; unknown split.
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", "x.ot"]);
+    assert!(!o.status.success() && text(&o).contains("model loading is not built in this branch yet"), "{}", text(&o));
+    let o = hnet(&["eval", "--split", "pairs", "--pred-disps", "x.npy"]);
+    assert!(!o.status.success() && text(&o).contains("not in this branch"), "{}", text(&o));
+    let o = hnet(&["eval", "--split", "nonsense", "--pred-disps", "x.npy"]);
+    assert!(!o.status.success() && text(&o).contains("nonsense"), "{}", text(&o));
+}
+
+#[test]
+fn cityscapes_eval_from_npy() {
+    let dir = tempfile::tempdir().unwrap();
+    hnet::data::cityscapes::write_fixture(dir.path(), "test", &[("bonn", "bonn_000001_000019", 12.0), ("mainz", "mainz_000000_000093", 40.0)], 64, 32).unwrap();
+    // Network disparity for depth D at width 64: d = fx·B / (0.058 · 64 · D), fx scaled to 64 px.
+    let fxb = 2262.52 * 64.0 / 2048.0 * 0.209313;
+    let maps: Vec<Tensor> = [12.0, 40.0].iter().map(|d| Tensor::full([16, 32], fxb / (0.058 * 64.0 * d), (Kind::Float, Device::Cpu))).collect();
+    let npy = dir.path().join("c.npy");
+    Tensor::stack(&maps, 0).write_npy(&npy).unwrap();
+    let json = dir.path().join("c.json");
+    let root = dir.path().display().to_string();
+    let o = hnet(&["eval", "--split", "cityscapes", "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v = read_json(&json);
+    // 16-bit disparity quantisation leaves a tiny error.
+    assert!(v["abs_rel"].as_f64().unwrap() < 5e-3 && v["a1"].as_f64().unwrap() == 1.0, "{v}");
+    assert_eq!(v["n"].as_u64(), Some(2));
+}
