@@ -124,7 +124,10 @@ pub fn write_fixture(root: &Path, subset: &str, frames: &[(&str, &str, f64)], w:
     for (city, name, depth) in frames {
         let p = |kind: &str, suffix: &str| root.join(kind).join(subset).join(city).join(format!("{name}_{suffix}"));
         let shift = fx * baseline / depth * w as f64 / 2048.0;
-        let tex = |u: f64, v: u32| image::Rgb([((u * 0.7).sin() * 120.0 + 128.0) as u8, (v * 7 % 255) as u8, 90]);
+        let tex = |u: f64, v: u32| {
+            let a = (u * 0.37).sin() + (u * 0.061).sin() + (u * u * 0.0013).sin();
+            image::Rgb([(a * 40.0 + 128.0) as u8, (v * 7 % 255) as u8, 90])
+        };
         for (kind, suffix, s) in [("leftImg8bit", "leftImg8bit.png", 0.0), ("rightImg8bit", "rightImg8bit.png", shift)] {
             let img = image::RgbImage::from_fn(w, h, |u, v| tex(u as f64 + s, v));
             let path = p(kind, suffix);

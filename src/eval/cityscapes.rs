@@ -90,4 +90,31 @@ mod tests {
         let three = Tensor::ones([3, 8, 16], (Kind::Float, Device::Cpu));
         assert!(evaluate(&ds, Predictions::Array(three), &Protocol::cityscapes(), true).is_err());
     }
+
+    #[test]
+    fn predictor_path_uses_each_frames_rig() {
+        let dir = tempfile::tempdir().unwrap();
+        write_fixture(dir.path(), "val", &[("bonn", "bonn_000001_000019", 12.0), ("ulm", "ulm_000003_000019", 30.0)], 256, 16).unwrap();
+        let ds = Cityscapes::open(dir.path(), "val").unwrap();
+        /// Stand-in: finds the integer shift between left and right and converts it to network units.
+        struct Shift;
+        impl DisparityPredictor for Shift {
+            fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
+                let (_, h, w) = left.size3()?;
+                let best = (1..20)
+                    .map(|s| (s, (left.narrow(2, s, w - s) - right.narrow(2, 0, w - s)).abs().mean(Kind::Float).double_value(&[])))
+                    .min_by(|a, b| a.1.total_cmp(&b.1))
+                    .unwrap()
+                    .0;
+                Ok(Tensor::full([h, w], best as f64 / (0.058 * w as f64), (Kind::Float, Device::Cpu)))
+            }
+        }
+        let r = evaluate(&ds, Predictions::Predictor(&mut Shift), &Protocol::cityscapes(), false).unwrap();
+        // fx·B at 256 px is 59.2 px·m: 12 m → 4.93 px, 30 m → 1.97 px; integer matching finds 5 and 2.
+        let fxb = 2262.52 * 256.0 / 2048.0 * 0.209313;
+        let err = |d: f64| (fxb / (fxb / d).round() - d).abs() / d;
+        let expect = (err(12.0) + err(30.0)) / 2.0;
+        assert!(expect > 0.005, "the rounding error is visible");
+        assert!((r.mean.abs_rel - expect).abs() < 2e-3, "{} vs {expect}", r.mean.abs_rel);
+    }
 }

@@ -155,28 +155,29 @@ mod tests {
         assert!(r.mean.a1 < 0.9 && r.mean.abs_rel > 0.05, "the noise should matter: {:?}", r.mean);
     }
 
+    /// Stand-in: disparity from the horizontal shift between left and right (the fixture's
+    /// texture moves by fx·B/z px), converted to network units by d = px / (0.58 · 0.1 · W).
+    struct BlockMatch;
+    impl DisparityPredictor for BlockMatch {
+        fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
+            let (_, h, w) = left.size3()?;
+            // Right = texture(u + shift): right[u] = left[u + shift], so compare left shifted the other way.
+            let best = (1..120)
+                .map(|s| {
+                    let a = left.narrow(2, s, w - s);
+                    let b = right.narrow(2, 0, w - s);
+                    (s, (a - b).abs().mean(Kind::Float).double_value(&[]))
+                })
+                .min_by(|a, b| a.1.total_cmp(&b.1))
+                .unwrap()
+                .0;
+            Ok(Tensor::full([h, w], best as f64 / (0.058 * w as f64), (Kind::Float, Device::Cpu)))
+        }
+    }
+
     #[test]
     fn predictor_sees_the_pair_and_missing_images_are_listed_or_skipped() {
         let (dir, ds, gt) = setup();
-        /// Stand-in: disparity from the horizontal shift between left and right (the fixture's
-        /// texture moves by fx·B/z px), converted to network units by d = px / (0.58 · 0.1 · W).
-        struct BlockMatch;
-        impl DisparityPredictor for BlockMatch {
-            fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-                let (_, h, w) = left.size3()?;
-                // Right = texture(u + shift): right[u] = left[u + shift], so compare left shifted the other way.
-                let best = (1..120)
-                    .map(|s| {
-                        let a = left.narrow(2, s, w - s);
-                        let b = right.narrow(2, 0, w - s);
-                        (s, (a - b).abs().mean(Kind::Float).double_value(&[]))
-                    })
-                    .min_by(|a, b| a.1.total_cmp(&b.1))
-                    .unwrap()
-                    .0;
-                Ok(Tensor::full([h, w], best as f64 / (0.058 * w as f64), (Kind::Float, Device::Cpu)))
-            }
-        }
         let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false).unwrap();
         // Integer-pixel matching of a 0.27 m-offset wall: within a few percent.
         assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
@@ -200,5 +201,26 @@ mod tests {
         assert!(format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap()).contains("N×H×W"));
         std::fs::write(&p, b"not a numpy file").unwrap();
         assert!(format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap()).contains("p.npy"));
+    }
+
+    #[test]
+    fn right_target_lines_are_mirrored_into_a_valid_pair() {
+        let dir = tempfile::tempdir().unwrap();
+        let split = "2011_09_26/2011_09_26_drive_0002_sync 3 r\n";
+        let entries = write_fixture(dir.path(), split, &[("2011_09_26", 1242, 375)]).unwrap();
+        let ds = KittiRaw::new(dir.path(), entries).unwrap();
+        let (gt, _) = compute_ground_truth(&ds, GtKind::Velodyne, false).unwrap();
+        // GT of an `r` line is camera 3's projection: a point 20 m ahead sits fx·B/z px further left.
+        let point = [[20.0f32, 1.0, 0.0, 1.0]];
+        let col = |cam: u8| {
+            let d = crate::data::kitti::velodyne::project_to_depth(&point, &ds.calib("2011_09_26", cam).unwrap());
+            d.depth.iter().position(|&v| v > 0.0).unwrap() % d.width
+        };
+        let shift = col(2) as f64 - col(3) as f64;
+        assert!((shift - 721.5377 * 0.54 / (20.0 - 0.27)).abs() < 1.5, "{shift}");
+        assert!(gt.maps[0].as_ref().unwrap().max().double_value(&[]) > 0.0);
+        // Block matching finds the true disparity only if the mirrored pair is a real left/right pair.
+        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false).unwrap();
+        assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
     }
 }
