@@ -4,6 +4,7 @@ use crate::data::cityscapes::Cityscapes;
 use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth};
 use crate::data::kitti::KittiRaw;
 use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
+use crate::eval::DisparityPredictor;
 use anyhow::{bail, Context, Result};
 use clap::{ArgGroup, Args};
 use std::io::Write;
@@ -16,7 +17,16 @@ pub enum EvalSplit {
     EigenBenchmark,
     Cityscapes,
     Pairs,
+    /// Another built-in KITTI list (e.g. `eigen_zhou_val`), evaluated like `eigen`.
+    Kitti(String),
     File(PathBuf),
+}
+
+/// Where the disparities come from.
+enum Source {
+    Npy(PathBuf),
+    #[allow(dead_code)] // built once `load_predictor` is merged
+    Predictor(Box<dyn DisparityPredictor>),
 }
 
 fn parse_eval_split(s: &str) -> Result<EvalSplit, String> {
@@ -25,6 +35,7 @@ fn parse_eval_split(s: &str) -> Result<EvalSplit, String> {
         "eigen_benchmark" => EvalSplit::EigenBenchmark,
         "cityscapes" => EvalSplit::Cityscapes,
         "pairs" => EvalSplit::Pairs,
+        other if crate::data::kitti::split::builtin_split(other).is_some() => EvalSplit::Kitti(other.to_string()),
         other if Path::new(other).is_file() => EvalSplit::File(PathBuf::from(other)),
         other => return Err(format!("{other:?} is not eigen, eigen_benchmark, cityscapes, pairs or an existing split file")),
     })
@@ -75,14 +86,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if args.gt_disp.is_some() {
         bail!("--gt-disp is only used with --split pairs");
     }
-    if let Some(path) = &args.checkpoint {
-        // TODO(merge): let mut predictor = crate::train::checkpoint::load_predictor(&path)?;
-        // then pass `&mut *predictor` to evaluate_predictor / Predictions::Predictor.
-        let _ = path;
-        bail!("--checkpoint: model loading is not built in this branch yet");
-    }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
-    let npy = args.pred_disps.clone().context("--pred-disps is required")?;
+    let mut source = match (&args.checkpoint, &args.pred_disps) {
+        (Some(path), _) => {
+            // TODO(merge): let mut predictor = crate::train::checkpoint::load_predictor(&path)?;
+            // Source::Predictor(predictor)
+            let _ = path;
+            bail!("--checkpoint: model loading is not built in this branch yet");
+        }
+        (None, Some(npy)) => Source::Npy(npy.clone()),
+        (None, None) => bail!("give --checkpoint or --pred-disps"),
+    };
     let mut protocol = match &args.split {
         EvalSplit::EigenBenchmark => Protocol::eigen_benchmark(),
         EvalSplit::Cityscapes => Protocol::cityscapes(),
@@ -91,22 +105,29 @@ pub fn run(args: EvalArgs) -> Result<()> {
     protocol.median_scaling = args.median_scaling;
     let (label, report) = match &args.split {
         EvalSplit::Cityscapes => {
+            use crate::eval::cityscapes::{evaluate, Predictions};
             let ds = Cityscapes::open(&root, &args.cityscapes_subset)?;
-            let disps = load_pred_disps(&npy, ds.frames().len())?;
-            let r = crate::eval::cityscapes::evaluate(&ds, crate::eval::cityscapes::Predictions::Array(disps), &protocol, args.skip_missing)?;
-            (format!("cityscapes {}", args.cityscapes_subset), r)
+            let preds = match &mut source {
+                Source::Npy(npy) => Predictions::Array(load_pred_disps(npy, ds.frames().len())?),
+                Source::Predictor(p) => Predictions::Predictor(p.as_mut()),
+            };
+            (format!("cityscapes {}", args.cityscapes_subset), evaluate(&ds, preds, &protocol, args.skip_missing)?)
         }
         split => {
             let name = match split {
                 EvalSplit::Eigen => "eigen".to_string(),
                 EvalSplit::EigenBenchmark => "eigen_benchmark".to_string(),
+                EvalSplit::Kitti(n) => n.clone(),
                 EvalSplit::File(p) => p.display().to_string(),
-                _ => unreachable!(),
+                EvalSplit::Cityscapes | EvalSplit::Pairs => unreachable!("handled above"),
             };
             let ds = KittiRaw::open(&root, &name)?;
             let gt = kitti_ground_truth(&ds, &name, args.gt_cache.as_deref(), args.skip_missing)?;
-            let disps = load_pred_disps(&npy, ds.entries().len())?;
-            (format!("kitti {name}"), crate::eval::kitti::evaluate_npy(&ds, &gt, &disps, &protocol)?)
+            let r = match &mut source {
+                Source::Npy(npy) => crate::eval::kitti::evaluate_npy(&ds, &gt, &load_pred_disps(npy, ds.entries().len())?, &protocol)?,
+                Source::Predictor(p) => crate::eval::kitti::evaluate_predictor(&ds, &gt, p.as_mut(), &protocol, args.skip_missing)?,
+            };
+            (format!("kitti {name}"), r)
         }
     };
     report_results(&label, &report, args.json.as_deref(), args.per_image.as_deref())
