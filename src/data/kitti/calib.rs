@@ -94,6 +94,7 @@ impl CameraCalib {
     }
 
     /// The 3×4 velodyne → image projection P_rect · R_rect_00 · [R|T] (homogeneous).
+    #[allow(clippy::needless_range_loop)] // index form mirrors the matrix product
     pub fn velo_to_image(&self) -> [[f64; 4]; 3] {
         // rigid = R_rect · [R | T] (3×4); then P_rect · [rigid; 0 0 0 1].
         let mut rigid = [[0.0; 4]; 3];

@@ -42,7 +42,7 @@ pub fn project_to_depth(points: &[[f32; 4]], calib: &CameraCalib) -> SparseDepth
     let mut depth = vec![0f32; w * h];
     for p in points {
         let (x, y, z) = (p[0] as f64, p[1] as f64, p[2] as f64);
-        if !(x >= 0.0) {
+        if x.is_nan() || x < 0.0 {
             continue;
         }
         let row = |i: usize| m[i][0] * x + m[i][1] * y + m[i][2] * z + m[i][3];
