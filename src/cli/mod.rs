@@ -8,6 +8,8 @@ mod params;
 mod predict;
 mod synth;
 pub mod train;
+mod eval;
+mod export_gt;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -37,6 +39,10 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Parameter counts of every variant next to the paper's Table 3.
     Params(params::ParamsArgs),
+    /// Evaluate depth on KITTI (Eigen split) or Cityscapes.
+    Eval(eval::EvalArgs),
+    /// Compute and cache a KITTI split's ground-truth depth.
+    ExportGt(export_gt::ExportGtArgs),
 }
 
 pub fn run(cli: Cli) -> Result<()> {
@@ -47,5 +53,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Params(a) => params::run(a),
+        Command::Eval(a) => eval::run(a),
+        Command::ExportGt(a) => export_gt::run(a),
     }
 }

@@ -7,6 +7,8 @@ use tch::Tensor;
 pub mod augmentation;
 pub mod cache;
 pub mod calib;
+pub mod cityscapes;
+pub mod kitti;
 pub mod pairs;
 pub mod source;
 pub mod synthetic;
