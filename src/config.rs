@@ -156,6 +156,8 @@ pub struct TrainConfig {
     pub synthetic_val: usize,
     /// Fraction of a folder of pairs held out for validation.
     pub val_fraction: f64,
+    /// At most this many validation pairs per epoch for KITTI, Cityscapes and folders (0 = all).
+    pub val_limit: usize,
     pub seed: u64,
     /// Optional torchvision resnet18 weights (safetensors) for the encoder.
     pub pretrained_encoder: Option<String>,
@@ -183,6 +185,7 @@ impl Default for TrainConfig {
             synthetic_train: 2000,
             synthetic_val: 32,
             val_fraction: 0.1,
+            val_limit: 200,
             seed: 0,
             pretrained_encoder: None,
             checkpoint_every: 0,

@@ -139,11 +139,11 @@ fn bad_inputs_fail_cleanly() {
     assert!(!o.status.success() && text(&o).contains("2011_10_03/calib_velo_to_cam.txt has no key R"), "{}", text(&o));
     std::fs::write(&calib, t).unwrap();
     assert!(eval(&[], &npy).status.success());
-    // Not built in this branch; unknown split.
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", "x.ot"]);
-    assert!(!o.status.success() && text(&o).contains("model loading is not built in this branch yet"), "{}", text(&o));
+    // A missing checkpoint is named; the pairs split wants its own inputs; unknown split.
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", "no/such/run"]);
+    assert!(!o.status.success() && text(&o).contains("no/such/run"), "{}", text(&o));
     let o = hnet(&["eval", "--split", "pairs", "--pred-disps", "x.npy"]);
-    assert!(!o.status.success() && text(&o).contains("not in this branch"), "{}", text(&o));
+    assert!(!o.status.success() && text(&o).contains("--data-path"), "{}", text(&o));
     let o = hnet(&["eval", "--split", "nonsense", "--pred-disps", "x.npy"]);
     assert!(!o.status.success() && text(&o).contains("nonsense"), "{}", text(&o));
 }

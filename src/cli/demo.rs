@@ -37,7 +37,8 @@ fn write_examples(dir: &Path, run: &Path, val: &dyn StereoDataset, count: usize)
     let mut written = Vec::new();
     for i in 0..count.min(val.len()) {
         let pair = val.get(i)?;
-        let depth = predict_metric_depth(&model.net, model.vs.device(), &pair.left, &pair.right, pair.fx, pair.baseline);
+        let size = (model.meta.height, model.meta.width);
+        let depth = predict_metric_depth(&model.net, model.vs.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let pred = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
         let mut rows = vec![pair.left.shallow_clone()];
         if let Some(gt) = &pair.depth_left {
@@ -68,7 +69,8 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let device = Device::cuda_if_available();
     let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), progress: false, device };
     train(&opts, train_set.as_ref(), None)?;
-    let before = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref())?;
+    let size = (cfg.train.height, cfg.train.width);
+    let before = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;
     let constant = constant_median_baseline(val_set.as_ref())?;
     println!("untrained network:\n{}\n", before.table());
     println!("best constant prediction (median ground-truth depth everywhere):\n{}\n", constant.table());
@@ -80,7 +82,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     opts.max_steps = Some(steps);
     opts.progress = true;
     let summary = train(&opts, train_set.as_ref(), None)?;
-    let after = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref())?;
+    let after = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;
     write_metrics(&run_dir.join("metrics_after.json"), &after)?;
     let examples = write_examples(&run_dir.join("examples"), &run_dir, val_set.as_ref(), 4)?;
     println!("after {} training steps:\n{}\n", summary.steps, after.table());

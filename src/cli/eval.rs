@@ -81,19 +81,14 @@ pub struct EvalArgs {
 
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.split == EvalSplit::Pairs {
-        bail!("--split pairs: the pairs protocol is not in this branch");
+        return run_pairs(&args);
     }
     if args.gt_disp.is_some() {
         bail!("--gt-disp is only used with --split pairs");
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => {
-            // TODO(merge): let mut predictor = crate::train::checkpoint::load_predictor(&path)?;
-            // Source::Predictor(predictor)
-            let _ = path;
-            bail!("--checkpoint: model loading is not built in this branch yet");
-        }
+        (Some(path), _) => Source::Predictor(crate::train::checkpoint::load_predictor(path)?),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -151,6 +146,26 @@ fn kitti_ground_truth(ds: &KittiRaw, split: &str, cache: Option<&Path>, skip_mis
         bail!("ground-truth cache {} records {missing} frames as missing; pass --skip-missing to evaluate the rest", path.display());
     }
     Ok(gt)
+}
+/// `--split pairs`: a folder of pairs against a folder of ground-truth disparities (EPE, bad-N, D1,
+/// and depth metrics when calib.json gives fx and baseline).
+fn run_pairs(args: &EvalArgs) -> Result<()> {
+    use crate::data::pairs::{PairsDataset, PairsOptions};
+    let dir = args.data_path.as_deref().context("--split pairs needs --data-path DIR (with left/ and right/)")?;
+    let gt = args.gt_disp.as_deref().context("--split pairs needs --gt-disp DIR (ground-truth disparities)")?;
+    let Some(ckpt) = &args.checkpoint else {
+        bail!("--split pairs evaluates a --checkpoint (--pred-disps is for the KITTI and Cityscapes splits)");
+    };
+    let data = PairsDataset::open(dir, &PairsOptions::default())?;
+    let mut predictor = crate::train::checkpoint::load_predictor(ckpt)?;
+    let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
+    println!("pairs {}: {} images evaluated", dir.display(), report.n);
+    println!("{}", report.table());
+    if let Some(path) = &args.json {
+        let text = serde_json::to_string_pretty(&report)?;
+        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &text).with_context(|| format!("cannot write {}", tmp.display())))?;
+    }
+    Ok(())
 }
 
 /// Prints the table and writes the optional JSON and per-image files.

@@ -1,14 +1,43 @@
 //! Opens a training data source from its spec: `synthetic`, `kitti:ROOT`, `cityscapes:ROOT`, `pairs:DIR`.
 use super::cache::Cached;
+use super::cityscapes::Cityscapes;
+use super::kitti::KittiRaw;
+use super::pairs::{PairsDataset, PairsOptions};
 use super::synthetic::{SyntheticConfig, SyntheticWorld};
-use super::StereoDataset;
+use super::{StereoDataset, StereoPair};
 use crate::config::TrainConfig;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
+use std::path::Path;
 
 /// Seed offset of the held-out synthetic validation scenes (disjoint from the training seeds).
 pub const SYNTHETIC_VAL_SEED_OFFSET: u64 = 1_000_003;
 
 pub type Split = (Box<dyn StereoDataset>, Option<Box<dyn StereoDataset>>);
+
+/// The first `n` pairs of a dataset (validation sets are capped so an epoch's check stays quick).
+pub struct Take<D: StereoDataset> {
+    inner: D,
+    n: usize,
+}
+
+impl<D: StereoDataset> Take<D> {
+    pub fn new(inner: D, limit: usize) -> Self {
+        let n = if limit == 0 { inner.len() } else { inner.len().min(limit) };
+        Take { inner, n }
+    }
+}
+
+impl<D: StereoDataset> StereoDataset for Take<D> {
+    fn len(&self) -> usize {
+        self.n
+    }
+    fn get(&self, index: usize) -> Result<StereoPair> {
+        self.inner.get(index)
+    }
+    fn describe(&self) -> String {
+        format!("{} (first {})", self.inner.describe(), self.n)
+    }
+}
 
 /// The synthetic world's training and held-out validation sets at the training size.
 pub fn synthetic(t: &TrainConfig) -> Split {
@@ -17,13 +46,48 @@ pub fn synthetic(t: &TrainConfig) -> Split {
     (Box::new(Cached::new(train)), Some(Box::new(Cached::new(val))))
 }
 
+/// The validation list that goes with a KITTI training split.
+fn kitti_val_split(split: &str) -> Option<&'static str> {
+    match split {
+        "eigen_zhou" => Some("eigen_zhou_val"),
+        "eigen_full" => Some("eigen_full_val"),
+        _ => None,
+    }
+}
+
 /// Training and validation sets for `spec`; `split` names the KITTI split list.
 pub fn open(spec: &str, t: &TrainConfig, split: &str) -> Result<Split> {
     let (kind, arg) = spec.split_once(':').unwrap_or((spec, ""));
-    let _ = split;
+    if kind != "synthetic" && arg.is_empty() {
+        bail!("--data {kind}: give a folder, e.g. {kind}:/path/to/data");
+    }
+    let root = Path::new(arg);
     match kind {
         "synthetic" => Ok(synthetic(t)),
-        "kitti" | "cityscapes" | "pairs" if arg.is_empty() => bail!("--data {kind}: give a folder, e.g. {kind}:/path/to/data"),
+        "kitti" => {
+            let train = KittiRaw::open(root, split).with_context(|| format!("--data {spec} --split {split}"))?;
+            let val: Option<Box<dyn StereoDataset>> = match kitti_val_split(split) {
+                Some(v) => Some(Box::new(Cached::new(Take::new(KittiRaw::open(root, v)?.with_depth(true), t.val_limit)))),
+                None => None,
+            };
+            Ok((Box::new(train), val))
+        }
+        "cityscapes" => {
+            let train = Cityscapes::open(root, "train").with_context(|| format!("--data {spec}"))?;
+            let val = Cityscapes::open(root, "val").ok().map(|v| Box::new(Cached::new(Take::new(v, t.val_limit))) as Box<dyn StereoDataset>);
+            Ok((Box::new(train), val))
+        }
+        "pairs" => {
+            let all = PairsDataset::open(root, &PairsOptions::default()).with_context(|| format!("--data {spec}"))?;
+            if t.val_fraction <= 0.0 {
+                return Ok((Box::new(all), None));
+            }
+            let (train, val) = all.split(t.val_fraction, t.seed)?;
+            // Without ground truth the held-out pairs cannot be scored; keep them out of training anyway.
+            let has_gt = val.files().iter().any(|f| f.depth_left.is_some());
+            let val: Option<Box<dyn StereoDataset>> = has_gt.then(|| Box::new(Take::new(val, t.val_limit)) as Box<dyn StereoDataset>);
+            Ok((Box::new(train), val))
+        }
         other => bail!("unknown data source `{other}` (expected synthetic, kitti:ROOT, cityscapes:ROOT or pairs:DIR)"),
     }
 }

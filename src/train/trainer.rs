@@ -219,7 +219,7 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
         }
         if epoch_done || step == end_step {
             if let Some(v) = val_set {
-                let m = validate(&net, opts.device, v)?;
+                let m = validate(&net, opts.device, v, (t.height, t.width))?;
                 bar.println(format!("step {step} epoch {epoch} validation:\n{}", m.table()));
                 append_jsonl(&log, &json!({"step": step, "epoch": epoch, "val": m}))?;
                 val = Some(m);

@@ -11,21 +11,26 @@ use tch::{Device, Kind, Tensor};
 pub const MIN_DEPTH: f32 = 1e-3;
 pub const MAX_DEPTH: f32 = 80.0;
 
-/// Metric depth of the left view `[H, W]` predicted by `net` for pair `left`, `right` `[3, H, W]`.
-pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64) -> Tensor {
-    let (_, _, w) = left.size3().expect("[3, H, W]");
-    let prep = |t: &Tensor| t.to_kind(Kind::Float).to_device(device).unsqueeze(0);
+/// Metric depth of the left view `[H, W]` for a pair `[3, H, W]`: the images are resized to the
+/// network's input `size` (h, w), and the disparity back to H×W before conversion.
+pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64, size: (i64, i64)) -> Tensor {
+    let (_, h, w) = left.size3().expect("[3, H, W]");
+    let prep = |t: &Tensor| {
+        let t = t.to_kind(Kind::Float).to_device(device).unsqueeze(0);
+        if (h, w) == size { t } else { t.upsample_bilinear2d([size.0, size.1], false, None, None) }
+    };
     let (d, _) = net.predict_disp(&prep(left), &prep(right));
+    let d = if (h, w) == size { d } else { d.upsample_bilinear2d([h, w], false, None, None) };
     disp_to_metric_depth(&d.squeeze_dim(0).squeeze_dim(0), w, fx, baseline).to_device(Device::Cpu)
 }
 
-/// Mean per-image metrics of `net` on every pair of `data` that has `depth_left`.
-pub fn validate(net: &HNet, device: Device, data: &dyn StereoDataset) -> Result<DepthMetrics> {
+/// Mean per-image metrics of `net` (input size `size`) on every pair of `data` that has `depth_left`.
+pub fn validate(net: &HNet, device: Device, data: &dyn StereoDataset, size: (i64, i64)) -> Result<DepthMetrics> {
     let mut per_image = Vec::new();
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let Some(gt) = &pair.depth_left else { continue };
-        let depth = predict_metric_depth(net, device, &pair.left, &pair.right, pair.fx, pair.baseline);
+        let depth = predict_metric_depth(net, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let depth = if depth.size() != gt.size() {
             let s = gt.size();
             depth.view([1, 1, depth.size()[0], depth.size()[1]]).upsample_bilinear2d([s[0], s[1]], false, None, None).view([s[0], s[1]])

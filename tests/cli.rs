@@ -1,0 +1,130 @@
+//! End-to-end command-line behaviour: `hnet train` writes a run, `hnet predict` writes depth maps
+//! a person can open, `hnet eval --split pairs` scores them, and bad input fails cleanly.
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+use tch::{Device, Kind, Tensor};
+
+fn hnet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn files_in(dir: &Path) -> Vec<PathBuf> {
+    std::fs::read_dir(dir).map(|r| r.flatten().map(|e| e.path()).collect()).unwrap_or_default()
+}
+
+/// A one-step `backbone` run at 64×96 on the synthetic world, and a synthetic folder of pairs.
+fn trained_run(dir: &Path) -> (PathBuf, PathBuf) {
+    let run = dir.join("run");
+    let o = hnet(&[
+        "train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1",
+        "--max-steps", "1", "--no-progress", "--run-dir", run.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("validation"), "{}", text(&o));
+    let pairs = dir.join("pairs");
+    let o = hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "2", "--width", "80", "--height", "48"]);
+    assert!(o.status.success(), "{}", text(&o));
+    (run, pairs)
+}
+
+#[test]
+fn train_predict_and_eval_end_to_end() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, pairs) = trained_run(dir.path());
+    assert!(run.join("checkpoints/latest").is_file() && run.join("metrics.jsonl").is_file());
+    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(
+        hnet::train::checkpoint::resolve(&run).unwrap().join("checkpoint.json")).unwrap()).unwrap();
+    assert_eq!(meta["step"], 1);
+    assert_eq!(meta["variant"], "backbone");
+
+    // One pair, both views.
+    let out = dir.path().join("out");
+    let (l, r) = (pairs.join("left/000000.png"), pairs.join("right/000000.png"));
+    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out.to_str().unwrap(), "--both"]);
+    assert!(o.status.success(), "{}", text(&o));
+    for name in ["000000_depth.png", "000000_depth16.png", "000000_depth.npy", "000000_right_depth.png"] {
+        assert!(out.join(name).is_file(), "{name} missing");
+    }
+    let colour = image::open(out.join("000000_depth.png")).unwrap();
+    assert_eq!((colour.width(), colour.height()), (80, 48), "resized back to the input size");
+    let depth = Tensor::read_npy(out.join("000000_depth.npy")).unwrap();
+    assert_eq!(depth.size(), vec![48, 80]);
+    assert!(depth.min().double_value(&[]) > 0.0 && depth.isfinite().all().int64_value(&[]) == 1);
+
+    // Two folders of pairs.
+    let out2 = dir.path().join("out2");
+    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", pairs.join("left").to_str().unwrap(), "--right", pairs.join("right").to_str().unwrap(), "--out", out2.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert_eq!(files_in(&out2).len(), 6);
+
+    // Ground-truth disparity from the rendered depth: d = fx·B/Z.
+    let calib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
+    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
+    let gt = dir.path().join("gt");
+    std::fs::create_dir_all(&gt).unwrap();
+    for i in 0..2 {
+        let raw = hnet::image_io::load_png16(&pairs.join(format!("depth_left/{i:06}.png"))).unwrap() / 256.0;
+        let disp = (raw.clamp_min(1e-3).reciprocal() * fxb) * raw.gt(0.0).to_kind(Kind::Float);
+        disp.to_kind(Kind::Float).write_npy(gt.join(format!("{i:06}.npy"))).unwrap();
+    }
+    let json = dir.path().join("pairs.json");
+    let o = hnet(&["eval", "--split", "pairs", "--data-path", pairs.to_str().unwrap(), "--gt-disp", gt.to_str().unwrap(), "--checkpoint", run.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["n"], 2);
+    assert!(report["epe"].as_f64().unwrap() > 0.0 && report["depth"]["abs_rel"].as_f64().is_some(), "{report}");
+    let _ = Device::Cpu;
+}
+
+#[test]
+fn bad_inputs_fail_cleanly_and_write_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, pairs) = trained_run(dir.path());
+    let out = dir.path().join("never");
+    let predict = |l: &Path, r: &Path| {
+        hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out.to_str().unwrap()])
+    };
+    let left = pairs.join("left/000000.png");
+    let o = predict(&left, &dir.path().join("missing_right.png"));
+    assert!(!o.status.success() && text(&o).contains("missing_right.png"), "{}", text(&o));
+    // Mismatched sizes.
+    let small = dir.path().join("small.png");
+    image::RgbImage::new(40, 30).save(&small).unwrap();
+    let o = predict(&left, &small);
+    assert!(!o.status.success() && text(&o).contains("small.png") && text(&o).contains("differ"), "{}", text(&o));
+    // Corrupt image.
+    let corrupt = dir.path().join("corrupt.png");
+    std::fs::write(&corrupt, b"\x89PNG\r\n garbage").unwrap();
+    let o = predict(&corrupt, &left);
+    assert!(!o.status.success() && text(&o).contains("corrupt.png"), "{}", text(&o));
+    // A left image without a partner in folder mode.
+    std::fs::copy(&left, pairs.join("left/lonely.png")).unwrap();
+    let o = predict(&pairs.join("left"), &pairs.join("right"));
+    assert!(!o.status.success() && text(&o).contains("lonely.png"), "{}", text(&o));
+    assert!(files_in(&out).is_empty(), "nothing may be written on bad input");
+    // Missing checkpoint.
+    let o = hnet(&["predict", "--checkpoint", "/no/such/run", "--left", left.to_str().unwrap(), "--right", left.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("/no/such/run"), "{}", text(&o));
+
+    // Bad configs name the key and the file; exit non-zero without a panic.
+    let cfg = dir.path().join("bad.json");
+    for (body, needle) in [
+        (r#"{"variant":"hnet","model":{"sinkhorn_iterations":5}}"#, "sinkhorn_iterations"),
+        (r#"{"variant":"hnet","model":{"sinkhorn_iters":-1}}"#, "sinkhorn_iters"),
+        (r#"{"variant":"bogus"}"#, "bogus"),
+        (r#"{"variant":"hnet","train":{"batch_size":0}}"#, "batch_size"),
+        ("{not json", "bad.json"),
+    ] {
+        std::fs::write(&cfg, body).unwrap();
+        let o = hnet(&["train", "--config", cfg.to_str().unwrap(), "--run-dir", dir.path().join("r").to_str().unwrap()]);
+        assert!(!o.status.success() && text(&o).contains(needle) && text(&o).contains("bad.json"), "{body}: {}", text(&o));
+        assert!(!text(&o).contains("panicked"));
+    }
+    let o = hnet(&["train", "--data", "nowhere:/x", "--max-steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("nowhere"), "{}", text(&o));
+    assert!(!dir.path().join("r").exists(), "no run folder for a rejected config");
+}
