@@ -34,6 +34,7 @@ pub enum Command {
     /// Depth maps (colour PNG, 16-bit PNG, .npy) for a pair or two folders of pairs.
     Predict(predict::PredictArgs),
     /// Render the synthetic stereo world to disk (images, 16-bit depth, calib.json).
+    #[command(long_about = synth::LONG_ABOUT)]
     Synth(synth::SynthArgs),
     /// Time a training step and an inference; report peak memory.
     Bench(bench::BenchArgs),

@@ -6,13 +6,15 @@ use std::path::PathBuf;
 
 use crate::data::synthetic::{write_dataset, SyntheticConfig};
 
-/// Render synthetic rectified stereo pairs with ground-truth depth (KITTI-like rig: scaled KITTI
-/// intrinsics, 0.54 m baseline, camera 1.65 m above the road).
-///
-/// Writes OUT/left/000000.png, OUT/right/000000.png (8-bit RGB), OUT/depth_left/000000.png,
-/// OUT/depth_right/000000.png (16-bit PNG, depth in metres x 256 as KITTI stores it, 0 = invalid,
-/// i.e. depth >= 256 m) and OUT/calib.json {fx, fy, cx, cy, baseline, width, height}.
-/// The same --seed, --count and size always give bit-identical files.
+/// `hnet synth --help`'s description.
+pub const LONG_ABOUT: &str = "Render synthetic rectified stereo pairs with ground-truth depth (KITTI-like rig: scaled KITTI \
+intrinsics, 0.54 m baseline, camera 1.65 m above the road).
+
+Writes OUT/left/000000.png, OUT/right/000000.png (8-bit RGB), OUT/depth_left/000000.png, \
+OUT/depth_right/000000.png (16-bit PNG, depth in metres x 256 as KITTI stores it, 0 = invalid, \
+i.e. depth >= 256 m) and OUT/calib.json {fx, fy, cx, cy, baseline, width, height}. \
+The same --seed, --count and size always give bit-identical files.";
+
 #[derive(Args, Debug)]
 pub struct SynthArgs {
     /// Output folder (created if missing; existing pairs with the same names are replaced)

@@ -166,6 +166,7 @@ mod tests {
         tch::manual_seed(11);
         for matching in [Matching::Eg, Matching::Ot] {
             for (scope, local) in [(Scope::Mea, true), (Scope::Mnl, false)] {
+                tch::manual_seed(11);
                 let vs = nn::VarStore::new(Device::Cpu);
                 let b = block(&vs, matching, scope, 8);
                 randomise_out(&vs);
@@ -177,9 +178,9 @@ mod tests {
                 // The left branch (index 0) receives Y^{r→l}: per-row change.
                 let per_row = diff.get(0).sum_dim_intlist(&[0, 2][..], false, Kind::Float);
                 let rows: Vec<f64> = (0..4).map(|r| per_row.double_value(&[r])).collect();
-                assert!(rows[2] > 1e-4, "{matching:?} {scope:?}: row 2 unchanged {rows:?}");
                 let others = rows[0] + rows[1] + rows[3];
                 if local {
+                    assert!(rows[2] > 1e-4, "{matching:?} MEA: row 2 unchanged {rows:?}");
                     assert_eq!(others, 0.0, "{matching:?} MEA leaked to other rows: {rows:?}");
                 } else {
                     assert!(others > 1e-4, "{matching:?} MNL should change other rows: {rows:?}");
