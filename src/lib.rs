@@ -15,4 +15,5 @@ pub mod loss;
 pub mod model;
 pub mod rng;
 pub mod train;
+pub mod viz;
 pub mod warp;

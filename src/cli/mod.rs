@@ -2,9 +2,11 @@
 use anyhow::Result;
 use clap::{Parser, Subcommand};
 
+mod adapt;
 mod bench;
 mod demo;
 mod params;
+mod plot;
 mod predict;
 mod synth;
 pub mod train;
@@ -33,6 +35,10 @@ pub enum Command {
     Train(train::TrainArgs),
     /// Depth maps (colour PNG, 16-bit PNG, .npy) for a pair or two folders of pairs.
     Predict(predict::PredictArgs),
+    /// Fine-tune on one pair without labels (test-time adaptation), then predict and score it.
+    Adapt(adapt::AdaptArgs),
+    /// Draw a run's metrics.jsonl as a PNG (training loss, validation metrics).
+    Plot(plot::PlotArgs),
     /// Render the synthetic stereo world to disk (images, 16-bit depth, calib.json).
     #[command(long_about = synth::LONG_ABOUT)]
     Synth(synth::SynthArgs),
@@ -52,6 +58,8 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => train::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Adapt(a) => adapt::run(a),
+        Command::Plot(a) => plot::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Params(a) => params::run(a),
         Command::Eval(a) => eval::run(a),

@@ -1,6 +1,7 @@
 //! `hnet predict`: depth maps for one pair or two folders of pairs, as a colour-mapped PNG
 //! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
-use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb};
+use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_atomic};
+use crate::viz::attention::{attention_picture, attention_rows};
 use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
 use crate::train::checkpoint::load_model;
 use anyhow::{bail, Context, Result};
@@ -30,6 +31,17 @@ pub struct PredictArgs {
     /// Focal length in pixels at the input size (default 0.58 × width, KITTI's ratio).
     #[arg(long)]
     pub fx: Option<f64>,
+    /// Also draw, for the left pixel X,Y (input pixels), the attention weights / OT transport
+    /// plan over the matching row of the right image at every attention level
+    /// (`<name>_attention.png`, with the numbers in `<name>_attention.json`).
+    #[arg(long, value_name = "X,Y", value_parser = parse_pixel)]
+    pub attention: Option<(f64, f64)>,
+}
+
+fn parse_pixel(s: &str) -> Result<(f64, f64), String> {
+    let (x, y) = s.split_once(',').ok_or_else(|| format!("expected X,Y, got {s:?}"))?;
+    let num = |v: &str| v.trim().parse::<f64>().map_err(|_| format!("{v:?} is not a number"));
+    Ok((num(x)?, num(y)?))
 }
 
 const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
@@ -93,6 +105,18 @@ pub fn run(args: PredictArgs) -> Result<()> {
         let (dl, dr) = model.predict_pair(&left, &right)?;
         let stem = l.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
         write_depth(&args.out, &stem, &disp_to_metric_depth(&dl, w, fx, args.baseline))?;
+        if let Some((x, y)) = args.attention {
+            let h = left.size()[1];
+            if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
+                bail!("--attention {x},{y} is outside {} ({w}x{h})", l.display());
+            }
+            let rows = attention_rows(&model.attention_for_pair(&left, &right)?, x, y, w, h);
+            let depth = disp_to_metric_depth(&dl, w, fx, args.baseline);
+            let colour = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
+            save_rgb(&args.out.join(format!("{stem}_attention.png")), &attention_picture(&left, &right, &colour, &rows, x, y))?;
+            let text = serde_json::to_string_pretty(&serde_json::json!({"x": x, "y": y, "levels": rows}))?;
+            write_atomic(&args.out.join(format!("{stem}_attention.json")), |p| Ok(std::fs::write(p, &text)?))?;
+        }
         if args.both {
             write_depth(&args.out, &format!("{stem}_right"), &disp_to_metric_depth(&dr, w, fx, args.baseline))?;
         }

@@ -21,6 +21,9 @@ pub struct LossConfig {
     pub scales: usize,
     /// monodepth2's per-pixel minimum with the unwarped source (auto-masking); off in the paper.
     pub automask: bool,
+    /// Width whose 0.058·width converts network disparity to pixels; None = the images' width.
+    /// Crops of a larger image set it to the full image's width so disparity keeps one meaning.
+    pub disparity_width: Option<i64>,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -39,7 +42,7 @@ pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, 
     for (s, (dl, dr)) in disps.iter().take(cfg.scales).enumerate() {
         for (disp, target, source, which) in [(dl, left, right, Target::Left), (dr, right, left, Target::Right)] {
             let full = if s == 0 { disp.shallow_clone() } else { disp.upsample_bilinear2d([h, w], false, None, None) };
-            let recon = reconstruct(source, &disp_to_pixels(&full, w), which);
+            let recon = reconstruct(source, &disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w)), which);
             let mut err = photometric_error(target, &recon, cfg.ssim_weight);
             if cfg.automask {
                 // Pixels the unwarped source already explains (static scene, no parallax) are masked
@@ -69,7 +72,7 @@ mod tests {
     use tch::Device;
 
     fn cfg() -> LossConfig {
-        LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales: 4, automask: false }
+        LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales: 4, automask: false, disparity_width: None }
     }
 
     /// A textured pair with a constant true pixel disparity `d` (right = left shifted by d).

@@ -104,26 +104,34 @@ impl MutualAttention {
         &m / m.sum_dim_intlist(1i64, true, Kind::Float)
     }
 
-    /// Y¹→² of Eq. 1 on view 2's grid, before the output projection: `[N, C', H, W]`.
-    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+    /// Y¹→² of Eq. 1 on view 2's grid, before the output projection: `[N, C', H, W]`, and the
+    /// matching matrix Φ(X¹, X²) it was made with.
+    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor) -> (Tensor, Tensor) {
         let (n, _, h, w) = x1.size4().expect("4-d feature map");
-        let mut m = self.matching(x1, x2);
-        if self.cfg.matching == Matching::Ot {
-            let positions = m.size()[1] as f64;
-            m = m * positions;
-        }
+        let m = self.matching(x1, x2);
+        let weights = if self.cfg.matching == Matching::Ot { &m * (m.size()[1] as f64) } else { m.shallow_clone() };
         let v = to_groups(&x1.apply(&self.value), self.cfg.scope); // [G, P, C']
-        let y = m.transpose(1, 2).matmul(&v); // [G, Q, C']: Y[k] = Σ_j M[j,k] V[j]
-        from_groups(&y, self.cfg.scope, n, h, w)
+        let y = weights.transpose(1, 2).matmul(&v); // [G, Q, C']: Y[k] = Σ_j M[j,k] V[j]
+        (from_groups(&y, self.cfg.scope, n, h, w), m)
     }
 
     /// Both directions on a `[2B, C, H, W]` batch holding (left, right): returns the updated
     /// (left + W(Y^{r→l}), right + W(Y^{l→r})).
     pub fn forward_pair(&self, x: &Tensor) -> Tensor {
+        self.forward_pair_with_matching(x).0
+    }
+
+    /// [`Self::forward_pair`] and the matching matrices `[G, P, P]`; the groups of the first B
+    /// images hold M^{l→r} (rows: left positions, columns: right positions).
+    pub fn forward_pair_with_matching(&self, x: &Tensor) -> (Tensor, Tensor) {
         // Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}.
         let x2 = swap_views(x);
-        let y = self.aggregate(x, &x2);
-        swap_views(&(x2 + self.out.forward(&y)))
+        let (y, m) = self.aggregate(x, &x2);
+        (swap_views(&(x2 + self.out.forward(&y))), m)
+    }
+
+    pub fn scope(&self) -> Scope {
+        self.cfg.scope
     }
 }
 

@@ -25,6 +25,16 @@ pub struct HNet {
     decoder_attention: Vec<Option<MutualAttention>>,
 }
 
+/// One attention block's matching matrix M^{l→r} for the first pair of a batch: `[h, w, w]`
+/// (MEA, per row) or `[1, hw, hw]` (MNL); rows index left positions, columns right positions.
+pub struct AttentionRecord {
+    pub place: String,
+    pub scope: crate::config::Scope,
+    pub height: i64,
+    pub width: i64,
+    pub matching: Tensor,
+}
+
 /// Sigmoid outputs Ω at scales 0 (full) … 3 (1/8), each `[2B, 1, h_s, w_s]`, left views first.
 pub struct HNetOutput {
     pub sigmoids: Vec<Tensor>,
@@ -85,13 +95,38 @@ impl HNet {
 
     /// Sigmoid disparity maps for both views at all scales. Sizes need not be multiples of 32.
     pub fn forward_t(&self, left: &Tensor, right: &Tensor, train: bool) -> HNetOutput {
+        self.forward_inner(left, right, train, None)
+    }
+
+    /// Inference that also returns every attention block's matching matrix (for pictures).
+    pub fn forward_with_attention(&self, left: &Tensor, right: &Tensor) -> (HNetOutput, Vec<AttentionRecord>) {
+        let mut records = Vec::new();
+        let out = tch::no_grad(|| self.forward_inner(left, right, false, Some(&mut records)));
+        (out, records)
+    }
+
+    fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
+        let batch = left.size()[0];
+        let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> Tensor {
+            match record.as_deref_mut() {
+                None => att.forward_pair(f),
+                Some(rec) => {
+                    let (y, m) = att.forward_pair_with_matching(f);
+                    let (h, w) = (f.size()[2], f.size()[3]);
+                    // The first image's l→r groups: its h rows (MEA) or its one image (MNL).
+                    let groups = m.size()[0] / (2 * batch);
+                    rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: w, matching: m.narrow(0, 0, groups) });
+                    y
+                }
+            }
+        };
         let x = Tensor::cat(&[left, right], 0);
         let (h, w) = (x.size()[2], x.size()[3]);
         let mut feats = vec![self.encoder.stem(&x, train)];
         for level in 1..=4 {
             let mut f = self.encoder.stage(level, &feats[level - 1], train);
             if let Some(att) = &self.encoder_attention[level] {
-                f = att.forward_pair(&f);
+                f = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
             }
             feats.push(f);
         }
@@ -104,7 +139,7 @@ impl HNet {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
             y = self.decoder.up_block(i, &y, skip, (h, w));
             if let Some(att) = &self.decoder_attention[i] {
-                y = att.forward_pair(&y);
+                y = attend(att, &y, format!("decoder block {i} (1/{})", 1 << i));
             }
             if i < NUM_SCALES {
                 sigmoids[i] = self.decoder.disp_head(i, &y);

@@ -151,6 +151,19 @@ impl LoadedModel {
     }
 }
 
+impl LoadedModel {
+    /// The matching matrices of every attention block for one pair (resized to the model's size).
+    pub fn attention_for_pair(&self, left: &Tensor, right: &Tensor) -> Result<Vec<crate::model::hnet::AttentionRecord>> {
+        if !self.net.cfg.has_attention() {
+            bail!("checkpoint {} is variant `{}`, which has no attention blocks", self.dir.display(), self.meta.variant);
+        }
+        let dev = self.vs.device();
+        let size = [self.meta.height, self.meta.width];
+        let prep = |t: &Tensor| t.to_kind(Kind::Float).to_device(dev).unsqueeze(0).upsample_bilinear2d(size, false, None, None);
+        Ok(self.net.forward_with_attention(&prep(left), &prep(right)).1)
+    }
+}
+
 impl DisparityPredictor for LoadedModel {
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
         Ok(self.predict_pair(left, right)?.0)

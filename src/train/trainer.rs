@@ -124,7 +124,7 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, left_in: &T
 }
 
 pub fn loss_config(cfg: &RunConfig) -> LossConfig {
-    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask }
+    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask, disparity_width: None }
 }
 
 fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {

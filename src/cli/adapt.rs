@@ -1,0 +1,147 @@
+//! `hnet adapt`: fine-tunes a model on one rectified pair without labels (test-time adaptation),
+//! saves the adapted checkpoint, writes its depth maps, and scores before/after against a
+//! ground-truth disparity when one is given.
+use super::predict::write_depth;
+use crate::config::RunConfig;
+use crate::data::calib::RigCalib;
+use crate::eval::disparity::{disparity_metrics, DisparityMetrics};
+use crate::eval::disparity_gt::load_gt_disparity;
+use crate::image_io::{load_rgb, require_file, to_vec_f32, write_atomic};
+use crate::model::depth::{disp_to_metric_depth, disp_to_pixels, FOCAL_NORM};
+use crate::model::HNet;
+use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
+use crate::train::checkpoint::{self, load_model, CheckpointMeta};
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use serde_json::json;
+use std::path::PathBuf;
+use tch::{nn, Device, Tensor};
+
+#[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("start").required(true).args(["checkpoint", "from_scratch"])))]
+pub struct AdaptArgs {
+    /// Checkpoint to start from (run folder or checkpoint folder).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Start from a freshly initialised network of `--variant` instead.
+    #[arg(long)]
+    pub from_scratch: bool,
+    /// Variant for --from-scratch.
+    #[arg(long, default_value = "hnet")]
+    pub variant: String,
+    #[arg(long)]
+    pub left: PathBuf,
+    #[arg(long)]
+    pub right: PathBuf,
+    /// Fine-tuning steps.
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    /// Output run folder: the adapted checkpoint, its depth maps and adapt_metrics.json.
+    #[arg(long)]
+    pub out: PathBuf,
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// Random crop size (clipped to the image); the adapted model predicts the full image.
+    #[arg(long, default_value_t = 256)]
+    pub crop_height: i64,
+    #[arg(long, default_value_t = 320)]
+    pub crop_width: i64,
+    /// Crops per step.
+    #[arg(long, default_value_t = 2)]
+    pub batch: i64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Ground-truth disparity of the left image (PFM, PNG, .npy, .npz) to score before and after.
+    #[arg(long)]
+    pub gt_disp: Option<PathBuf>,
+    /// calib.json with fx, baseline (and Middlebury's doffs) for depth outputs and depth metrics.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+}
+
+/// Pixel disparity of the left view at the GT's size, scored against it.
+fn score(pred_disp: &Tensor, gt: &Tensor, calib: Option<&RigCalib>) -> Result<DisparityMetrics> {
+    let (h, w) = gt.size2()?;
+    let d = pred_disp.view([1, 1, pred_disp.size()[0], pred_disp.size()[1]]).upsample_bilinear2d([h, w], false, None, None).view([h, w]);
+    let px = disp_to_pixels(&d, w);
+    disparity_metrics(&to_vec_f32(gt)?, &to_vec_f32(&px)?, calib).context("the ground truth has no valid pixel")
+}
+
+pub fn run(args: AdaptArgs) -> Result<()> {
+    require_file(&args.left, "left image")?;
+    require_file(&args.right, "right image")?;
+    let (left, right) = (load_rgb(&args.left)?, load_rgb(&args.right)?);
+    if left.size() != right.size() {
+        bail!("pair sizes differ: {} is {:?} but {} is {:?}", args.left.display(), left.size(), args.right.display(), right.size());
+    }
+    let gt = match &args.gt_disp {
+        Some(p) => {
+            let g = load_gt_disparity(p)?;
+            if g.size() != left.size()[1..] {
+                bail!("ground truth {} is {:?}, the left image {:?}", p.display(), g.size(), &left.size()[1..]);
+            }
+            Some(g)
+        }
+        None => None,
+    };
+    let calib = args.calib.as_deref().map(RigCalib::load).transpose()?;
+    let (_, h, w) = left.size3()?;
+    let device = Device::cuda_if_available();
+    // Start: a checkpoint (scored as it would normally predict) or a fresh network.
+    let (vs, net, mut cfg, before_disp) = match &args.checkpoint {
+        Some(p) => {
+            let m = load_model(p, device)?;
+            let before = m.predict_pair(&left, &right)?.0;
+            (m.vs, m.net, m.meta.config, before)
+        }
+        None => {
+            let cfg = RunConfig::for_variant(&args.variant).context("--variant")?;
+            tch::manual_seed(args.seed as i64);
+            let vs = nn::VarStore::new(device);
+            let net = HNet::new(&vs.root(), &cfg.model);
+            let before = net.predict_disp(&left.unsqueeze(0).to_device(device), &right.unsqueeze(0).to_device(device)).0.squeeze_dim(0).squeeze_dim(0).to_device(Device::Cpu);
+            (vs, net, cfg, before)
+        }
+    };
+    cfg.train.height = h;
+    cfg.train.width = w;
+    let (l, r) = (left.to_device(device), right.to_device(device));
+    let loss_before = pair_photometric_loss(&net, &cfg, &l, &r);
+    let opts = AdaptOptions { steps: args.steps, lr: args.lr, crop: (args.crop_height, args.crop_width), batch: args.batch, seed: args.seed, progress: true };
+    let losses = adapt(&vs, &net, &cfg, &l, &r, &opts)?;
+    let loss_after = pair_photometric_loss(&net, &cfg, &l, &r);
+    let meta = CheckpointMeta {
+        variant: cfg.variant.clone(),
+        config: cfg.clone(),
+        epoch: 0,
+        step: losses.len() as i64,
+        height: h,
+        width: w,
+        hnet_version: env!("CARGO_PKG_VERSION").into(),
+        libtorch_version: "2.13.0".into(),
+    };
+    let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
+    let (after_disp, _) = net.predict_disp(&l.unsqueeze(0), &r.unsqueeze(0));
+    let after_disp = after_disp.squeeze_dim(0).squeeze_dim(0).to_device(Device::Cpu);
+    let fx = calib.as_ref().and_then(|c| c.fx).unwrap_or(FOCAL_NORM * w as f64);
+    let baseline = calib.as_ref().and_then(|c| c.baseline).unwrap_or(0.54);
+    let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
+    write_depth(&args.out, &stem, &disp_to_metric_depth(&after_disp, w, fx, baseline))?;
+    println!("photometric loss on the whole pair: {loss_before:.4} -> {loss_after:.4}");
+    let mut report = json!({"steps": losses.len(), "photometric_before": loss_before, "photometric_after": loss_after});
+    if let Some(g) = &gt {
+        let before = score(&before_disp, g, calib.as_ref())?;
+        let after = score(&after_disp, g, calib.as_ref())?;
+        println!("disparity vs ground truth   EPE px  bad-1 %  bad-2 %  bad-3 %    D1 %");
+        for (name, m) in [("before", &before), ("after", &after)] {
+            println!("  {name:<26} {:>6.2} {:>8.2} {:>8.2} {:>8.2} {:>7.2}", m.epe, m.bad1, m.bad2, m.bad3, m.d1);
+        }
+        report["before"] = serde_json::to_value(&before)?;
+        report["after"] = serde_json::to_value(&after)?;
+    }
+    let text = serde_json::to_string_pretty(&report)?;
+    write_atomic(&args.out.join("adapt_metrics.json"), |p| Ok(std::fs::write(p, &text)?))?;
+    println!("adapted checkpoint: {}", ckpt.display());
+    println!("depth map: {}", args.out.join(format!("{stem}_depth.png")).display());
+    Ok(())
+}

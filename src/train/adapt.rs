@@ -1,0 +1,81 @@
+//! Test-time self-supervised adaptation to one scene: fine-tune on random crops of a single pair
+//! (flips that swap the views), with the same photometric + smoothness loss as training (§3.4).
+//! Crops keep the full image's disparity units (`disparity_width` = the full width), so the
+//! adapted network predicts the whole image at its native size.
+use super::adam::Adam;
+use super::trainer::{loss_config, train_step};
+use crate::config::RunConfig;
+use crate::loss::{stereo_loss, LossConfig};
+use crate::model::HNet;
+use crate::rng::Rng;
+use anyhow::{bail, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use tch::{nn, Kind, Tensor};
+
+#[derive(Clone, Debug)]
+pub struct AdaptOptions {
+    pub steps: usize,
+    pub lr: f64,
+    /// Crop (height, width); clipped to the image.
+    pub crop: (i64, i64),
+    pub batch: i64,
+    pub seed: u64,
+    pub progress: bool,
+}
+
+/// The loss configuration for a pair `width` pixels wide, whatever the crop.
+pub fn adapt_loss_config(cfg: &RunConfig, width: i64) -> LossConfig {
+    LossConfig { disparity_width: Some(width), ..loss_config(cfg) }
+}
+
+/// Eq. 9 on the whole pair `[3, H, W]` (no gradient): the photometric part, for before/after checks.
+pub fn pair_photometric_loss(net: &HNet, cfg: &RunConfig, left: &Tensor, right: &Tensor) -> f64 {
+    let (l, r) = (left.unsqueeze(0), right.unsqueeze(0));
+    let lc = adapt_loss_config(cfg, left.size()[2]);
+    tch::no_grad(|| {
+        let out = net.forward_t(&l, &r, false);
+        let disps: Vec<(Tensor, Tensor)> = (0..lc.scales).map(|s| {
+            let (a, b) = out.views(s);
+            (net.to_disp(&a), net.to_disp(&b))
+        }).collect();
+        stereo_loss(&lc, &disps, &l, &r).photometric
+    })
+}
+
+/// Fine-tunes `net` (variables in `vs`) on the pair; returns the loss of every step.
+pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, right: &Tensor, opts: &AdaptOptions) -> Result<Vec<f64>> {
+    if left.size() != right.size() {
+        bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
+    }
+    let (_, h, w) = left.size3()?;
+    let (ch, cw) = (opts.crop.0.min(h), opts.crop.1.min(w));
+    if ch < 32 || cw < 32 {
+        bail!("the crop must be at least 32x32 pixels, got {cw}x{ch}");
+    }
+    let lc = adapt_loss_config(cfg, w);
+    let mut opt = Adam::new(vs, opts.lr);
+    let dev = vs.device();
+    let bar = if opts.progress { ProgressBar::new(opts.steps as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("adapting [{elapsed_precise}] {bar:30} {pos}/{len} {msg}").unwrap());
+    let mut losses = Vec::with_capacity(opts.steps);
+    for step in 0..opts.steps {
+        let mut rng = Rng::for_item(opts.seed, step as u64);
+        let (mut ls, mut rs) = (Vec::new(), Vec::new());
+        for _ in 0..opts.batch {
+            let (y0, x0) = (rng.below((h - ch + 1) as usize) as i64, rng.below((w - cw + 1) as usize) as i64);
+            let crop = |t: &Tensor| t.narrow(1, y0, ch).narrow(2, x0, cw);
+            let (l, r) = (crop(left), crop(right));
+            // A mirrored right view is a valid left view of the mirrored scene.
+            let (l, r) = if rng.chance(0.5) { (r.flip([2]), l.flip([2])) } else { (l, r) };
+            ls.push(l);
+            rs.push(r);
+        }
+        let (l, r) = (Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev), Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev));
+        let (loss, _, _) = train_step(net, &mut opt, &lc, &l, &r, &l, &r).map_err(|e| e.context(format!("adaptation step {step}")))?;
+        losses.push(loss);
+        bar.inc(1);
+        bar.set_message(format!("loss {loss:.4}"));
+    }
+    bar.finish_and_clear();
+    Ok(losses)
+}
