@@ -11,7 +11,7 @@
 //! `Y¹→²` lives on view 2's grid, so it is added to branch 2 through a 1×1 output projection that
 //! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
-use super::layers::{conv1x1, conv1x1_zero, swap_views};
+use super::layers::{conv1x1, conv1x1_const, swap_views};
 use super::sinkhorn::sinkhorn_log;
 use crate::config::{Matching, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -34,7 +34,7 @@ pub struct MutualAttention {
     key: nn::Conv2D,
     /// Ψ of Eq. 3.
     value: nn::Conv2D,
-    /// Θ of Eq. 4 (OT only): conv → ReLU → pixel-wise L1 normalisation.
+    /// Θ of Eq. 4 (OT only): conv → ReLU → pixel-wise L1 normalisation; starts uniform.
     mass: Option<nn::Conv2D>,
     /// Zero-initialised output projection back to the branch's channels.
     out: nn::Conv2D,
@@ -62,14 +62,27 @@ fn from_groups(y: &Tensor, scope: Scope, n: i64, h: i64, w: i64) -> Tensor {
 impl MutualAttention {
     pub fn new(vs: nn::Path, channels: i64, cfg: AttentionConfig) -> Self {
         let inner = (channels / cfg.reduction).max(1);
-        let mass = (cfg.matching == Matching::Ot).then(|| conv1x1(&vs / "theta", channels, 1));
+        // Θ starts constant (zero weight, bias 1), so the first plans transport uniform masses and
+        // match by similarity alone; the weights then learn which positions carry mass.
+        let mass = (cfg.matching == Matching::Ot).then(|| conv1x1_const(&vs / "theta", channels, 1, 1.0));
+        let query = conv1x1(&vs / "query", channels, inner);
+        let mut key = conv1x1(&vs / "key", channels, inner);
+        // C₂ starts equal to C₁, so a fresh block scores a pixel highest against pixels that look
+        // the same in the other view (the true match, for textured surfaces); training then
+        // separates them as it needs.
+        tch::no_grad(|| {
+            key.ws.copy_(&query.ws);
+            if let (Some(kb), Some(qb)) = (key.bs.as_mut(), query.bs.as_ref()) {
+                kb.copy_(qb);
+            }
+        });
         MutualAttention {
             cfg,
-            query: conv1x1(&vs / "query", channels, inner),
-            key: conv1x1(&vs / "key", channels, inner),
+            query,
+            key,
             value: conv1x1(&vs / "value", channels, inner),
             mass,
-            out: conv1x1_zero(&vs / "out", inner, channels),
+            out: conv1x1_const(&vs / "out", inner, channels, 0.0),
         }
     }
 

@@ -53,9 +53,10 @@ pub fn conv1x1(vs: nn::Path, c_in: i64, c_out: i64) -> nn::Conv2D {
     nn::conv2d(vs, c_in, c_out, 1, Default::default())
 }
 
-/// 1×1 convolution whose weight and bias start at zero, so a residual branch starts as identity.
-pub fn conv1x1_zero(vs: nn::Path, c_in: i64, c_out: i64) -> nn::Conv2D {
-    let cfg = nn::ConvConfig { ws_init: nn::Init::Const(0.0), bs_init: nn::Init::Const(0.0), ..Default::default() };
+/// 1×1 convolution whose weight starts at zero and bias at `bias`: a residual branch that starts
+/// as the identity (bias 0), or an output that starts constant everywhere.
+pub fn conv1x1_const(vs: nn::Path, c_in: i64, c_out: i64, bias: f64) -> nn::Conv2D {
+    let cfg = nn::ConvConfig { ws_init: nn::Init::Const(0.0), bs_init: nn::Init::Const(bias), ..Default::default() };
     nn::conv2d(vs, c_in, c_out, 1, cfg)
 }
 

@@ -1,0 +1,96 @@
+//! Test-time adaptation on one textured synthetic pair lowers its photometric loss and its
+//! disparity error, and the attention picture's peak at the first encoder attention level lands
+//! near the true match.
+use std::path::Path;
+use std::process::{Command, Output};
+use tch::Kind;
+
+fn hnet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
+}
+
+fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+fn json(p: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+}
+
+#[test]
+fn adaptation_improves_the_pair_and_attention_finds_the_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let pair = dir.path().join("pair");
+    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--seed", "7", "--width", "128", "--height", "64"]).status.success());
+    let calib = json(&pair.join("calib.json"));
+    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
+    let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
+    let gt = (depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float);
+    let gt_path = dir.path().join("gt.npy");
+    gt.to_kind(Kind::Float).write_npy(&gt_path).unwrap();
+
+    let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
+    let run = dir.path().join("adapted");
+    let o = hnet(&[
+        "adapt", "--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--steps", "30",
+        "--crop-height", "64", "--crop-width", "96", "--gt-disp", gt_path.to_str().unwrap(), "--out", run.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let m = json(&run.join("adapt_metrics.json"));
+    let (pb, pa) = (m["photometric_before"].as_f64().unwrap(), m["photometric_after"].as_f64().unwrap());
+    assert!(pa < 0.8 * pb, "photometric loss {pb} -> {pa}");
+    let (eb, ea) = (m["before"]["epe"].as_f64().unwrap(), m["after"]["epe"].as_f64().unwrap());
+    assert!(ea < 0.7 * eb, "EPE {eb} -> {ea}");
+    assert!(run.join("000000_depth.png").is_file());
+
+    // Attention at textured road pixels: the first encoder level's peak near x − d.
+    let mut near = 0;
+    let pixels = [(30, 55), (50, 58), (64, 58), (80, 50), (100, 55), (110, 60), (40, 45), (70, 40)];
+    for (x, y) in pixels {
+        let out = dir.path().join(format!("att_{x}_{y}"));
+        let o = hnet(&[
+            "predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(),
+            "--out", out.to_str().unwrap(), "--attention", &format!("{x},{y}"),
+        ]);
+        assert!(o.status.success(), "{}", text(&o));
+        assert!(out.join("000000_attention.png").is_file());
+        let levels = json(&out.join("000000_attention.json"))["levels"].clone();
+        assert_eq!(levels.as_array().unwrap().len(), 6, "three encoder and three decoder blocks");
+        let first = &levels[0];
+        assert!(first["place"].as_str().unwrap().starts_with("encoder level 2"));
+        let sum: f64 = first["weights"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).sum();
+        assert!((sum - 1.0).abs() < 1e-3);
+        let truth = x as f64 - gt.double_value(&[y, x]);
+        if (first["peak_x"].as_f64().unwrap() - truth).abs() <= 6.0 {
+            near += 1;
+        }
+    }
+    assert!(near >= 6, "only {near} of {} attention peaks within 6 px of the true match", pixels.len());
+}
+
+#[test]
+fn adapt_rejects_bad_input() {
+    let dir = tempfile::tempdir().unwrap();
+    let pair = dir.path().join("pair");
+    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"]).status.success());
+    let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
+    let out = dir.path().join("out");
+    let small = dir.path().join("small.png");
+    image::RgbImage::new(40, 32).save(&small).unwrap();
+    let run = |extra: &[&str]| {
+        let mut a = vec!["adapt", "--out", out.to_str().unwrap(), "--steps", "1"];
+        a.extend_from_slice(extra);
+        hnet(&a)
+    };
+    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", small.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("small.png"), "{}", text(&o));
+    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--gt-disp", "/no/gt.pfm"]);
+    assert!(!o.status.success() && text(&o).contains("/no/gt.pfm"), "{}", text(&o));
+    let wrong = dir.path().join("wrong.npy");
+    tch::Tensor::zeros([8, 8], (Kind::Float, tch::Device::Cpu)).write_npy(&wrong).unwrap();
+    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--gt-disp", wrong.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("wrong.npy"), "{}", text(&o));
+    let o = run(&["--left", l.to_str().unwrap(), "--right", r.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("--checkpoint"), "{}", text(&o));
+    assert!(!out.exists(), "nothing written on bad input");
+}
