@@ -48,6 +48,28 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
     result.with_context(|| format!("cannot write {}", path.display()))
 }
 
+/// Bilinear resize (align_corners = false) of a `[H, W]`, `[C, H, W]` or `[B, C, H, W]` tensor to
+/// `h × w`, as float; returned unchanged (but as float) when it already has that size.
+pub fn resize_bilinear(t: &Tensor, h: i64, w: i64) -> Tensor {
+    let dims = t.dim();
+    let s = t.size();
+    let t = t.to_kind(Kind::Float);
+    if s[dims - 2] == h && s[dims - 1] == w {
+        return t;
+    }
+    let t4 = match dims {
+        2 => t.unsqueeze(0).unsqueeze(0),
+        3 => t.unsqueeze(0),
+        _ => t,
+    };
+    let out = t4.upsample_bilinear2d([h, w], false, None, None);
+    match dims {
+        2 => out.squeeze_dim(0).squeeze_dim(0),
+        3 => out.squeeze_dim(0),
+        _ => out,
+    }
+}
+
 /// Flattens a float tensor to a Vec<f32> (any shape).
 pub fn to_vec_f32(t: &Tensor) -> Result<Vec<f32>> {
     let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view([-1]);

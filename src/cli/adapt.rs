@@ -6,7 +6,7 @@ use crate::config::RunConfig;
 use crate::data::calib::RigCalib;
 use crate::eval::disparity::{disparity_metrics, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
-use crate::image_io::{load_rgb, require_file, to_vec_f32, write_atomic};
+use crate::image_io::{load_rgb, require_file, resize_bilinear, to_vec_f32, write_atomic};
 use crate::model::depth::{disp_to_metric_depth, disp_to_pixels, FOCAL_NORM};
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
@@ -62,8 +62,7 @@ pub struct AdaptArgs {
 /// Pixel disparity of the left view at the GT's size, scored against it.
 fn score(pred_disp: &Tensor, gt: &Tensor, calib: Option<&RigCalib>) -> Result<DisparityMetrics> {
     let (h, w) = gt.size2()?;
-    let d = pred_disp.view([1, 1, pred_disp.size()[0], pred_disp.size()[1]]).upsample_bilinear2d([h, w], false, None, None).view([h, w]);
-    let px = disp_to_pixels(&d, w);
+    let px = disp_to_pixels(&resize_bilinear(pred_disp, h, w), w);
     disparity_metrics(&to_vec_f32(gt)?, &to_vec_f32(&px)?, calib).context("the ground truth has no valid pixel")
 }
 
@@ -99,7 +98,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);
-            let before = net.predict_disp(&left.unsqueeze(0).to_device(device), &right.unsqueeze(0).to_device(device)).0.squeeze_dim(0).squeeze_dim(0).to_device(Device::Cpu);
+            let before = net.predict_pair_at(&left, &right, (left.size()[1], left.size()[2]), device).0;
             (vs, net, cfg, before)
         }
     };
@@ -121,8 +120,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
         libtorch_version: "2.13.0".into(),
     };
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
-    let (after_disp, _) = net.predict_disp(&l.unsqueeze(0), &r.unsqueeze(0));
-    let after_disp = after_disp.squeeze_dim(0).squeeze_dim(0).to_device(Device::Cpu);
+    let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
     let fx = calib.as_ref().and_then(|c| c.fx).unwrap_or(FOCAL_NORM * w as f64);
     let baseline = calib.as_ref().and_then(|c| c.baseline).unwrap_or(0.54);
     let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());

@@ -57,8 +57,9 @@ fn write_examples(dir: &Path, run: &Path, val: &dyn StereoDataset, count: usize)
 pub fn run(args: DemoArgs) -> Result<()> {
     let mut cfg = RunConfig::load(&args.config)?;
     if let Some(s) = args.steps {
-        cfg.train.epochs = 1;
-        cfg.train.steps_per_epoch = s;
+        // Keep four validation passes where the step count allows.
+        cfg.train.epochs = if s >= 4 && s % 4 == 0 { 4 } else { 1 };
+        cfg.train.steps_per_epoch = s / cfg.train.epochs;
     }
     let steps = (cfg.train.epochs * cfg.train.steps_per_epoch.max(1)) as i64;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| super::train::default_run_dir("demo"));
@@ -81,15 +82,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
     opts.resume = Some(run_dir.clone());
     opts.max_steps = Some(steps);
     opts.progress = true;
-    let summary = train(&opts, train_set.as_ref(), None)?;
+    let summary = train(&opts, train_set.as_ref(), Some(val_set.as_ref()))?;
     let after = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;
     write_metrics(&run_dir.join("metrics_after.json"), &after)?;
     let examples = write_examples(&run_dir.join("examples"), &run_dir, val_set.as_ref(), 4)?;
+    let curves = run_dir.join("metrics.png");
+    save_rgb(&curves, &crate::viz::plot::plot(&crate::viz::plot::read_log(&run_dir.join("metrics.jsonl"))?).to_tensor())?;
     println!("after {} training steps:\n{}\n", summary.steps, after.table());
     println!("abs_rel: untrained {:.4} -> trained {:.4} (constant median {:.4})", before.abs_rel, after.abs_rel, constant.abs_rel);
     for e in &examples {
         println!("example depth map: {}", e.display());
     }
+    println!("training curves: {}", curves.display());
     println!("run folder: {}", run_dir.display());
     if summary.interrupted {
         bail!("demo interrupted at step {}", summary.steps);

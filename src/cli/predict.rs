@@ -2,6 +2,7 @@
 //! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
 use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_atomic};
 use crate::viz::attention::{attention_picture, attention_rows};
+use crate::data::pairs::is_image;
 use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
 use crate::train::checkpoint::load_model;
 use anyhow::{bail, Context, Result};
@@ -44,11 +45,6 @@ fn parse_pixel(s: &str) -> Result<(f64, f64), String> {
     Ok((num(x)?, num(y)?))
 }
 
-const IMAGE_EXTS: [&str; 4] = ["png", "jpg", "jpeg", "bmp"];
-
-fn is_image(p: &Path) -> bool {
-    p.extension().and_then(|e| e.to_str()).is_some_and(|e| IMAGE_EXTS.contains(&e.to_ascii_lowercase().as_str()))
-}
 
 /// (left, right) files: the pair itself, or folders matched by file name. Checks every file
 /// exists and that both images of a pair have the same size before anything is written.

@@ -20,7 +20,13 @@ use crate::rng::Rng;
 /// How many problems an error message lists before it gives only a count.
 const MAX_LISTED_PROBLEMS: usize = 10;
 /// File extensions taken as images (case-insensitive).
-const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+/// Image file extensions read as stereo images (case-insensitive).
+pub const IMAGE_EXTENSIONS: [&str; 3] = ["png", "jpg", "jpeg"];
+
+/// True for a path whose extension is one of [`IMAGE_EXTENSIONS`].
+pub fn is_image(p: &Path) -> bool {
+    p.extension().is_some_and(|e| IMAGE_EXTENSIONS.contains(&e.to_string_lossy().to_ascii_lowercase().as_str()))
+}
 
 /// How to scan a folder of pairs.
 #[derive(Clone, Debug, Default)]
@@ -91,11 +97,7 @@ impl NamePattern {
         for entry in entries {
             let entry = entry.with_context(|| format!("cannot list image folder {}", dir.display()))?;
             let path = entry.path();
-            let is_image = path
-                .extension()
-                .map(|e| IMAGE_EXTENSIONS.contains(&e.to_string_lossy().to_ascii_lowercase().as_str()))
-                .unwrap_or(false);
-            if !is_image || !path.is_file() {
+            if !is_image(&path) || !path.is_file() {
                 continue;
             }
             let name = entry.file_name().to_string_lossy().into_owned();

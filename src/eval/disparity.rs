@@ -218,11 +218,7 @@ fn resize_bilinear(map: &Tensor, h: i64, w: i64) -> Result<Tensor> {
         [1, a, b] => map.reshape([*a, *b]),
         other => bail!("disparity must be [H, W], got {other:?}"),
     };
-    if map.size() == [h, w] {
-        return Ok(map);
-    }
-    let out = map.to_kind(tch::Kind::Float).unsqueeze(0).unsqueeze(0).upsample_bilinear2d([h, w], false, None, None);
-    Ok(out.squeeze_dim(0).squeeze_dim(0))
+    Ok(crate::image_io::resize_bilinear(&map, h, w))
 }
 
 #[cfg(test)]

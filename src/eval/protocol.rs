@@ -114,7 +114,7 @@ pub fn evaluate_frame(gt: &Tensor, disp: &Tensor, conv: DispToDepth, p: &Protoco
         3 if disp.size()[0] == 1 => disp.squeeze_dim(0),
         _ => bail!("predicted disparity must be [H, W], got {:?}", disp.size()),
     };
-    let disp = disp.to_kind(Kind::Float).unsqueeze(0).unsqueeze(0).upsample_bilinear2d([h, w], false, None, None).view([h, w]);
+    let disp = crate::image_io::resize_bilinear(&disp, h, w);
     let depth = match conv {
         DispToDepth::StereoScale(s) => disp.reciprocal() * s,
         DispToDepth::Rig { fx, baseline } => crate::model::depth::disp_to_metric_depth(&disp, w, fx, baseline),

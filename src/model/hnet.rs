@@ -10,6 +10,7 @@ use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
 use super::layers::split_views;
 use crate::config::ModelConfig;
+use crate::image_io::resize_bilinear;
 use anyhow::{bail, Result};
 use tch::{nn, nn::Module, Tensor};
 
@@ -153,6 +154,16 @@ impl HNet {
         let out = tch::no_grad(|| self.forward_t(left, right, false));
         let (l, r) = out.views(0);
         (self.to_disp(&l), self.to_disp(&r))
+    }
+
+    /// Network disparity `[H, W]` of both views for one pair `[3, H, W]` (on any device): the
+    /// images are resized to the network input `size` (h, w) on `device`, and the disparities back.
+    pub fn predict_pair_at(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
+        let (h, w) = (left.size()[1], left.size()[2]);
+        let prep = |t: &Tensor| resize_bilinear(&t.to_device(device), size.0, size.1).unsqueeze(0);
+        let (dl, dr) = self.predict_disp(&prep(left), &prep(right));
+        let back = |d: Tensor| resize_bilinear(&d.squeeze_dim(0).squeeze_dim(0), h, w).to_device(tch::Device::Cpu);
+        (back(dl), back(dr))
     }
 
     /// Ω → d = aΩ + b (§3.1).

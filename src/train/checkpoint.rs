@@ -5,12 +5,12 @@
 use super::adam::Adam;
 use crate::config::RunConfig;
 use crate::eval::DisparityPredictor;
-use crate::image_io::write_atomic;
+use crate::image_io::{resize_bilinear, write_atomic};
 use crate::model::HNet;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Device, Tensor};
 
 pub const MODEL_FILE: &str = "model.safetensors";
 pub const OPTIMIZER_FILE: &str = "optimizer.safetensors";
@@ -141,13 +141,7 @@ impl LoadedModel {
         if left.size() != right.size() {
             bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
         }
-        let (h, w) = (left.size()[1], left.size()[2]);
-        let dev = self.vs.device();
-        let size = [self.meta.height, self.meta.width];
-        let prep = |t: &Tensor| t.to_kind(Kind::Float).to_device(dev).unsqueeze(0).upsample_bilinear2d(size, false, None, None);
-        let (dl, dr) = self.net.predict_disp(&prep(left), &prep(right));
-        let back = |d: Tensor| d.upsample_bilinear2d([h, w], false, None, None).squeeze_dim(0).squeeze_dim(0).to_device(Device::Cpu);
-        Ok((back(dl), back(dr)))
+        Ok(self.net.predict_pair_at(left, right, (self.meta.height, self.meta.width), self.vs.device()))
     }
 }
 
@@ -157,9 +151,7 @@ impl LoadedModel {
         if !self.net.cfg.has_attention() {
             bail!("checkpoint {} is variant `{}`, which has no attention blocks", self.dir.display(), self.meta.variant);
         }
-        let dev = self.vs.device();
-        let size = [self.meta.height, self.meta.width];
-        let prep = |t: &Tensor| t.to_kind(Kind::Float).to_device(dev).unsqueeze(0).upsample_bilinear2d(size, false, None, None);
+        let prep = |t: &Tensor| resize_bilinear(&t.to_device(self.vs.device()), self.meta.height, self.meta.width).unsqueeze(0);
         Ok(self.net.forward_with_attention(&prep(left), &prep(right)).1)
     }
 }

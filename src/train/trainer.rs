@@ -7,6 +7,7 @@ use crate::config::RunConfig;
 use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
+use crate::image_io::resize_bilinear;
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::HNet;
 use crate::rng::Rng;
@@ -17,7 +18,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Device, Tensor};
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
@@ -65,15 +66,6 @@ fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
     order
 }
 
-/// Resizes a `[3, H, W]` image to `(h, w)` (bilinear) if needed.
-fn fit(t: &Tensor, h: i64, w: i64) -> Tensor {
-    let s = t.size();
-    if s[1] == h && s[2] == w {
-        return t.to_kind(Kind::Float);
-    }
-    t.to_kind(Kind::Float).unsqueeze(0).upsample_bilinear2d([h, w], false, None, None).squeeze_dim(0)
-}
-
 struct Batch {
     left: Tensor,
     right: Tensor,
@@ -91,7 +83,7 @@ fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunCon
     for k in 0..t.batch_size as usize {
         let idx = order[(within * t.batch_size as usize + k) % order.len()];
         let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
-        let a = aug.apply(&fit(&pair.left, t.height, t.width), &fit(&pair.right, t.height, t.width), &mut rng);
+        let a = aug.apply(&resize_bilinear(&pair.left, t.height, t.width), &resize_bilinear(&pair.right, t.height, t.width), &mut rng);
         l.push(a.left);
         r.push(a.right);
         li.push(a.left_in);

@@ -2,11 +2,11 @@
 //! and the best constant prediction (every pixel at the median ground-truth depth) for scale.
 use crate::data::StereoDataset;
 use crate::eval::metrics::{valid_pairs, DepthMetrics};
-use crate::image_io::to_vec_f32;
+use crate::image_io::{resize_bilinear, to_vec_f32};
 use crate::model::depth::disp_to_metric_depth;
 use crate::model::HNet;
 use anyhow::{bail, Result};
-use tch::{Device, Kind, Tensor};
+use tch::{Device, Tensor};
 
 pub const MIN_DEPTH: f32 = 1e-3;
 pub const MAX_DEPTH: f32 = 80.0;
@@ -14,14 +14,9 @@ pub const MAX_DEPTH: f32 = 80.0;
 /// Metric depth of the left view `[H, W]` for a pair `[3, H, W]`: the images are resized to the
 /// network's input `size` (h, w), and the disparity back to H×W before conversion.
 pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64, size: (i64, i64)) -> Tensor {
-    let (_, h, w) = left.size3().expect("[3, H, W]");
-    let prep = |t: &Tensor| {
-        let t = t.to_kind(Kind::Float).to_device(device).unsqueeze(0);
-        if (h, w) == size { t } else { t.upsample_bilinear2d([size.0, size.1], false, None, None) }
-    };
-    let (d, _) = net.predict_disp(&prep(left), &prep(right));
-    let d = if (h, w) == size { d } else { d.upsample_bilinear2d([h, w], false, None, None) };
-    disp_to_metric_depth(&d.squeeze_dim(0).squeeze_dim(0), w, fx, baseline).to_device(Device::Cpu)
+    let w = left.size()[2];
+    let (d, _) = net.predict_pair_at(left, right, size, device);
+    disp_to_metric_depth(&d, w, fx, baseline)
 }
 
 /// Mean per-image metrics of `net` (input size `size`) on every pair of `data` that has `depth_left`.
@@ -31,12 +26,8 @@ pub fn validate(net: &HNet, device: Device, data: &dyn StereoDataset, size: (i64
         let pair = data.get(i)?;
         let Some(gt) = &pair.depth_left else { continue };
         let depth = predict_metric_depth(net, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
-        let depth = if depth.size() != gt.size() {
-            let s = gt.size();
-            depth.view([1, 1, depth.size()[0], depth.size()[1]]).upsample_bilinear2d([s[0], s[1]], false, None, None).view([s[0], s[1]])
-        } else {
-            depth
-        };
+        let (gh, gw) = gt.size2()?;
+        let depth = resize_bilinear(&depth, gh, gw);
         let (g, p) = valid_pairs(&to_vec_f32(gt)?, &to_vec_f32(&depth)?, MIN_DEPTH, MAX_DEPTH);
         if let Some(m) = DepthMetrics::compute(&g, &p) {
             per_image.push(m);
