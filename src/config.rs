@@ -195,8 +195,9 @@ impl Default for TrainConfig {
 
 impl TrainConfig {
     pub fn validate(&self) -> Result<()> {
-        if self.height < 32 || self.width < 32 {
-            bail!("train.height and train.width must be at least 32, got {}x{}", self.width, self.height);
+        let min = crate::model::hnet::MIN_INPUT_SIDE;
+        if self.height < min || self.width < min {
+            bail!("train.height and train.width must be at least {min}, got {}x{}", self.width, self.height);
         }
         if self.batch_size < 1 {
             bail!("train.batch_size must be at least 1, got {}", self.batch_size);

@@ -128,3 +128,31 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     assert!(!o.status.success() && text(&o).contains("nowhere"), "{}", text(&o));
     assert!(!dir.path().join("r").exists(), "no run folder for a rejected config");
 }
+
+#[test]
+fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let pairs = dir.path().join("rig");
+    assert!(hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "3", "--width", "80", "--height", "48"]).status.success());
+    let data = format!("pairs:{}", pairs.display());
+    let train = |extra: &[&str]| {
+        let run = dir.path().join("run");
+        let mut a = vec!["train", "--variant", "backbone", "--data", &data, "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "1", "--no-progress"];
+        a.extend_from_slice(extra);
+        a.extend_from_slice(&["--run-dir", run.to_str().unwrap()]);
+        hnet(&a)
+    };
+    let o = train(&[]);
+    assert!(o.status.success(), "{}", text(&o));
+    std::fs::copy(pairs.join("left/000000.png"), pairs.join("left/lonely.png")).unwrap();
+    let o = train(&[]);
+    assert!(!o.status.success() && text(&o).contains("lonely"), "{}", text(&o));
+    let o = train(&["--skip-bad"]);
+    assert!(o.status.success(), "{}", text(&o));
+}
+
+#[test]
+fn too_small_training_size_is_rejected_before_any_work() {
+    let o = hnet(&["train", "--variant", "hnet", "--height", "32", "--width", "64", "--max-steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("at least 64") && !text(&o).contains("panicked"), "{}", text(&o));
+}

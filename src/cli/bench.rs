@@ -61,8 +61,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if !VARIANTS.contains(&args.variant.as_str()) {
         bail!("unknown --variant `{}` (expected one of {})", args.variant, VARIANTS.join(", "));
     }
-    if args.reps == 0 || args.batch < 1 || args.height < 32 || args.width < 32 {
-        bail!("--reps and --batch must be at least 1 and the size at least 32x32");
+    let min = crate::model::hnet::MIN_INPUT_SIDE;
+    if args.reps == 0 || args.batch < 1 || args.height < min || args.width < min {
+        bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
     if let Some(t) = args.threads {
         tch::set_num_threads(t);

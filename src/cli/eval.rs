@@ -156,7 +156,10 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     let Some(ckpt) = &args.checkpoint else {
         bail!("--split pairs evaluates a --checkpoint (--pred-disps is for the KITTI and Cityscapes splits)");
     };
-    let data = PairsDataset::open(dir, &PairsOptions::default())?;
+    let data = PairsDataset::open(dir, &PairsOptions { skip_bad: args.skip_missing, ..Default::default() })?;
+    if data.skipped() > 0 {
+        println!("skipped {} bad pairs (--skip-missing)", data.skipped());
+    }
     let mut predictor = crate::train::checkpoint::load_predictor(ckpt)?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
     println!("pairs {}: {} images evaluated", dir.display(), report.n);

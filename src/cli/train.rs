@@ -1,5 +1,6 @@
 //! `hnet train`: self-supervised training from a config, with flags that override it.
 use crate::config::RunConfig;
+use crate::data::pairs::PairsOptions;
 use crate::data::source;
 use crate::train::{install_interrupt_handler, train, TrainOptions};
 use anyhow::{Context, Result};
@@ -21,6 +22,16 @@ pub struct TrainArgs {
     /// KITTI split for `kitti:ROOT` (eigen_zhou, eigen_full, or a split file's path).
     #[arg(long, default_value = "eigen_zhou")]
     pub split: String,
+    /// `pairs:DIR`: skip pairs without a partner, of different sizes or unreadable (and count
+    /// them) instead of stopping with the list.
+    #[arg(long)]
+    pub skip_bad: bool,
+    /// `pairs:DIR`: left images as a pattern relative to DIR with one `*` (default `left/*`).
+    #[arg(long)]
+    pub left_glob: Option<String>,
+    /// `pairs:DIR`: right images, the `*` standing for the left name's match (default `right/*`).
+    #[arg(long)]
+    pub right_glob: Option<String>,
     #[arg(long)]
     pub height: Option<i64>,
     #[arg(long)]
@@ -91,7 +102,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
             cfg = meta.config;
         }
     }
-    let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split)?;
+    let pairs = PairsOptions { skip_bad: args.skip_bad, left_glob: args.left_glob.clone(), right_glob: args.right_glob.clone() };
+    let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split, &pairs)?;
     let run_dir = match (&args.run_dir, &args.resume) {
         (Some(d), _) => d.clone(),
         (None, Some(r)) => run_dir_of(r),

@@ -55,8 +55,9 @@ fn kitti_val_split(split: &str) -> Option<&'static str> {
     }
 }
 
-/// Training and validation sets for `spec`; `split` names the KITTI split list.
-pub fn open(spec: &str, t: &TrainConfig, split: &str) -> Result<Split> {
+/// Training and validation sets for `spec`; `split` names the KITTI split list and `pairs` says
+/// how a folder of pairs is read.
+pub fn open(spec: &str, t: &TrainConfig, split: &str, pairs: &PairsOptions) -> Result<Split> {
     let (kind, arg) = spec.split_once(':').unwrap_or((spec, ""));
     if kind != "synthetic" && arg.is_empty() {
         bail!("--data {kind}: give a folder, e.g. {kind}:/path/to/data");
@@ -78,7 +79,10 @@ pub fn open(spec: &str, t: &TrainConfig, split: &str) -> Result<Split> {
             Ok((Box::new(train), val))
         }
         "pairs" => {
-            let all = PairsDataset::open(root, &PairsOptions::default()).with_context(|| format!("--data {spec}"))?;
+            let all = PairsDataset::open(root, pairs).with_context(|| format!("--data {spec}"))?;
+            if all.skipped() > 0 {
+                tracing::warn!("skipped {} bad pairs in {}", all.skipped(), root.display());
+            }
             if t.val_fraction <= 0.0 {
                 return Ok((Box::new(all), None));
             }

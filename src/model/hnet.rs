@@ -14,6 +14,9 @@ use crate::image_io::resize_bilinear;
 use anyhow::{bail, Result};
 use tch::{nn, nn::Module, Tensor};
 
+/// Smallest input side: the 1/32 level must keep 2 pixels for the decoder's reflection padding.
+pub const MIN_INPUT_SIDE: i64 = 64;
+
 #[derive(Debug)]
 pub struct HNet {
     pub cfg: ModelConfig,
@@ -88,8 +91,8 @@ impl HNet {
         if ls != rs {
             bail!("left and right batches differ in size: {ls:?} vs {rs:?}");
         }
-        if ls[2] < 32 || ls[3] < 32 {
-            bail!("images must be at least 32×32 pixels, got {}×{}", ls[3], ls[2]);
+        if ls[2] < MIN_INPUT_SIDE || ls[3] < MIN_INPUT_SIDE {
+            bail!("images must be at least {MIN_INPUT_SIDE}×{MIN_INPUT_SIDE} pixels, got {}×{}", ls[3], ls[2]);
         }
         Ok(())
     }
@@ -245,7 +248,7 @@ mod tests {
         let (l, _) = images(1, 64, 64);
         let (_, r) = images(1, 64, 96);
         assert!(format!("{}", HNet::check_input(&l, &r).unwrap_err()).contains("differ"));
-        let (s, t) = images(1, 16, 64);
+        let (s, t) = images(1, 48, 64);
         assert!(HNet::check_input(&s, &t).is_err());
     }
 }

@@ -6,6 +6,7 @@ use super::adam::Adam;
 use super::trainer::{loss_config, train_step};
 use crate::config::RunConfig;
 use crate::loss::{stereo_loss, LossConfig};
+use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
 use crate::rng::Rng;
 use anyhow::{bail, Result};
@@ -49,8 +50,8 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
     }
     let (_, h, w) = left.size3()?;
     let (ch, cw) = (opts.crop.0.min(h), opts.crop.1.min(w));
-    if ch < 32 || cw < 32 {
-        bail!("the crop must be at least 32x32 pixels, got {cw}x{ch}");
+    if ch < MIN_INPUT_SIDE || cw < MIN_INPUT_SIDE {
+        bail!("the image and the crop must be at least {MIN_INPUT_SIDE}x{MIN_INPUT_SIDE} pixels, got a {cw}x{ch} crop of {w}x{h}");
     }
     let lc = adapt_loss_config(cfg, w);
     let mut opt = Adam::new(vs, opts.lr);
