@@ -131,7 +131,7 @@ pub fn colorize_inverse(inv: &Tensor) -> Result<Tensor> {
     let (h, w) = inv.size2()?;
     let v = to_vec_f32(inv)?;
     let mut sorted: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
-    sorted.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    sorted.sort_by(f32::total_cmp);
     let lo = sorted.first().copied().unwrap_or(0.0);
     let hi = sorted.get(((sorted.len() as f32 * 0.95) as usize).min(sorted.len().saturating_sub(1))).copied().unwrap_or(1.0);
     let span = (hi - lo).max(1e-12);

@@ -53,7 +53,7 @@ fn median_seconds(reps: usize, warmup: usize, mut f: impl FnMut() -> Result<()>)
         f()?;
         times.push(t.elapsed().as_secs_f64());
     }
-    times.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    times.sort_by(f64::total_cmp);
     Ok(times[times.len() / 2])
 }
 

@@ -125,6 +125,15 @@ fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
     writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", path.display()))
 }
 
+/// Prints above the progress bar, or plainly when the bar is hidden (not a terminal, or off).
+fn say(bar: &ProgressBar, msg: String) {
+    if bar.is_hidden() {
+        println!("{msg}");
+    } else {
+        bar.println(msg);
+    }
+}
+
 /// Trains on `train_set`, validating on `val_set` at each epoch end.
 pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option<&dyn StereoDataset>) -> Result<TrainSummary> {
     if train_set.is_empty() {
@@ -204,6 +213,10 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
         let rate = ((step - start_step) * t.batch_size) as f64 / started.elapsed().as_secs_f64();
         bar.inc(1);
         bar.set_message(format!("epoch {epoch} loss {loss:.4} {rate:.1} pairs/s"));
+        if bar.is_hidden() && opts.progress && step % 20 == 0 {
+            // No terminal (a log file, CI): a line now and then instead of the bar.
+            tracing::info!("step {step}/{end_step} epoch {epoch} loss {loss:.4} {rate:.2} pairs/s");
+        }
         append_jsonl(&log, &json!({"step": step, "epoch": epoch, "loss": loss, "photometric": photo, "smoothness": smooth, "lr": opt.lr, "pairs_per_s": rate}))?;
         let epoch_done = step as usize % spe == 0;
         if epoch_done || step == end_step || (t.checkpoint_every > 0 && step as usize % t.checkpoint_every == 0) {
@@ -212,7 +225,7 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
         if epoch_done || step == end_step {
             if let Some(v) = val_set {
                 let m = validate(&net, opts.device, v, (t.height, t.width))?;
-                bar.println(format!("step {step} epoch {epoch} validation:\n{}", m.table()));
+                say(&bar, format!("step {step} epoch {epoch} validation:\n{}", m.table()));
                 append_jsonl(&log, &json!({"step": step, "epoch": epoch, "val": m}))?;
                 val = Some(m);
             }
@@ -220,7 +233,7 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     }
     if interrupted {
         last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(step))?;
-        bar.println(format!("interrupted at step {step}: checkpoint {}", last_ckpt.display()));
+        say(&bar, format!("interrupted at step {step}: checkpoint {}", last_ckpt.display()));
     }
     bar.finish_and_clear();
     Ok(TrainSummary { steps: step, epochs: step as usize / spe, checkpoint: last_ckpt, val, interrupted })

@@ -53,7 +53,7 @@ pub fn constant_median_baseline(data: &dyn StereoDataset) -> Result<DepthMetrics
     if all.is_empty() {
         bail!("no ground-truth depth in `{}`", data.describe());
     }
-    all.sort_by(|a, b| a.partial_cmp(b).unwrap());
+    all.sort_by(f32::total_cmp);
     let median = all[all.len() / 2];
     let per_image: Vec<DepthMetrics> =
         gts.iter().filter_map(|g| DepthMetrics::compute(g, &vec![median; g.len()])).collect();

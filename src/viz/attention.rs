@@ -37,7 +37,7 @@ pub fn attention_rows(records: &[AttentionRecord], x: f64, y: f64, image_w: i64,
             let line = line.to_kind(Kind::Float).clamp_min(0.0);
             let total = line.sum(Kind::Float).double_value(&[]).max(1e-30);
             let weights = to_vec_f32(&(line / total)).unwrap_or_default();
-            let k = weights.iter().enumerate().max_by(|a, b| a.1.partial_cmp(b.1).unwrap()).map_or(0, |(k, _)| k);
+            let k = weights.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(k, _)| k);
             let peak_x = (k as f64 + 0.5) * image_w as f64 / r.width as f64;
             AttentionRow { place: r.place.clone(), row, col, weights, peak_x }
         })
