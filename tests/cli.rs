@@ -156,3 +156,29 @@ fn too_small_training_size_is_rejected_before_any_work() {
     let o = hnet(&["train", "--variant", "hnet", "--height", "32", "--width", "64", "--max-steps", "1"]);
     assert!(!o.status.success() && text(&o).contains("at least 64") && !text(&o).contains("panicked"), "{}", text(&o));
 }
+
+#[test]
+fn ctrl_c_saves_a_checkpoint_and_exits_130() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("run");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hnet"))
+        .args(["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "100000", "--no-progress", "--run-dir", run.to_str().unwrap()])
+        .env("HNET_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let log = run.join("metrics.jsonl");
+    let start = std::time::Instant::now();
+    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
+        assert!(start.elapsed().as_secs() < 120, "training never started");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
+    let status = child.wait().unwrap();
+    assert_eq!(status.code(), Some(130));
+    let ckpt = hnet::train::checkpoint::resolve(&run).unwrap();
+    let meta = hnet::train::checkpoint::load_meta(&ckpt).unwrap();
+    assert!(meta.step >= 3, "the interrupt checkpoint holds the steps taken: {}", meta.step);
+    assert!(hnet::train::checkpoint::load_model(&run, tch::Device::Cpu).is_ok());
+}
