@@ -46,7 +46,7 @@ pub enum Command {
     Bench(bench::BenchArgs),
     /// Parameter counts of every variant next to the paper's Table 3.
     Params(params::ParamsArgs),
-    /// Evaluate depth on KITTI (Eigen split) or Cityscapes.
+    /// Evaluate: KITTI Eigen protocol, Cityscapes, or a folder of pairs against disparity ground truth.
     Eval(eval::EvalArgs),
     /// Compute and cache a KITTI split's ground-truth depth.
     ExportGt(export_gt::ExportGtArgs),

@@ -32,19 +32,25 @@ pub struct TrainArgs {
     /// `pairs:DIR`: right images, the `*` standing for the left name's match (default `right/*`).
     #[arg(long)]
     pub right_glob: Option<String>,
+    /// Training image height (config default 192, the paper's; at least 64).
     #[arg(long)]
     pub height: Option<i64>,
+    /// Training image width (config default 640, the paper's; at least 64).
     #[arg(long)]
     pub width: Option<i64>,
+    /// Pairs per optimiser step (paper: 8).
     #[arg(long)]
     pub batch_size: Option<i64>,
+    /// Epochs (paper: 20; the learning rate drops ×0.1 from `lr_decay_epoch`, paper: 15).
     #[arg(long)]
     pub epochs: Option<usize>,
     /// Optimiser steps per epoch (0 = one pass over the data).
     #[arg(long)]
     pub steps_per_epoch: Option<usize>,
+    /// Adam learning rate (paper: 1e-4).
     #[arg(long)]
     pub lr: Option<f64>,
+    /// Seed of the initialisation, the data order and the augmentation.
     #[arg(long)]
     pub seed: Option<u64>,
     /// torchvision resnet18 weights as safetensors, loaded into the encoder.
