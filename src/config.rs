@@ -305,6 +305,24 @@ mod tests {
     }
 
     #[test]
+    fn every_shipped_config_loads_and_names_its_variant() {
+        let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs");
+        let mut n = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            let run = RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
+            if VARIANTS.contains(&stem.as_str()) {
+                assert_eq!(run.variant, stem);
+                assert_eq!(run.model, ModelConfig::preset(&stem).unwrap());
+                assert_eq!((run.train.width, run.train.height, run.train.batch_size, run.train.epochs), (640, 192, 8, 20));
+            }
+            n += 1;
+        }
+        assert!(n >= VARIANTS.len() + 2);
+    }
+
+    #[test]
     fn overrides_apply_and_bad_keys_are_named() {
         let run = RunConfig::from_json(r#"{"variant":"hnet","model":{"sinkhorn_iters":3},"train":{"width":320}}"#, "t").unwrap();
         assert_eq!(run.model.sinkhorn_iters, 3);
