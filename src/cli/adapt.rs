@@ -134,8 +134,8 @@ pub fn run(args: AdaptArgs) -> Result<()> {
         for (name, m) in [("before", &before), ("after", &after)] {
             println!("  {name:<26} {:>6.2} {:>8.2} {:>8.2} {:>8.2} {:>7.2}", m.epe, m.bad1, m.bad2, m.bad3, m.d1);
         }
-        report["before"] = serde_json::to_value(&before)?;
-        report["after"] = serde_json::to_value(&after)?;
+        report["before"] = serde_json::to_value(before)?;
+        report["after"] = serde_json::to_value(after)?;
     }
     let text = serde_json::to_string_pretty(&report)?;
     write_atomic(&args.out.join("adapt_metrics.json"), |p| Ok(std::fs::write(p, &text)?))?;

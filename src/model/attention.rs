@@ -163,7 +163,7 @@ mod tests {
         tch::no_grad(|| {
             for (name, mut t) in vs.variables() {
                 if name.contains("out") {
-                    let _ = t.copy_(&(Tensor::randn_like(&t) * 0.5));
+                    t.copy_(&(Tensor::randn_like(&t) * 0.5));
                 }
             }
         });

@@ -218,8 +218,8 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
             tracing::info!("step {step}/{end_step} epoch {epoch} loss {loss:.4} {rate:.2} pairs/s");
         }
         append_jsonl(&log, &json!({"step": step, "epoch": epoch, "loss": loss, "photometric": photo, "smoothness": smooth, "lr": opt.lr, "pairs_per_s": rate}))?;
-        let epoch_done = step as usize % spe == 0;
-        if epoch_done || step == end_step || (t.checkpoint_every > 0 && step as usize % t.checkpoint_every == 0) {
+        let epoch_done = (step as usize).is_multiple_of(spe);
+        if epoch_done || step == end_step || (t.checkpoint_every > 0 && (step as usize).is_multiple_of(t.checkpoint_every)) {
             last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(step))?;
         }
         if epoch_done || step == end_step {
