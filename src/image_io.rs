@@ -70,6 +70,11 @@ pub fn resize_bilinear(t: &Tensor, h: i64, w: i64) -> Tensor {
     }
 }
 
+/// Writes `bytes` (e.g. a JSON text) to `path` atomically.
+pub fn write_bytes_atomic(path: &Path, bytes: impl AsRef<[u8]>) -> Result<()> {
+    write_atomic(path, |tmp| Ok(std::fs::write(tmp, bytes.as_ref())?))
+}
+
 /// Flattens a float tensor to a Vec<f32> (any shape).
 pub fn to_vec_f32(t: &Tensor) -> Result<Vec<f32>> {
     let t = t.to_kind(Kind::Float).to_device(tch::Device::Cpu).contiguous().view([-1]);

@@ -4,10 +4,10 @@
 use super::predict::write_depth;
 use crate::config::RunConfig;
 use crate::data::calib::RigCalib;
-use crate::eval::disparity::{disparity_metrics, DisparityMetrics};
+use crate::eval::disparity::{score_network_disparity, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
-use crate::image_io::{load_rgb, require_file, resize_bilinear, to_vec_f32, write_atomic};
-use crate::model::depth::{disp_to_metric_depth, disp_to_pixels, FOCAL_NORM};
+use crate::image_io::{load_rgb, require_file, write_bytes_atomic};
+use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
 use crate::train::checkpoint::{self, load_model, CheckpointMeta};
@@ -59,11 +59,9 @@ pub struct AdaptArgs {
     pub calib: Option<PathBuf>,
 }
 
-/// Pixel disparity of the left view at the GT's size, scored against it.
+/// The left view's disparity scored against the ground truth, which must have a valid pixel.
 fn score(pred_disp: &Tensor, gt: &Tensor, calib: Option<&RigCalib>) -> Result<DisparityMetrics> {
-    let (h, w) = gt.size2()?;
-    let px = disp_to_pixels(&resize_bilinear(pred_disp, h, w), w);
-    disparity_metrics(&to_vec_f32(gt)?, &to_vec_f32(&px)?, calib).context("the ground truth has no valid pixel")
+    score_network_disparity(pred_disp, gt, calib)?.context("the ground truth has no valid pixel")
 }
 
 pub fn run(args: AdaptArgs) -> Result<()> {
@@ -109,16 +107,8 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let opts = AdaptOptions { steps: args.steps, lr: args.lr, crop: (args.crop_height, args.crop_width), batch: args.batch, seed: args.seed, progress: true };
     let losses = adapt(&vs, &net, &cfg, &l, &r, &opts)?;
     let loss_after = pair_photometric_loss(&net, &cfg, &l, &r);
-    let meta = CheckpointMeta {
-        variant: cfg.variant.clone(),
-        config: cfg.clone(),
-        epoch: 0,
-        step: losses.len() as i64,
-        height: h,
-        width: w,
-        hnet_version: env!("CARGO_PKG_VERSION").into(),
-        libtorch_version: "2.13.0".into(),
-    };
+    // cfg.train's size is the pair's native size, so predict runs the adapted model at it.
+    let meta = CheckpointMeta::new(&cfg, 0, losses.len() as i64);
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
     let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
     let fx = calib.as_ref().and_then(|c| c.fx).unwrap_or(FOCAL_NORM * w as f64);
@@ -138,7 +128,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
         report["after"] = serde_json::to_value(after)?;
     }
     let text = serde_json::to_string_pretty(&report)?;
-    write_atomic(&args.out.join("adapt_metrics.json"), |p| Ok(std::fs::write(p, &text)?))?;
+    write_bytes_atomic(&args.out.join("adapt_metrics.json"), text)?;
     println!("adapted checkpoint: {}", ckpt.display());
     println!("depth map: {}", args.out.join(format!("{stem}_depth.png")).display());
     Ok(())

@@ -5,7 +5,7 @@ use crate::config::RunConfig;
 use crate::data::source;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
-use crate::image_io::{colorize_inverse, save_rgb, write_atomic};
+use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};
 use crate::train::checkpoint::load_model;
 use crate::train::validate::{constant_median_baseline, predict_metric_depth, validate};
 use crate::train::{install_interrupt_handler, train, TrainOptions};
@@ -28,7 +28,7 @@ pub struct DemoArgs {
 }
 
 fn write_metrics(path: &Path, m: &DepthMetrics) -> Result<()> {
-    write_atomic(path, |p| Ok(std::fs::write(p, serde_json::to_string_pretty(m)?)?))
+    write_bytes_atomic(path, serde_json::to_string_pretty(m)?)
 }
 
 /// A picture per example: left image, ground-truth depth and predicted depth, stacked.

@@ -166,7 +166,7 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     println!("{}", report.table());
     if let Some(path) = &args.json {
         let text = serde_json::to_string_pretty(&report)?;
-        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &text).with_context(|| format!("cannot write {}", tmp.display())))?;
+        crate::image_io::write_bytes_atomic(path, &text)?;
     }
     Ok(())
 }
@@ -190,7 +190,7 @@ pub fn report_results(label: &str, r: &EvalReport, json: Option<&Path>, per_imag
             v["ratio_std"] = s.into();
         }
         let text = serde_json::to_string_pretty(&v)?;
-        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &text).with_context(|| format!("cannot write {}", tmp.display())))?;
+        crate::image_io::write_bytes_atomic(path, &text)?;
     }
     if let Some(path) = per_image {
         let csv = path.extension().is_some_and(|e| e == "csv");
@@ -206,7 +206,7 @@ pub fn report_results(label: &str, r: &EvalReport, json: Option<&Path>, per_imag
                 writeln!(out, "{}", serde_json::to_string(f)?)?;
             }
         }
-        crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &out).with_context(|| format!("cannot write {}", tmp.display())))?;
+        crate::image_io::write_bytes_atomic(path, &out)?;
     }
     Ok(())
 }

@@ -1,6 +1,6 @@
 //! `hnet predict`: depth maps for one pair or two folders of pairs, as a colour-mapped PNG
 //! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
-use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_atomic};
+use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_bytes_atomic};
 use crate::viz::attention::{attention_picture, attention_rows};
 use crate::data::pairs::is_image;
 use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
@@ -111,7 +111,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
             let colour = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
             save_rgb(&args.out.join(format!("{stem}_attention.png")), &attention_picture(&left, &right, &colour, &rows, x, y))?;
             let text = serde_json::to_string_pretty(&serde_json::json!({"x": x, "y": y, "levels": rows}))?;
-            write_atomic(&args.out.join(format!("{stem}_attention.json")), |p| Ok(std::fs::write(p, &text)?))?;
+            write_bytes_atomic(&args.out.join(format!("{stem}_attention.json")), text)?;
         }
         if args.both {
             write_depth(&args.out, &format!("{stem}_right"), &disp_to_metric_depth(&dr, w, fx, args.baseline))?;

@@ -200,15 +200,23 @@ pub fn evaluate_pairs(data: &PairsDataset, gt_dir: &Path, predictor: &mut dyn Di
         let disp = predictor
             .predict_left(&pair.left, &pair.right)
             .with_context(|| format!("prediction failed for pair {}", pair.name))?;
-        let disp = resize_bilinear(&disp, gh, gw).with_context(|| format!("prediction for pair {}", pair.name))?;
-        let pred_px = to_vec_f32(&disp_to_pixels(&disp, gw))?;
-        match disparity_metrics(&to_vec_f32(&gt)?, &pred_px, Some(data.calib())) {
+        let scored = score_network_disparity(&disp, &gt, Some(data.calib())).with_context(|| format!("prediction for pair {}", pair.name))?;
+        match scored {
             Some(metrics) => per_image.push(ImageResult { name: pair.name, gt_path, metrics }),
             None => tracing::warn!("ground truth {} has no valid pixel; pair left out", gt_path.display()),
         }
     }
     PairsReport::from_images(per_image)
         .with_context(|| format!("no ground truth in {} has a valid pixel", gt_dir.display()))
+}
+
+/// Scores a network disparity (d = 1/D_net, any size) against a ground-truth disparity `[H, W]` in
+/// pixels (NaN = invalid): resized to the GT size, converted with [`disp_to_pixels`], then
+/// [`disparity_metrics`]. None when the GT has no valid pixel.
+pub fn score_network_disparity(disp: &Tensor, gt: &Tensor, calib: Option<&RigCalib>) -> Result<Option<DisparityMetrics>> {
+    let (gh, gw) = gt.size2().context("ground-truth disparity must be [H, W]")?;
+    let disp = resize_bilinear(disp, gh, gw)?;
+    Ok(disparity_metrics(&to_vec_f32(gt)?, &to_vec_f32(&disp_to_pixels(&disp, gw))?, calib))
 }
 
 /// `[H, W]` (or `[1, H, W]`) map → `[h, w]`, bilinear with half-pixel centres.

@@ -99,7 +99,7 @@ pub fn write_pfm(path: &Path, disp: &Tensor) -> Result<()> {
             bytes.extend_from_slice(&x.to_le_bytes());
         }
     }
-    crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display())))
+    crate::image_io::write_bytes_atomic(path, &bytes)
 }
 
 /// A greyscale PNG: 16-bit is disparity × 256 (KITTI), 8-bit is the disparity itself.

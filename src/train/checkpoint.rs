@@ -5,7 +5,7 @@
 use super::adam::Adam;
 use crate::config::RunConfig;
 use crate::eval::DisparityPredictor;
-use crate::image_io::{resize_bilinear, write_atomic};
+use crate::image_io::{resize_bilinear, write_bytes_atomic};
 use crate::model::HNet;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
@@ -30,6 +30,23 @@ pub struct CheckpointMeta {
     pub width: i64,
     pub hnet_version: String,
     pub libtorch_version: String,
+}
+
+impl CheckpointMeta {
+    /// The sidecar of a run of `config` after `step` steps and `epoch` epochs; the image size is
+    /// the config's training size.
+    pub fn new(config: &RunConfig, epoch: usize, step: i64) -> Self {
+        CheckpointMeta {
+            variant: config.variant.clone(),
+            config: config.clone(),
+            epoch,
+            step,
+            height: config.train.height,
+            width: config.train.width,
+            hnet_version: env!("CARGO_PKG_VERSION").into(),
+            libtorch_version: "2.13.0".into(),
+        }
+    }
 }
 
 /// Writes a checkpoint of `vs` (and `opt`) under `run_dir/checkpoints/step-NNNNNNNN` and points
@@ -58,7 +75,7 @@ pub fn save(run_dir: &Path, vs: &nn::VarStore, opt: Option<&Adam>, meta: &Checkp
         let _ = std::fs::remove_dir_all(&tmp);
         return Err(e.context(format!("cannot write checkpoint {}", final_dir.display())));
     }
-    write_atomic(&root.join("latest"), |p| Ok(std::fs::write(p, &name)?))?;
+    write_bytes_atomic(&root.join("latest"), &name)?;
     prune(&root, KEEP);
     Ok(final_dir)
 }

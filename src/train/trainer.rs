@@ -176,16 +176,7 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     std::fs::write(opts.run_dir.join("config.json"), serde_json::to_string_pretty(&cfg)?)?;
     tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
 
-    let meta_at = |step: i64| CheckpointMeta {
-        variant: cfg.variant.clone(),
-        config: cfg.clone(),
-        epoch: step as usize / spe,
-        step,
-        height: t.height,
-        width: t.width,
-        hnet_version: env!("CARGO_PKG_VERSION").into(),
-        libtorch_version: "2.13.0".into(),
-    };
+    let meta_at = |step: i64| CheckpointMeta::new(&cfg, step as usize / spe, step);
     let bar = if opts.progress { ProgressBar::new((end_step - start_step).max(0) as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").unwrap());
     let mut last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(start_step))?;

@@ -24,7 +24,7 @@ pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>> {
 /// Writes points in the velodyne `.bin` format (for fixtures and tools).
 pub fn write_velodyne(path: &Path, points: &[[f32; 4]]) -> Result<()> {
     let bytes: Vec<u8> = points.iter().flat_map(|p| p.iter().flat_map(|v| v.to_le_bytes())).collect();
-    crate::image_io::write_atomic(path, |tmp| std::fs::write(tmp, &bytes).with_context(|| format!("cannot write {}", tmp.display())))
+    crate::image_io::write_bytes_atomic(path, &bytes)
 }
 
 /// A sparse depth map `[height][width]` row-major, 0 where no point landed.

@@ -7,7 +7,7 @@ use std::path::Path;
 use tch::Tensor;
 
 use super::{kitti_intrinsics, render_raw, SyntheticConfig, BASELINE};
-use crate::image_io::{save_png16, save_rgb, write_atomic};
+use crate::image_io::{save_png16, save_rgb, write_bytes_atomic};
 
 /// KITTI's depth PNG scale: stored value = depth x 256; values that would not fit are invalid (0).
 pub const DEPTH_PNG_SCALE: f64 = 256.0;
@@ -40,7 +40,7 @@ pub fn write_dataset(dir: &Path, cfg: &SyntheticConfig) -> Result<()> {
     let calib = Calibration { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, baseline: BASELINE, width: cfg.width, height: cfg.height };
     let calib_path = dir.join("calib.json");
     let json = serde_json::to_string_pretty(&calib).context("cannot encode calib.json")?;
-    write_atomic(&calib_path, |tmp| std::fs::write(tmp, &json).with_context(|| format!("cannot write {}", tmp.display())))?;
+    write_bytes_atomic(&calib_path, &json)?;
 
     let bar = indicatif::ProgressBar::new(cfg.count as u64);
     bar.set_style(
