@@ -7,7 +7,9 @@ use serde_json::Value;
 use std::path::Path;
 
 /// The paper's ablation variants (Table 2/3).
-pub const VARIANTS: [&str; 6] = ["backbone", "se-sd", "se-sd-eg-mnl", "se-sd-eg-mea", "se-sd-ot-mnl", "hnet"];
+/// `hnet-plan` goes beyond the paper: it reads a disparity out of a band-limited transport plan
+/// and lets the decoder refine it (docs/accuracy.md).
+pub const VARIANTS: [&str; 7] = ["backbone", "se-sd", "se-sd-eg-mnl", "se-sd-eg-mea", "se-sd-ot-mnl", "hnet", "hnet-plan"];
 
 /// How two views' features are matched inside a mutual attention block.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -51,6 +53,21 @@ pub struct ModelConfig {
     /// Depth range of D = 1/(aΩ+b), §3.1.
     pub min_depth: f64,
     pub max_depth: f64,
+    /// Band-limited matching (MEA only): a left pixel at x may match right pixels x − d with
+    /// 0 ≤ d ≤ disparity_band · width, and symmetrically r→l. 0 = the whole row (the paper).
+    #[serde(default)]
+    pub disparity_band: f64,
+    /// Beyond the paper: read a disparity out of the plan of the attention block after this encoder
+    /// level (its expected displacement, STTR-style) and let the decoder predict a residual around it.
+    #[serde(default)]
+    pub plan_readout: Option<usize>,
+    /// Largest decoder residual around the read-out, as a fraction of the width (tanh-bounded).
+    #[serde(default = "default_residual_range")]
+    pub residual_range: f64,
+}
+
+fn default_residual_range() -> f64 {
+    0.05
 }
 
 impl ModelConfig {
@@ -68,6 +85,9 @@ impl ModelConfig {
             disp_head_bias: -4.0,
             min_depth: 0.1,
             max_depth: 100.0,
+            disparity_band: 0.0,
+            plan_readout: None,
+            residual_range: default_residual_range(),
         };
         let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
             matching,
@@ -85,6 +105,14 @@ impl ModelConfig {
             "se-sd-eg-mea" => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
             "se-sd-ot-mnl" => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
             "hnet" => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            // SE-SD with OT-MEA blocks on the encoder, one of them at 1/4 whose band-limited plan
+            // gives the disparity that the decoder refines; every block is band-limited to 0.3 of
+            // the width. The decoder sees the read-out instead of attention blocks (docs/accuracy.md).
+            "hnet-plan" => ModelConfig {
+                disparity_band: 0.3,
+                plan_readout: Some(1),
+                ..with(Matching::Ot, Scope::Mea, &[1, 2, 3, 4], &[])
+            },
             other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
         })
     }
@@ -103,8 +131,8 @@ impl ModelConfig {
         if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
             bail!("model.min_depth/max_depth must satisfy 0 < min_depth < max_depth");
         }
-        if let Some(l) = self.encoder_attention.iter().find(|&&l| !(2..=4).contains(&l)) {
-            bail!("model.encoder_attention level {l} is out of range 2..=4");
+        if let Some(l) = self.encoder_attention.iter().find(|&&l| !(1..=4).contains(&l)) {
+            bail!("model.encoder_attention level {l} is out of range 1..=4");
         }
         if let Some(l) = self.decoder_attention.iter().find(|&&l| l > 4) {
             bail!("model.decoder_attention up-block {l} is out of range 0..=4");
@@ -115,6 +143,23 @@ impl ModelConfig {
         }
         if self.matching == Matching::None && has_blocks {
             bail!("model.encoder_attention/decoder_attention are set but model.matching is \"none\"");
+        }
+        if !(0.0..=1.0).contains(&self.disparity_band) {
+            bail!("model.disparity_band must be in [0, 1] (a fraction of the width), got {}", self.disparity_band);
+        }
+        if self.disparity_band > 0.0 && self.scope != Scope::Mea {
+            bail!("model.disparity_band needs model.scope \"mea\" (a band is a part of one row)");
+        }
+        if let Some(l) = self.plan_readout {
+            if !self.encoder_attention.contains(&l) {
+                bail!("model.plan_readout level {l} has no attention block: add it to model.encoder_attention");
+            }
+            if self.scope != Scope::Mea || self.disparity_band <= 0.0 {
+                bail!("model.plan_readout needs model.scope \"mea\" and a model.disparity_band > 0 (an unbanded read-out starts at the row centre)");
+            }
+        }
+        if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
+            bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);
         }
         Ok(())
     }

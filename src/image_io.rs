@@ -49,7 +49,9 @@ pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Res
 }
 
 /// Bilinear resize (align_corners = false) of a `[H, W]`, `[C, H, W]` or `[B, C, H, W]` tensor to
-/// `h × w`, as float; returned unchanged (but as float) when it already has that size.
+/// `h × w`, as float; returned unchanged (but as float) when it already has that size. Shrinking
+/// is antialiased (the filter widens with the factor, as PIL and torchvision's antialias do), so
+/// fine texture is averaged instead of aliased.
 pub fn resize_bilinear(t: &Tensor, h: i64, w: i64) -> Tensor {
     let dims = t.dim();
     let s = t.size();
@@ -62,7 +64,12 @@ pub fn resize_bilinear(t: &Tensor, h: i64, w: i64) -> Tensor {
         3 => t.unsqueeze(0),
         _ => t,
     };
-    let out = t4.upsample_bilinear2d([h, w], false, None, None);
+    let shrinks = h < s[dims - 2] || w < s[dims - 1];
+    let out = if shrinks {
+        t4.internal_upsample_bilinear2d_aa([h, w], false, None, None)
+    } else {
+        t4.upsample_bilinear2d([h, w], false, None, None)
+    };
     match dims {
         2 => out.squeeze_dim(0).squeeze_dim(0),
         3 => out.squeeze_dim(0),

@@ -27,9 +27,6 @@ pub struct BenchArgs {
     /// Untimed warm-up repetitions.
     #[arg(long, default_value_t = 2)]
     pub warmup: usize,
-    /// libtorch intra-op threads (default: libtorch's choice).
-    #[arg(long)]
-    pub threads: Option<i32>,
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
@@ -65,9 +62,6 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.reps == 0 || args.batch < 1 || args.height < min || args.width < min {
         bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
-    if let Some(t) = args.threads {
-        tch::set_num_threads(t);
-    }
     let device = Device::cuda_if_available();
     let cfg = RunConfig::for_variant(&args.variant)?;
     let vs = nn::VarStore::new(device);
@@ -85,9 +79,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
     if args.json {
-        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}")}));
+        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}")}));
     } else {
-        println!("{} {}x{} batch {} on {:?} ({} threads), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, args.reps);
+        println!("{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, crate::model::precision::current(), args.reps);
         println!("  train step (forward + backward + Adam): {train_s:.3} s");
         println!("  inference (both views):                 {infer_s:.3} s");
         if let Some(p) = peak {

@@ -98,9 +98,11 @@ pub fn run(args: DemoArgs) -> Result<()> {
     if summary.interrupted {
         bail!("demo interrupted at step {}", summary.steps);
     }
-    if !(after.abs_rel <= 0.5 * before.abs_rel && after.abs_rel < constant.abs_rel) {
-        bail!("the demo did not learn enough: abs_rel {:.4} (needs <= {:.4} and < {:.4})", after.abs_rel, 0.5 * before.abs_rel, constant.abs_rel);
+    // A ground prior ("road near, sky far") already halves the untrained error; seeing the scene
+    // in stereo must also halve the best constant prediction's.
+    if !(after.abs_rel <= 0.5 * constant.abs_rel) {
+        bail!("the demo did not learn enough: abs_rel {:.4} (needs <= {:.4}, half the constant prediction's)", after.abs_rel, 0.5 * constant.abs_rel);
     }
-    println!("learned: abs_rel is {:.0}% of the untrained network's and below the constant prediction's", 100.0 * after.abs_rel / before.abs_rel);
+    println!("learned: abs_rel is {:.0}% of the untrained network's and {:.0}% of the constant prediction's", 100.0 * after.abs_rel / before.abs_rel, 100.0 * after.abs_rel / constant.abs_rel);
     Ok(())
 }

@@ -5,6 +5,7 @@ use clap::{Parser, Subcommand};
 mod adapt;
 mod bench;
 mod demo;
+mod diagnose;
 mod params;
 mod plot;
 mod predict;
@@ -25,12 +26,22 @@ stereo pairs. Start with `hnet demo`; see README.md."
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
+    /// Convolution precision: bf16 (channels-last; about 5x faster on CPUs with AMX/AVX512-BF16) or
+    /// fp32. Default: bf16 where the CPU has amx_bf16 or avx512_bf16, else fp32. Weights, optimiser
+    /// state, losses and Sinkhorn stay fp32 either way, and checkpoints load under both.
+    #[arg(long, global = true, value_enum)]
+    pub precision: Option<crate::model::precision::Precision>,
+    /// CPU threads for libtorch (default: libtorch's choice, the physical cores).
+    #[arg(long, global = true)]
+    pub threads: Option<i32>,
 }
 
 #[derive(Subcommand, Debug)]
 pub enum Command {
     /// Train on the synthetic world for a few minutes and show before/after metrics and depth maps.
     Demo(demo::DemoArgs),
+    /// Does the matching find the true match, and does the disparity follow it? (held-out synthetic pairs)
+    Diagnose(diagnose::DiagnoseArgs),
     /// Self-supervised training (synthetic world, KITTI, Cityscapes or a folder of pairs).
     Train(train::TrainArgs),
     /// Depth maps (colour PNG, 16-bit PNG, .npy) for a pair or two folders of pairs.
@@ -53,8 +64,15 @@ pub enum Command {
 }
 
 pub fn run(cli: Cli) -> Result<()> {
+    use crate::model::precision;
+    if let Some(t) = cli.threads {
+        anyhow::ensure!(t >= 1, "--threads must be at least 1, got {t}");
+        tch::set_num_threads(t);
+    }
+    precision::set(cli.precision.unwrap_or_else(|| precision::detect_default(tch::Device::cuda_if_available())));
     match cli.command {
         Command::Demo(a) => demo::run(a),
+        Command::Diagnose(a) => diagnose::run(a),
         Command::Train(a) => train::run(a),
         Command::Predict(a) => predict::run(a),
         Command::Synth(a) => synth::run(a),

@@ -32,6 +32,9 @@ impl<D: StereoDataset> StereoDataset for Cached<D> {
     fn len(&self) -> usize {
         self.inner.len()
     }
+    fn pairs_per_epoch(&self) -> usize {
+        self.inner.pairs_per_epoch()
+    }
 
     fn get(&self, index: usize) -> Result<StereoPair> {
         if let Some(p) = self.slots.lock().expect("cache lock").get(index).and_then(|s| s.as_ref()) {

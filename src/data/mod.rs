@@ -40,4 +40,9 @@ pub trait StereoDataset: Send + Sync {
     fn is_empty(&self) -> bool {
         self.len() == 0
     }
+    /// Distinct stereo pairs, which is what one training epoch passes over. KITTI's split lists
+    /// name most frames twice (an `l` and an `r` line for the same pair); they count once here.
+    fn pairs_per_epoch(&self) -> usize {
+        self.len()
+    }
 }

@@ -6,6 +6,7 @@ pub mod cityscapes;
 pub mod disparity;
 pub mod disparity_gt;
 pub mod kitti;
+pub mod matching;
 pub mod metrics;
 pub mod protocol;
 

@@ -5,6 +5,7 @@
 pub mod photometric;
 pub mod smoothness;
 
+use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
 use photometric::photometric_error;
@@ -33,15 +34,16 @@ pub struct LossTerms {
     pub smoothness: f64,
 }
 
-/// Eq. 9. `disps[s]` holds the (left, right) network disparities `[B, 1, h_s, w_s]` at scale s;
-/// `left`, `right` are the un-jittered input images `[B, 3, H, W]`.
+/// Eq. 9. Each entry of `disps` holds the (left, right) network disparities `[B, 1, h_s, w_s]` of
+/// one output (a scale, or hnet-plan's read-out); `left`, `right` are the un-jittered input
+/// images `[B, 3, H, W]`. Every entry given is used.
 pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, right: &Tensor) -> LossTerms {
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
-    for (s, (dl, dr)) in disps.iter().take(cfg.scales).enumerate() {
+    for (dl, dr) in disps {
         for (disp, target, source, which) in [(dl, left, right, Target::Left), (dr, right, left, Target::Right)] {
-            let full = if s == 0 { disp.shallow_clone() } else { disp.upsample_bilinear2d([h, w], false, None, None) };
+            let full = resize_bilinear(disp, h, w);
             let recon = reconstruct(source, &disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w)), which);
             let mut err = photometric_error(target, &recon, cfg.ssim_weight);
             if cfg.automask {
@@ -52,14 +54,13 @@ pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, 
                 err = err.minimum(&identity);
             }
             photo += err.mean(Kind::Float);
-            // Smoothness at the head's own resolution, against the image resized to it, scaled by
-            // 1/2^s as monodepth2 does so coarse scales do not dominate.
+            // Smoothness at the head's own resolution, against the image shrunk to it (antialiased),
+            // scaled by 1/2^s (the shrink factor) as monodepth2 does so coarse scales do not dominate.
             let (hs, ws) = (disp.size()[2], disp.size()[3]);
-            let img_s = if s == 0 { target.shallow_clone() } else { target.upsample_bilinear2d([hs, ws], false, None, None) };
-            smooth += edge_aware_smoothness(disp, &img_s) / 2f64.powi(s as i32);
+            smooth += edge_aware_smoothness(disp, &resize_bilinear(target, hs, ws)) * (ws as f64 / w as f64);
         }
     }
-    let n = (2 * cfg.scales.min(disps.len())) as f64;
+    let n = (2 * disps.len().max(1)) as f64;
     let photo = photo / n;
     let smooth = smooth / n;
     let total = &photo + &smooth * cfg.smoothness;
@@ -98,6 +99,31 @@ mod tests {
         let at = |px| stereo_loss(&cfg(), &constant_disps(px, 48), &l, &r).photometric;
         let right = at(4.0);
         assert!(right < 0.5 * at(1.0) && right < 0.5 * at(8.0), "{right} {} {}", at(1.0), at(8.0));
+    }
+
+    #[test]
+    fn each_view_is_paired_with_its_own_disparity() {
+        // A rendered street pair: boxes, poles and walls in front of the ground make the left and
+        // right disparity maps differ (occlusion edges sit at different columns).
+        use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
+        use crate::data::StereoDataset;
+        let world = SyntheticWorld::new(SyntheticConfig { width: 160, height: 64, seed: 3, count: 1 });
+        let p = world.get(0).unwrap();
+        let w = 160;
+        let unit = disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
+        let net_disp = |depth: &Tensor| {
+            let px = (depth.clamp_min(1e-3).reciprocal() * (p.fx * p.baseline)) * depth.gt(0.0).to_kind(Kind::Float);
+            (px / unit).unsqueeze(0).unsqueeze(0)
+        };
+        let (dl, dr) = (net_disp(p.depth_left.as_ref().unwrap()), net_disp(p.depth_right.as_ref().unwrap()));
+        assert!((&dl - &dr).abs().max().double_value(&[]) > 0.5 / unit, "the two views' disparities should differ");
+        let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
+        let one = LossConfig { scales: 1, ..cfg() };
+        let at = |a: &Tensor, b: &Tensor| stereo_loss(&one, &[(a.shallow_clone(), b.shallow_clone())], &l, &r).photometric;
+        let truth = at(&dl, &dr);
+        for (what, loss) in [("swapped", at(&dr, &dl)), ("left halved", at(&(&dl * 0.5), &dr)), ("right halved", at(&dl, &(&dr * 0.5)))] {
+            assert!(loss > truth * 1.02, "{what}: {loss} vs truth {truth}");
+        }
     }
 
     #[test]

@@ -11,7 +11,8 @@
 //! `Y¹→²` lives on view 2's grid, so it is added to branch 2 through a 1×1 output projection that
 //! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
-use super::layers::{conv1x1, conv1x1_const, swap_views};
+use super::band::{band_pixels, mask_outside, outside_band};
+use super::layers::{conv1x1, conv1x1_const, swap_views, Conv2d};
 use super::sinkhorn::sinkhorn_log;
 use crate::config::{Matching, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -23,6 +24,8 @@ pub struct AttentionConfig {
     pub reduction: i64,
     pub sinkhorn_iters: i64,
     pub sinkhorn_eps: f64,
+    /// Band-limited matching: the largest disparity as a fraction of the width (0 = whole row).
+    pub disparity_band: f64,
 }
 
 /// One mutual attention block applied to both directions l→r and r→l.
@@ -30,14 +33,14 @@ pub struct AttentionConfig {
 pub struct MutualAttention {
     cfg: AttentionConfig,
     /// C₁, C₂ of Eq. 2 (for OT, followed by channel-wise L2 normalisation: C′ of Eq. 4).
-    query: nn::Conv2D,
-    key: nn::Conv2D,
+    query: Conv2d,
+    key: Conv2d,
     /// Ψ of Eq. 3.
-    value: nn::Conv2D,
+    value: Conv2d,
     /// Θ of Eq. 4 (OT only): conv → ReLU → pixel-wise L1 normalisation; starts uniform.
-    mass: Option<nn::Conv2D>,
+    mass: Option<Conv2d>,
     /// Zero-initialised output projection back to the branch's channels.
-    out: nn::Conv2D,
+    out: Conv2d,
 }
 
 /// `[N, C, H, W]` → `[G, P, C]`: MEA groups are image rows (G = N·H, P = W), MNL groups are
@@ -71,8 +74,8 @@ impl MutualAttention {
         // the same in the other view (the true match, for textured surfaces); training then
         // separates them as it needs.
         tch::no_grad(|| {
-            key.ws.copy_(&query.ws);
-            if let (Some(kb), Some(qb)) = (key.bs.as_mut(), query.bs.as_ref()) {
+            key.conv.ws.copy_(&query.conv.ws);
+            if let (Some(kb), Some(qb)) = (key.conv.bs.as_mut(), query.conv.bs.as_ref()) {
                 kb.copy_(qb);
             }
         });
@@ -87,13 +90,21 @@ impl MutualAttention {
     }
 
     /// Φ(X¹, X²): the matching matrix `[G, P, P]` (rows: view-1 positions j, columns: view-2 k).
-    pub fn matching(&self, x1: &Tensor, x2: &Tensor) -> Tensor {
+    /// `outside` (from [`outside_band`], for a pair batch) removes matches outside the band.
+    pub fn matching(&self, x1: &Tensor, x2: &Tensor, outside: Option<&Tensor>) -> Tensor {
         let scope = self.cfg.scope;
         match self.cfg.matching {
             Matching::Eg => {
                 let q = to_groups(&x1.apply(&self.query), scope);
                 let k = to_groups(&x2.apply(&self.key), scope);
-                q.matmul(&k.transpose(1, 2)).softmax(1, Kind::Float)
+                // Scaled by 1/√d (Vaswani et al.): with C₂ = C₁ at init, raw dot products of d-wide
+                // embeddings put all of a column's weight on one position.
+                let scores = q.matmul(&k.transpose(1, 2)) / (q.size()[2] as f64).sqrt();
+                let scores = match outside {
+                    Some(o) => mask_outside(&scores, o, -1e9),
+                    None => scores,
+                };
+                scores.softmax(1, Kind::Float)
             }
             Matching::Ot => {
                 let unit = |t: Tensor| {
@@ -103,6 +114,11 @@ impl MutualAttention {
                 let q = to_groups(&unit(x1.apply(&self.query)), scope);
                 let k = to_groups(&unit(x2.apply(&self.key)), scope);
                 let cost = (q.matmul(&k.transpose(1, 2)).neg() + 1.0).exp();
+                // Outside the band the cost is so high that exp(−C/ε) is exactly zero.
+                let cost = match outside {
+                    Some(o) => mask_outside(&cost, o, 1e4),
+                    None => cost,
+                };
                 let (mu, nu) = (self.masses(x1), self.masses(x2));
                 sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters)
             }
@@ -119,9 +135,9 @@ impl MutualAttention {
 
     /// Y¹→² of Eq. 1 on view 2's grid, before the output projection: `[N, C', H, W]`, and the
     /// matching matrix Φ(X¹, X²) it was made with.
-    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor) -> (Tensor, Tensor) {
+    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor, outside: Option<&Tensor>) -> (Tensor, Tensor) {
         let (n, _, h, w) = x1.size4().expect("4-d feature map");
-        let m = self.matching(x1, x2);
+        let m = self.matching(x1, x2, outside);
         let weights = if self.cfg.matching == Matching::Ot { &m * (m.size()[1] as f64) } else { m.shallow_clone() };
         let v = to_groups(&x1.apply(&self.value), self.cfg.scope); // [G, P, C']
         let y = weights.transpose(1, 2).matmul(&v); // [G, Q, C']: Y[k] = Σ_j M[j,k] V[j]
@@ -139,7 +155,11 @@ impl MutualAttention {
     pub fn forward_pair_with_matching(&self, x: &Tensor) -> (Tensor, Tensor) {
         // Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}.
         let x2 = swap_views(x);
-        let (y, m) = self.aggregate(x, &x2);
+        let outside = match self.cfg.scope {
+            Scope::Mea => band_pixels(self.cfg.disparity_band, x.size()[3]).map(|d| outside_band(x.size()[3], d, x.device())),
+            Scope::Mnl => None,
+        };
+        let (y, m) = self.aggregate(x, &x2, outside.as_ref());
         (swap_views(&(x2 + self.out.forward(&y))), m)
     }
 
@@ -154,7 +174,7 @@ mod tests {
     use tch::{Device, Kind};
 
     fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
-        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1 };
+        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0 };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
 
@@ -211,18 +231,56 @@ mod tests {
     }
 
     #[test]
+    fn band_gives_no_weight_outside_it_in_both_directions() {
+        tch::manual_seed(9);
+        for matching in [Matching::Eg, Matching::Ot] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3 };
+            let b = MutualAttention::new(vs.root() / "att", 8, cfg);
+            let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10
+            let (_, m) = b.forward_pair_with_matching(&x); // [2·3, 10, 10]
+            let d_max = 3; // ceil(0.3 · 10)
+            let (mut inside, mut outside) = (0.0, 0.0);
+            for g in 0..6 {
+                for j in 0..10i64 {
+                    for k in 0..10i64 {
+                        // Groups 0..3 are l→r (j left, k right: d = j − k), 3..6 are r→l (d = k − j).
+                        let d = if g < 3 { j - k } else { k - j };
+                        let v = m.double_value(&[g, j, k]);
+                        if (0..=d_max).contains(&d) { inside += v } else { outside += v.abs() }
+                    }
+                }
+            }
+            assert_eq!(outside, 0.0, "{matching:?}: weight outside the band");
+            assert!(inside > 1.0, "{matching:?}: no weight inside the band");
+        }
+    }
+
+    #[test]
+    fn eg_weights_are_not_saturated_at_init() {
+        // Encoder level 4: 512 channels, 256-d embeddings with C₂ = C₁; rows of 20 positions.
+        tch::manual_seed(4);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let b = block(&vs, Matching::Eg, Scope::Mea, 512);
+        let x1 = Tensor::randn([1, 512, 4, 20], (Kind::Float, Device::Cpu)).relu();
+        let x2 = Tensor::randn([1, 512, 4, 20], (Kind::Float, Device::Cpu)).relu();
+        let peak = b.matching(&x1, &x2, None).max().double_value(&[]);
+        assert!(peak < 0.5, "a column puts {peak} of its weight on one position");
+    }
+
+    #[test]
     fn eg_columns_are_distributions_and_ot_columns_carry_mass() {
         tch::manual_seed(5);
         let x1 = Tensor::randn([1, 8, 2, 5], (Kind::Float, Device::Cpu));
         let x2 = Tensor::randn([1, 8, 2, 5], (Kind::Float, Device::Cpu));
         let vs = nn::VarStore::new(Device::Cpu);
-        let m = block(&vs, Matching::Eg, Scope::Mea, 8).matching(&x1, &x2);
+        let m = block(&vs, Matching::Eg, Scope::Mea, 8).matching(&x1, &x2, None);
         assert_eq!(m.size(), vec![2, 5, 5]);
         let cols = m.sum_dim_intlist(1i64, false, Kind::Float);
         assert!((cols - 1.0).abs().max().double_value(&[]) < 1e-5);
         let vs = nn::VarStore::new(Device::Cpu);
         let ot = block(&vs, Matching::Ot, Scope::Mea, 8);
-        let plan = ot.matching(&x1, &x2);
+        let plan = ot.matching(&x1, &x2, None);
         let total = plan.sum_dim_intlist(&[1, 2][..], false, Kind::Float);
         assert!((total - 1.0).abs().max().double_value(&[]) < 1e-4, "each row's plan carries unit mass");
     }

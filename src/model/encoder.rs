@@ -2,6 +2,7 @@
 //! (`conv1`, `bn1`, `layer1.0.conv1`, …, `layer4.1.downsample.1`) so a torchvision `resnet18`
 //! state dict saved as safetensors loads with `VarStore::load`. Multi-scale features as in
 //! monodepth2: 1/2 (64), 1/4 (64), 1/8 (128), 1/16 (256), 1/32 (512) channels.
+use super::layers::Conv2d;
 use tch::{nn, nn::Module, nn::ModuleT, Tensor};
 
 /// Channels of the five feature levels.
@@ -13,19 +14,19 @@ pub fn batch_norm(vs: nn::Path, c: i64) -> nn::BatchNorm {
     nn::batch_norm2d(vs, c, cfg)
 }
 
-fn conv(vs: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> nn::Conv2D {
+fn conv(vs: nn::Path, c_in: i64, c_out: i64, k: i64, stride: i64, padding: i64) -> Conv2d {
     let cfg = nn::ConvConfig { stride, padding, bias: false, ..Default::default() };
-    nn::conv2d(vs, c_in, c_out, k, cfg)
+    Conv2d::new(vs, c_in, c_out, k, cfg)
 }
 
 /// torchvision's `BasicBlock`: two 3×3 convs with a (possibly downsampling) shortcut.
 #[derive(Debug)]
 struct BasicBlock {
-    conv1: nn::Conv2D,
+    conv1: Conv2d,
     bn1: nn::BatchNorm,
-    conv2: nn::Conv2D,
+    conv2: Conv2d,
     bn2: nn::BatchNorm,
-    downsample: Option<(nn::Conv2D, nn::BatchNorm)>,
+    downsample: Option<(Conv2d, nn::BatchNorm)>,
 }
 
 impl BasicBlock {
@@ -59,7 +60,7 @@ impl ModuleT for BasicBlock {
 /// The ResNet18 trunk, exposed stage by stage so attention blocks can sit between stages.
 #[derive(Debug)]
 pub struct ResnetEncoder {
-    conv1: nn::Conv2D,
+    conv1: Conv2d,
     bn1: nn::BatchNorm,
     layers: Vec<Vec<BasicBlock>>,
 }

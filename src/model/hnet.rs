@@ -2,13 +2,16 @@
 //! deeper stages, per-scale fusion of the branches, and a Siamese decoder with mutual attention
 //! after its first three up-blocks. Both views run as one batch `[2B, …]` (left first), which is
 //! how the branches share weights. The `backbone` variant is monodepth2: each view alone.
+//! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
+//! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
 use super::decoder::{DepthDecoder, NUM_SCALES};
-use super::depth::sigmoid_to_disp;
+use super::depth::{sigmoid_to_disp, FOCAL_NORM, STEREO_T};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
 use super::layers::split_views;
+use super::readout::plan_disparity;
 use crate::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use anyhow::{bail, Result};
@@ -39,15 +42,25 @@ pub struct AttentionRecord {
     pub matching: Tensor,
 }
 
-/// Sigmoid outputs Ω at scales 0 (full) … 3 (1/8), each `[2B, 1, h_s, w_s]`, left views first.
+/// Network disparities d = 1/D (§3.1) at scales 0 (full) … 3 (1/8), each `[2B, 1, h_s, w_s]`,
+/// left views first; `hnet-plan` also returns the plan's read-out it refined.
 pub struct HNetOutput {
-    pub sigmoids: Vec<Tensor>,
+    pub disps: Vec<Tensor>,
+    pub readout: Option<Tensor>,
 }
 
 impl HNetOutput {
-    /// (left, right) sigmoid maps at `scale`.
+    /// (left, right) disparity maps at `scale`.
     pub fn views(&self, scale: usize) -> (Tensor, Tensor) {
-        split_views(&self.sigmoids[scale])
+        split_views(&self.disps[scale])
+    }
+
+    /// What the loss of Eq. 9 sees: the (left, right) disparities of the first `scales` scales,
+    /// then the plan's read-out (trained by view synthesis too, so the matching learns directly).
+    pub fn loss_disps(&self, scales: usize) -> Vec<(Tensor, Tensor)> {
+        let mut v: Vec<_> = (0..scales.min(self.disps.len())).map(|s| self.views(s)).collect();
+        v.extend(self.readout.as_ref().map(split_views));
+        v
     }
 }
 
@@ -59,6 +72,7 @@ impl HNet {
             reduction: cfg.attention_reduction,
             sinkhorn_iters: cfg.sinkhorn_iters,
             sinkhorn_eps: cfg.sinkhorn_eps,
+            disparity_band: cfg.disparity_band,
         };
         let block = |path: nn::Path, on: bool, c: i64| (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, att_cfg));
         let encoder_attention = (0..5)
@@ -77,7 +91,11 @@ impl HNet {
             encoder: ResnetEncoder::new(vs / "encoder"),
             fusion,
             encoder_attention,
-            decoder: DepthDecoder::new(vs / "decoder", cfg.disp_head_bias),
+            // hnet-plan's heads start at a zero residual: the first estimate is the plan's.
+            decoder: match cfg.plan_readout {
+                None => DepthDecoder::new(vs / "decoder", (cfg.disp_head_bias, 0.01), 0),
+                Some(_) => DepthDecoder::new(vs / "decoder", (0.0, 0.0), 1),
+            },
             decoder_attention,
         }
     }
@@ -97,66 +115,87 @@ impl HNet {
         Ok(())
     }
 
-    /// Sigmoid disparity maps for both views at all scales. Sizes need not be multiples of 32.
+    /// Disparity maps for both views at all scales. Sizes need not be multiples of 32.
     pub fn forward_t(&self, left: &Tensor, right: &Tensor, train: bool) -> HNetOutput {
-        self.forward_inner(left, right, train, None)
+        self.forward_inner(left, right, train, left.size()[3], None)
+    }
+
+    /// [`Self::forward_t`] for crops of a wider image: disparities keep the units of an image
+    /// `disparity_width` pixels wide (what the loss converts them to pixels with).
+    pub fn forward_crop(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64) -> HNetOutput {
+        self.forward_inner(left, right, train, disparity_width, None)
     }
 
     /// Inference that also returns every attention block's matching matrix (for pictures).
     pub fn forward_with_attention(&self, left: &Tensor, right: &Tensor) -> (HNetOutput, Vec<AttentionRecord>) {
         let mut records = Vec::new();
-        let out = tch::no_grad(|| self.forward_inner(left, right, false, Some(&mut records)));
+        let out = tch::no_grad(|| self.forward_inner(left, right, false, left.size()[3], Some(&mut records)));
         (out, records)
     }
 
-    fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
+    fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
         let batch = left.size()[0];
-        let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> Tensor {
-            match record.as_deref_mut() {
-                None => att.forward_pair(f),
-                Some(rec) => {
-                    let (y, m) = att.forward_pair_with_matching(f);
-                    let (h, w) = (f.size()[2], f.size()[3]);
-                    // The first image's l→r groups: its h rows (MEA) or its one image (MNL).
-                    let groups = m.size()[0] / (2 * batch);
-                    rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: w, matching: m.narrow(0, 0, groups) });
-                    y
-                }
+        // Network disparity per pixel of an image `w` pixels wide, in units of `disparity_width`.
+        let per_pixel = |w: i64| 1.0 / (FOCAL_NORM * STEREO_T * disparity_width as f64) * (left.size()[3] as f64 / w as f64);
+        let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
+            let (y, m) = att.forward_pair_with_matching(f);
+            if let Some(rec) = record.as_deref_mut() {
+                let (h, w) = (f.size()[2], f.size()[3]);
+                // The first image's l→r groups: its h rows (MEA) or its one image (MNL).
+                let groups = m.size()[0] / (2 * batch);
+                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: w, matching: m.narrow(0, 0, groups) });
             }
+            (y, m)
         };
         let x = Tensor::cat(&[left, right], 0);
         let (h, w) = (x.size()[2], x.size()[3]);
         let mut feats = vec![self.encoder.stem(&x, train)];
+        let mut readout = None;
         for level in 1..=4 {
             let mut f = self.encoder.stage(level, &feats[level - 1], train);
             if let Some(att) = &self.encoder_attention[level] {
-                f = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
+                let (y, m) = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
+                if self.cfg.plan_readout == Some(level) {
+                    let (fh, fw) = (f.size()[2], f.size()[3]);
+                    readout = Some(plan_disparity(&m, 2 * batch, fh) * per_pixel(fw));
+                }
+                f = y;
             }
             feats.push(f);
         }
         if self.cfg.siamese {
             feats = feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect();
         }
+        // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
+        let guide = readout.as_ref().map(|d| d * (10.0 / (w as f64 * per_pixel(w))));
         let mut y = feats[4].shallow_clone();
-        let mut sigmoids: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
+        let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         for i in (0..5).rev() {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
-            y = self.decoder.up_block(i, &y, skip, (h, w));
+            y = self.decoder.up_block(i, &y, skip, (h, w), guide.as_ref());
             if let Some(att) = &self.decoder_attention[i] {
-                y = attend(att, &y, format!("decoder block {i} (1/{})", 1 << i));
+                y = attend(att, &y, format!("decoder block {i} (1/{})", 1 << i)).0;
             }
             if i < NUM_SCALES {
-                sigmoids[i] = self.decoder.disp_head(i, &y);
+                let head = self.decoder.disp_head(i, &y);
+                disps[i] = match &readout {
+                    None => sigmoid_to_disp(&head.sigmoid(), self.cfg.min_depth, self.cfg.max_depth),
+                    Some(r) => {
+                        let (hs, ws) = (head.size()[2], head.size()[3]);
+                        let base = r.upsample_bilinear2d([hs, ws], false, None, None);
+                        let residual = head.tanh() * (self.cfg.residual_range * w as f64 * per_pixel(w));
+                        (base + residual).clamp_min(1.0 / self.cfg.max_depth)
+                    }
+                };
             }
         }
-        HNetOutput { sigmoids }
+        HNetOutput { disps, readout }
     }
 
     /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.
     pub fn predict_disp(&self, left: &Tensor, right: &Tensor) -> (Tensor, Tensor) {
         let out = tch::no_grad(|| self.forward_t(left, right, false));
-        let (l, r) = out.views(0);
-        (self.to_disp(&l), self.to_disp(&r))
+        out.views(0)
     }
 
     /// Network disparity `[H, W]` of both views for one pair `[3, H, W]` (on any device): the
@@ -169,15 +208,6 @@ impl HNet {
         (back(dl), back(dr))
     }
 
-    /// Ω → d = aΩ + b (§3.1).
-    pub fn to_disp(&self, sigmoid: &Tensor) -> Tensor {
-        sigmoid_to_disp(sigmoid, self.cfg.min_depth, self.cfg.max_depth)
-    }
-
-    /// The attention block after encoder level `level` or decoder block `block`, if any.
-    pub fn encoder_block(&self, level: usize) -> Option<&MutualAttention> {
-        self.encoder_attention.get(level).and_then(|b| b.as_ref())
-    }
 }
 
 #[cfg(test)]
@@ -203,7 +233,7 @@ mod tests {
                 for s in 0..NUM_SCALES {
                     let expect_h = if s == 0 { h } else { (h as f64 / 2f64.powi(s as i32)).ceil() as i64 };
                     let expect_w = if s == 0 { w } else { (w as f64 / 2f64.powi(s as i32)).ceil() as i64 };
-                    assert_eq!(out.sigmoids[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
+                    assert_eq!(out.disps[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
                 }
                 let (dl, _) = net.predict_disp(&l, &r);
                 assert_eq!(dl.size(), vec![2, 1, h, w]);
@@ -229,7 +259,7 @@ mod tests {
             let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
             let (l, r) = images(1, 64, 64);
             let out = net.forward_t(&l, &r, true);
-            let loss = out.sigmoids.iter().map(|s| s.mean(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b);
+            let loss = out.disps.iter().map(|s| s.mean(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b);
             loss.backward();
             let mut with_grad = 0;
             for t in vs.trainable_variables() {
@@ -241,6 +271,71 @@ mod tests {
             }
             assert!(with_grad > 10, "{v}: gradients reached only {with_grad} tensors");
         }
+    }
+
+    /// Gives the zero-initialised parts (fusion convolutions, attention output projections) small
+    /// random weights, as training would, so information can cross between the views.
+    fn perturb_zero_init(vs: &nn::VarStore) {
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                if name.starts_with("fusion") || name.contains(".out.") {
+                    let _ = t.copy_(&(Tensor::randn_like(&t) * 0.05));
+                }
+            }
+        });
+    }
+
+    #[test]
+    fn views_exchange_information_and_pairs_stay_separate() {
+        for v in VARIANTS {
+            tch::manual_seed(7);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            perturb_zero_init(&vs);
+            let (l, r) = images(2, 64, 96);
+            let (d0, _) = net.predict_disp(&l, &r);
+            // Change the right image of pair 0 only.
+            let r2 = r.copy();
+            let _ = r2.get(0).g_add_(&(Tensor::rand([3, 64, 96], (Kind::Float, Device::Cpu)) * 0.5));
+            let (d1, _) = net.predict_disp(&l, &r2);
+            let changed = (d1.get(0) - d0.get(0)).abs().max().double_value(&[]);
+            if v == "backbone" {
+                assert_eq!(changed, 0.0, "backbone's left disparity must not see the right image");
+            } else {
+                assert!(changed > 1e-6, "{v}: left disparity ignores the right image ({changed})");
+            }
+            let other = (d1.get(1) - d0.get(1)).abs().max().double_value(&[]);
+            assert_eq!(other, 0.0, "{v}: changing pair 0 changed pair 1");
+        }
+    }
+
+    #[test]
+    fn fresh_se_sd_computes_the_backbone() {
+        tch::manual_seed(3);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let se_sd = HNet::new(&vs.root(), &ModelConfig::preset("se-sd").unwrap());
+        let mut vb = nn::VarStore::new(Device::Cpu);
+        let backbone = HNet::new(&vb.root(), &ModelConfig::preset("backbone").unwrap());
+        vb.copy(&vs).unwrap(); // every backbone variable exists in SE-SD under the same name
+        let (l, r) = images(1, 64, 96);
+        let (a, b) = (se_sd.predict_disp(&l, &r), backbone.predict_disp(&l, &r));
+        assert_eq!((a.0 - b.0).abs().max().double_value(&[]), 0.0);
+        assert_eq!((a.1 - b.1).abs().max().double_value(&[]), 0.0);
+    }
+
+    #[test]
+    fn plan_variant_starts_at_its_read_out() {
+        tch::manual_seed(5);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &ModelConfig::preset("hnet-plan").unwrap());
+        let (l, r) = images(1, 64, 128);
+        let out = tch::no_grad(|| net.forward_t(&l, &r, false));
+        let readout = out.readout.as_ref().expect("hnet-plan returns its read-out");
+        let (h3, w3) = (out.disps[2].size()[2], out.disps[2].size()[3]);
+        let base = readout.upsample_bilinear2d([h3, w3], false, None, None).clamp_min(0.01);
+        let rel = ((&out.disps[2] - &base).abs() / (base.abs() + 1e-3)).max().double_value(&[]);
+        assert!(rel < 1e-5, "scale 2 departs from the read-out by {rel}");
+        assert!(readout.max().double_value(&[]) > 0.0, "read-out is all zero");
     }
 
     #[test]

@@ -1,32 +1,70 @@
 //! Small building blocks shared by the encoder, decoder and fusion layers.
-use tch::{nn, nn::Module, Tensor};
+use super::precision::{current, Precision};
+use tch::{nn, nn::Module, Kind, Tensor};
+
+/// `x` with channels-last strides (NHWC storage behind the NCHW shape), which oneDNN's fast
+/// bf16 convolutions want.
+fn channels_last(x: &Tensor) -> Tensor {
+    x.permute([0, 2, 3, 1]).contiguous().permute([0, 3, 1, 2])
+}
+
+/// A 2-d convolution (tch's `nn::Conv2D` weights, so checkpoints keep their names) that runs in
+/// the thread's [`Precision`]: in bf16 the input and a bf16 copy of the fp32 weights are
+/// channels-last, and the output is cast back to fp32.
+#[derive(Debug)]
+pub struct Conv2d {
+    pub conv: nn::Conv2D,
+    stride: i64,
+    padding: i64,
+}
+
+impl Conv2d {
+    pub fn new(vs: nn::Path, c_in: i64, c_out: i64, k: i64, cfg: nn::ConvConfig) -> Self {
+        let (stride, padding) = (cfg.stride, cfg.padding);
+        Conv2d { conv: nn::conv2d(vs, c_in, c_out, k, cfg), stride, padding }
+    }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        match current() {
+            Precision::Fp32 => x.apply(&self.conv),
+            Precision::Bf16 => {
+                let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
+                let (xb, wb) = (channels_last(&bf(x)), channels_last(&bf(&self.conv.ws)));
+                let bias = self.conv.bs.as_ref().map(bf);
+                xb.conv2d(&wb, bias.as_ref(), [self.stride], [self.padding], [1], 1).to_kind(Kind::Float)
+            }
+        }
+    }
+}
 
 /// 3×3 convolution on a reflection-padded input (monodepth2's `Conv3x3`), keeps the size.
 #[derive(Debug)]
 pub struct ReflectConv3x3 {
-    conv: nn::Conv2D,
+    conv: Conv2d,
 }
 
 impl ReflectConv3x3 {
     pub fn new(vs: nn::Path, c_in: i64, c_out: i64) -> Self {
-        ReflectConv3x3 { conv: nn::conv2d(vs / "conv", c_in, c_out, 3, Default::default()) }
+        ReflectConv3x3 { conv: Conv2d::new(vs / "conv", c_in, c_out, 3, Default::default()) }
     }
 
     /// Sets the bias to a constant and scales the weights, so a disparity head starts near
     /// sigmoid(bias) everywhere instead of wherever the random features push it.
     pub fn init_head(&mut self, bias: f64, weight_scale: f64) {
         tch::no_grad(|| {
-            if let Some(b) = self.conv.bs.as_mut() {
+            if let Some(b) = self.conv.conv.bs.as_mut() {
                 let _ = b.fill_(bias);
             }
-            let _ = self.conv.ws.g_mul_scalar_(weight_scale);
+            let _ = self.conv.conv.ws.g_mul_scalar_(weight_scale);
         });
     }
 }
 
 impl Module for ReflectConv3x3 {
     fn forward(&self, x: &Tensor) -> Tensor {
-        x.reflection_pad2d([1, 1, 1, 1]).apply(&self.conv)
+        self.conv.forward(&x.reflection_pad2d([1, 1, 1, 1]))
     }
 }
 
@@ -49,15 +87,15 @@ impl Module for ConvBlock {
 }
 
 /// 1×1 convolution with bias.
-pub fn conv1x1(vs: nn::Path, c_in: i64, c_out: i64) -> nn::Conv2D {
-    nn::conv2d(vs, c_in, c_out, 1, Default::default())
+pub fn conv1x1(vs: nn::Path, c_in: i64, c_out: i64) -> Conv2d {
+    Conv2d::new(vs, c_in, c_out, 1, Default::default())
 }
 
 /// 1×1 convolution whose weight starts at zero and bias at `bias`: a residual branch that starts
 /// as the identity (bias 0), or an output that starts constant everywhere.
-pub fn conv1x1_const(vs: nn::Path, c_in: i64, c_out: i64, bias: f64) -> nn::Conv2D {
+pub fn conv1x1_const(vs: nn::Path, c_in: i64, c_out: i64, bias: f64) -> Conv2d {
     let cfg = nn::ConvConfig { ws_init: nn::Init::Const(0.0), bs_init: nn::Init::Const(bias), ..Default::default() };
-    nn::conv2d(vs, c_in, c_out, 1, cfg)
+    Conv2d::new(vs, c_in, c_out, 1, cfg)
 }
 
 /// Resizes `x` to `(h, w)` with nearest-neighbour sampling (the decoder's ×2 upsampling,

@@ -1,5 +1,6 @@
 //! The H-Net network (§3.1–3.3).
 pub mod attention;
+pub mod band;
 pub mod decoder;
 pub mod depth;
 pub mod encoder;
@@ -7,7 +8,9 @@ pub mod fusion;
 pub mod hnet;
 pub mod layers;
 pub mod params;
+pub mod precision;
 pub mod pretrained;
+pub mod readout;
 pub mod sinkhorn;
 
 pub use hnet::{HNet, HNetOutput};

@@ -1,23 +1,50 @@
-//! Entropic optimal transport (Eq. 4–5) solved by unrolled Sinkhorn iterations in the log domain,
-//! so it neither overflows nor underflows and stays differentiable end to end (autograd flows
-//! through every iteration to the cost and to the masses).
+//! Entropic optimal transport (Eq. 4–5) solved by unrolled Sinkhorn iterations, differentiable end
+//! to end (autograd flows through every iteration to the cost and to the masses). The iterations run
+//! as matrix–vector scalings of the kernel K = exp(−C/ε) when it fits in floating point (the case for
+//! H-Net's costs e^{1−sim} ∈ [1, e²] at ε = 0.1): two batched mat-vecs per iteration, and backward
+//! keeps only vectors. Otherwise (tiny ε) they run in the log domain, which cannot overflow.
 use tch::Tensor;
 
 /// Transport plan `M [G, P, Q]` minimising ⟨M, C⟩ − ε H(M) subject to `Σ_k M[g,j,k] = mu[g,j]`
-/// and `Σ_j M[g,j,k] = nu[g,k]` (Eq. 5), after `iters` alternating dual updates.
+/// and `Σ_j M[g,j,k] = nu[g,k]` (Eq. 5), after `iters` alternating updates of the duals.
 ///
 /// `cost [G, P, Q]`, `mu [G, P]`, `nu [G, Q]` (each summing to the same total per group).
 /// After the last update the column sums equal `nu` exactly and the row sums approach `mu`.
 pub fn sinkhorn_log(cost: &Tensor, mu: &Tensor, nu: &Tensor, eps: f64, iters: i64) -> Tensor {
     let log_k = cost / (-eps);
+    // A per-group constant shift of log K changes only the duals, not the plan.
+    let log_k = &log_k - log_k.amax([1, 2], true);
+    match sinkhorn_scaling(&log_k.exp(), mu, nu, iters) {
+        Some(plan) => plan,
+        None => sinkhorn_log_domain(&log_k, mu, nu, iters),
+    }
+}
+
+/// Sinkhorn–Knopp scaling `u = mu / K v`, `v = nu / Kᵀ u` from `v = 1`, the same iterates as the
+/// log-domain updates below; None when K's entries under- or overflow (the plan is not finite).
+fn sinkhorn_scaling(k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Option<Tensor> {
+    let kt = k.transpose(1, 2);
+    let mut v = Tensor::ones_like(nu);
+    let mut u = Tensor::ones_like(mu);
+    for _ in 0..iters {
+        u = mu / k.matmul(&v.unsqueeze(2)).squeeze_dim(2);
+        v = nu / kt.matmul(&u.unsqueeze(2)).squeeze_dim(2);
+    }
+    let plan = u.unsqueeze(2) * k * v.unsqueeze(1);
+    let finite = tch::no_grad(|| plan.isfinite().all().int64_value(&[]) == 1);
+    finite.then_some(plan)
+}
+
+/// The same iterations on the duals f = log u, g = log v (logsumexp instead of mat-vecs).
+fn sinkhorn_log_domain(log_k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Tensor {
     // Masses may be zero after ReLU; a floor keeps log finite without changing the plan visibly.
     let log_mu = mu.clamp_min(1e-30).log();
     let log_nu = nu.clamp_min(1e-30).log();
     let mut f = Tensor::zeros_like(&log_mu);
     let mut g = Tensor::zeros_like(&log_nu);
     for _ in 0..iters {
-        f = &log_mu - (&log_k + g.unsqueeze(1)).logsumexp([2], false);
-        g = &log_nu - (&log_k + f.unsqueeze(2)).logsumexp([1], false);
+        f = &log_mu - (log_k + g.unsqueeze(1)).logsumexp([2], false);
+        g = &log_nu - (log_k + f.unsqueeze(2)).logsumexp([1], false);
     }
     (log_k + f.unsqueeze(2) + g.unsqueeze(1)).exp()
 }
@@ -49,6 +76,17 @@ mod tests {
         let (r, c) = marginal_error(&plan, &mu, &nu);
         assert!(r < 1e-6 && c < 1e-9, "row err {r}, col err {c}");
         assert!(plan.min().double_value(&[]) >= 0.0);
+    }
+
+    #[test]
+    fn scaling_and_log_domain_give_the_same_plan() {
+        tch::manual_seed(6);
+        let cost = (Tensor::rand([4, 9, 9], (Kind::Double, Device::Cpu)) * -2.0 + 1.0).exp();
+        let (mu, nu) = (masses(4, 9, 7), masses(4, 9, 8));
+        let log_k = &cost / -0.1;
+        let fast = sinkhorn_scaling(&log_k.exp(), &mu, &nu, 10).expect("finite at eps 0.1");
+        let slow = sinkhorn_log_domain(&log_k, &mu, &nu, 10);
+        assert!((fast - slow).abs().max().double_value(&[]) < 1e-12);
     }
 
     #[test]

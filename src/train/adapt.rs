@@ -34,11 +34,7 @@ pub fn pair_photometric_loss(net: &HNet, cfg: &RunConfig, left: &Tensor, right: 
     let (l, r) = (left.unsqueeze(0), right.unsqueeze(0));
     let lc = adapt_loss_config(cfg, left.size()[2]);
     tch::no_grad(|| {
-        let out = net.forward_t(&l, &r, false);
-        let disps: Vec<(Tensor, Tensor)> = (0..lc.scales).map(|s| {
-            let (a, b) = out.views(s);
-            (net.to_disp(&a), net.to_disp(&b))
-        }).collect();
+        let disps = net.forward_t(&l, &r, false).loss_disps(lc.scales);
         stereo_loss(&lc, &disps, &l, &r).photometric
     })
 }

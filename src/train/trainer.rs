@@ -77,7 +77,7 @@ fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunCon
     let t = &cfg.train;
     let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter };
     let mut rng = Rng::for_item(t.seed ^ 0x5EED_A06E, step as u64);
-    let spe = steps_per_epoch(t, data.len());
+    let spe = steps_per_epoch(t, data.pairs_per_epoch());
     let within = (step as usize) % spe;
     let (mut l, mut r, mut li, mut ri) = (vec![], vec![], vec![], vec![]);
     for k in 0..t.batch_size as usize {
@@ -93,17 +93,15 @@ fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunCon
     Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri) })
 }
 
+/// Steps of one epoch: the config's, or one pass over `n` distinct pairs.
 pub fn steps_per_epoch(t: &crate::config::TrainConfig, n: usize) -> usize {
     if t.steps_per_epoch > 0 { t.steps_per_epoch } else { (n / t.batch_size as usize).max(1) }
 }
 
 /// One optimiser step on a batch; returns (total, photometric, smoothness).
 pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, left_in: &Tensor, right_in: &Tensor, left: &Tensor, right: &Tensor) -> Result<(f64, f64, f64)> {
-    let out = net.forward_t(left_in, right_in, true);
-    let disps: Vec<(Tensor, Tensor)> = (0..loss_cfg.scales).map(|s| {
-        let (l, r) = out.views(s);
-        (net.to_disp(&l), net.to_disp(&r))
-    }).collect();
+    let out = net.forward_crop(left_in, right_in, true, loss_cfg.disparity_width.unwrap_or(left_in.size()[3]));
+    let disps = out.loss_disps(loss_cfg.scales);
     let terms = stereo_loss(loss_cfg, &disps, left, right);
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
@@ -169,7 +167,7 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     }
     let t = cfg.train.clone();
     let loss_cfg = loss_config(&cfg);
-    let spe = steps_per_epoch(&t, train_set.len());
+    let spe = steps_per_epoch(&t, train_set.pairs_per_epoch());
     let total_steps = (spe * t.epochs) as i64;
     let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
     let log = opts.run_dir.join("metrics.jsonl");

@@ -128,6 +128,10 @@ impl StereoDataset for KittiRaw {
     fn len(&self) -> usize {
         self.entries.len()
     }
+    fn pairs_per_epoch(&self) -> usize {
+        let frames: std::collections::HashSet<_> = self.entries.iter().map(|e| (&e.date, &e.folder, e.frame)).collect();
+        frames.len()
+    }
 
     fn get(&self, index: usize) -> Result<StereoPair> {
         let e = self.entries.get(index).with_context(|| format!("KITTI index {index} out of range ({} frames)", self.entries.len()))?;

@@ -1,0 +1,113 @@
+#!/usr/bin/env python3
+"""Held-out accuracy benchmark (issue 8): renders synthetic pairs with a seed that training never
+uses (training uses the run's seed, validation seed + 1000003), predicts them with each hnet run
+given and with OpenCV SGBM (blockSize 5, 3-way mode, holes filled from the left), and prints one
+table of the standard depth metrics (per-image means, ground truth in (1e-3, 80) m, predictions
+clamped to that range, as `hnet eval` does).
+
+    scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--json out.json] RUN...
+"""
+import argparse, json, os, subprocess, sys, tempfile
+import numpy as np
+import cv2
+
+MIN_D, MAX_D = 1e-3, 80.0
+
+
+def metrics(gt, pred):
+    m = (gt > MIN_D) & (gt < MAX_D) & np.isfinite(gt)
+    g = gt[m].astype(np.float64)
+    p = np.clip(np.nan_to_num(pred[m].astype(np.float64), nan=MAX_D, posinf=MAX_D), MIN_D, MAX_D)
+    thresh = np.maximum(g / p, p / g)
+    return {
+        "abs_rel": float(np.mean(np.abs(g - p) / g)),
+        "sq_rel": float(np.mean((g - p) ** 2 / g)),
+        "rmse": float(np.sqrt(np.mean((g - p) ** 2))),
+        "rmse_log": float(np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2))),
+        "a1": float(np.mean(thresh < 1.25)),
+        "a2": float(np.mean(thresh < 1.25 ** 2)),
+        "a3": float(np.mean(thresh < 1.25 ** 3)),
+    }
+
+
+def mean(ms):
+    return {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
+
+
+def fill_from_left(disp):
+    """Invalid disparities (<= 0) take the last valid value to their left (the first to the right at
+    the start of a row): SGBM leaves occlusions at the left of objects empty."""
+    out = disp.copy()
+    for row in out:
+        valid = np.flatnonzero(row > 0)
+        if valid.size == 0:
+            row[:] = 0.1
+            continue
+        idx = np.where(row > 0, np.arange(row.size), 0)
+        np.maximum.accumulate(idx, out=idx)
+        filled = row[idx]
+        filled[: valid[0]] = row[valid[0]]
+        row[:] = filled
+    return out
+
+
+def sgbm_disparity(left, right, num_disp):
+    block = 5
+    sgbm = cv2.StereoSGBM_create(minDisparity=0, numDisparities=num_disp, blockSize=block,
+                                 P1=8 * 3 * block * block, P2=32 * 3 * block * block,
+                                 uniquenessRatio=10, speckleWindowSize=100, speckleRange=2,
+                                 disp12MaxDiff=1, mode=cv2.STEREO_SGBM_MODE_SGBM_3WAY)
+    d = sgbm.compute(left, right).astype(np.float32) / 16.0
+    return fill_from_left(d)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("runs", nargs="*", help="hnet run or checkpoint folders")
+    ap.add_argument("--hnet", default="target/debug/hnet")
+    ap.add_argument("--count", type=int, default=32)
+    ap.add_argument("--seed", type=int, default=424242)
+    ap.add_argument("--width", type=int, default=320)
+    ap.add_argument("--height", type=int, default=96)
+    ap.add_argument("--no-sgbm", action="store_true")
+    ap.add_argument("--json", help="write the table as JSON here")
+    ap.add_argument("--work", help="folder for the rendered pairs and predictions (default: a temporary one)")
+    a = ap.parse_args()
+    work = a.work or tempfile.mkdtemp(prefix="hnet-accuracy-")
+    data = os.path.join(work, "pairs")
+    subprocess.run([a.hnet, "synth", "--out", data, "--count", str(a.count), "--seed", str(a.seed),
+                    "--width", str(a.width), "--height", str(a.height)], check=True)
+    calib = json.load(open(os.path.join(data, "calib.json")))
+    fx, baseline = calib["fx"], calib["baseline"]
+    names = sorted(f[:-4] for f in os.listdir(os.path.join(data, "left")) if f.endswith(".png"))
+    gts = [cv2.imread(os.path.join(data, "depth_left", n + ".png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0 for n in names]
+    rows = {}
+    if not a.no_sgbm:
+        max_disp = fx * baseline / 3.0  # nearest object 3 m
+        num_disp = int(np.ceil((max_disp + 8) / 16.0) * 16)
+        ms = []
+        for n, gt in zip(names, gts):
+            l = cv2.imread(os.path.join(data, "left", n + ".png"))
+            r = cv2.imread(os.path.join(data, "right", n + ".png"))
+            d = sgbm_disparity(l, r, num_disp)
+            ms.append(metrics(gt, fx * baseline / np.maximum(d, 0.1)))
+        rows[f"SGBM (blockSize 5, 3-way, {num_disp} disparities)"] = mean(ms)
+    for i, run in enumerate(a.runs):
+        out = os.path.join(work, f"pred{i}")
+        subprocess.run([a.hnet, "predict", "--checkpoint", run, "--left", os.path.join(data, "left"),
+                        "--right", os.path.join(data, "right"), "--out", out, "--fx", str(fx),
+                        "--baseline", str(baseline)], check=True, stdout=subprocess.DEVNULL)
+        ms = [metrics(gt, np.load(os.path.join(out, n + "_depth.npy"))) for n, gt in zip(names, gts)]
+        rows[run] = mean(ms)
+    print(f"\n{a.count} held-out synthetic pairs, {a.width}x{a.height}, seed {a.seed} ({data})\n")
+    keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+    print("| method | " + " | ".join(keys) + " |")
+    print("|---|" + "---|" * len(keys))
+    for name, m in rows.items():
+        print(f"| {name} | " + " | ".join(f"{m[k]:.4f}" if k != "sq_rel" else f"{m[k]:.3f}" for k in keys) + " |")
+    if a.json:
+        json.dump(rows, open(a.json, "w"), indent=2)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,69 @@
+//! `hnet diagnose`: does each attention block's plan find the true match on held-out synthetic
+//! pairs, does Sinkhorn meet its marginals, and does the network's disparity follow the plan?
+use crate::config::RunConfig;
+use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
+use crate::eval::matching::{diagnose, table};
+use crate::image_io::write_bytes_atomic;
+use crate::model::HNet;
+use crate::train::checkpoint::{load_model, CheckpointMeta, LoadedModel};
+use anyhow::{bail, Result};
+use clap::Args;
+use std::path::PathBuf;
+use tch::{nn, Device};
+
+#[derive(Args, Debug)]
+#[command(group(clap::ArgGroup::new("start").required(true).args(["checkpoint", "from_scratch"])))]
+pub struct DiagnoseArgs {
+    /// Checkpoint to diagnose (run folder or checkpoint folder).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Diagnose a freshly initialised network of `--variant` (at --width × --height) instead.
+    #[arg(long)]
+    pub from_scratch: bool,
+    #[arg(long, default_value = "hnet")]
+    pub variant: String,
+    #[arg(long, default_value_t = 320)]
+    pub width: i64,
+    #[arg(long, default_value_t = 96)]
+    pub height: i64,
+    /// Held-out synthetic pairs, rendered at the model's size.
+    #[arg(long, default_value_t = 16)]
+    pub count: usize,
+    /// Seed of the held-out pairs (training uses the run's seed and seed + 1000003).
+    #[arg(long, default_value_t = 424242)]
+    pub seed: u64,
+    /// Also write the numbers as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+pub fn run(args: DiagnoseArgs) -> Result<()> {
+    let device = Device::cuda_if_available();
+    let model = match &args.checkpoint {
+        Some(c) => load_model(c, device)?,
+        None => {
+            let mut cfg = RunConfig::for_variant(&args.variant)?;
+            cfg.train.width = args.width;
+            cfg.train.height = args.height;
+            cfg.validate()?;
+            tch::manual_seed(cfg.train.seed as i64);
+            let vs = nn::VarStore::new(device);
+            let net = HNet::new(&vs.root(), &cfg.model);
+            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.variant)) }
+        }
+    };
+    if args.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let world = SyntheticWorld::new(SyntheticConfig { width: model.meta.width, height: model.meta.height, seed: args.seed, count: args.count });
+    let blocks = diagnose(&model, &world)?;
+    if blocks.is_empty() {
+        bail!("{} (variant `{}`) has no MEA attention block to diagnose", model.dir.display(), model.meta.variant);
+    }
+    println!("{} at step {}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
+    print!("{}", table(&blocks));
+    if let Some(p) = &args.json {
+        write_bytes_atomic(p, serde_json::to_string_pretty(&blocks)?)?;
+    }
+    Ok(())
+}

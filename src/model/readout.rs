@@ -1,0 +1,66 @@
+//! Beyond the paper (`hnet-plan`): a disparity read out of a band-limited MEA transport plan, as
+//! STTR regresses disparity from its OT plan (Li et al., ICCV 2021, §3.4). For each pixel, the
+//! plan's row gives a weight to every admissible match; the disparity is the weighted mean of the
+//! displacement over a small window around the row's mode, so that a second, distant mode (a
+//! repeated texture) cannot pull the estimate into the middle of the band.
+use tch::{Kind, Tensor};
+
+/// Half-width (feature pixels) of the window around the mode that the read-out averages over.
+pub const MODE_WINDOW: i64 = 2;
+
+/// Disparities in feature pixels `[2B, 1, H, W]` (left views first) from the MEA matching of a
+/// pair batch `[2B·H, W, W]`: groups 0..B·H are l→r (rows: left x_j, columns: right x_k, so
+/// d = x_j − x_k), groups B·H.. are r→l (rows: right x_j, d = x_k − x_j).
+pub fn plan_disparity(plan: &Tensor, batch2: i64, height: i64) -> Tensor {
+    let (g, p, _) = plan.size3().expect("[G, P, P] matching");
+    let x = Tensor::arange(p, (Kind::Float, plan.device()));
+    let shift = x.unsqueeze(1) - x.unsqueeze(0); // x_j − x_k
+    let displacement = Tensor::stack(&[shift.shallow_clone(), shift.neg()], 0).unsqueeze(1); // [2, 1, P, P]
+    let plan4 = plan.to_kind(Kind::Float).view([2, g / 2, p, p]);
+    let mode = plan4.argmax(3, true); // [2, G/2, P, 1]
+    let cols = Tensor::arange(p, (Kind::Int64, plan.device())).view([1, 1, 1, p]);
+    let near_mode = (cols - mode).abs().le(MODE_WINDOW).to_kind(Kind::Float);
+    let weights = plan4 * near_mode;
+    let num = (&weights * displacement).sum_dim_intlist(3i64, false, Kind::Float);
+    let den = weights.sum_dim_intlist(3i64, false, Kind::Float).clamp_min(1e-12);
+    (num / den).clamp_min(0.0).view([batch2, 1, height, p])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::attention::{AttentionConfig, MutualAttention};
+    use crate::config::{Matching, Scope};
+    use tch::{nn, Device};
+
+    /// A textured feature map pair with disparity `d`: left x matches right x − d.
+    fn shifted_pair(d: i64) -> Tensor {
+        tch::manual_seed(2);
+        let wide = Tensor::randn([1, 16, 3, 40 + d], (Kind::Float, Device::Cpu));
+        let left = wide.narrow(3, 0, 40);
+        let right = wide.narrow(3, d, 40);
+        Tensor::cat(&[left, right], 0)
+    }
+
+    #[test]
+    fn read_out_recovers_a_constant_shift() {
+        for matching in [Matching::Ot, Matching::Eg] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 1, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3 };
+            let block = MutualAttention::new(vs.root() / "a", 16, cfg);
+            let pair = shifted_pair(5);
+            let (_, plan) = block.forward_pair_with_matching(&pair);
+            let d = plan_disparity(&plan, 2, 3);
+            assert_eq!(d.size(), vec![2, 1, 3, 40]);
+            // Left pixels x ≥ 5 and right pixels x < 35 have their true match inside the image.
+            let left = d.get(0).narrow(2, 5, 35);
+            let right = d.get(1).narrow(2, 0, 35);
+            // OT's unit masses make the 5 occluded columns push some mass onto visible ones, so a
+            // few pixels may be off; nearly all must read the shift.
+            for (view, t) in [("left", left), ("right", right)] {
+                let within = (t - 5.0).abs().lt(0.5).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+                assert!(within > 0.9, "{matching:?} {view}: only {within} of the pixels read 5 ± 0.5 px");
+            }
+        }
+    }
+}
