@@ -64,6 +64,10 @@ pub struct ModelConfig {
     /// Largest decoder residual around the read-out, as a fraction of the width (tanh-bounded).
     #[serde(default = "default_residual_range")]
     pub residual_range: f64,
+    /// Refine the read-out coarse-to-fine on each finer encoder level's grid (down to 1/2) over
+    /// ±`refine_radius` pixels of that grid (0 = off).
+    #[serde(default)]
+    pub refine_radius: i64,
 }
 
 fn default_residual_range() -> f64 {
@@ -88,6 +92,7 @@ impl ModelConfig {
             disparity_band: 0.0,
             plan_readout: None,
             residual_range: default_residual_range(),
+            refine_radius: 0,
         };
         let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
             matching,
@@ -105,13 +110,14 @@ impl ModelConfig {
             "se-sd-eg-mea" => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
             "se-sd-ot-mnl" => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
             "hnet" => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
-            // SE-SD with OT-MEA blocks on the encoder, one of them at 1/4 whose band-limited plan
-            // gives the disparity that the decoder refines; every block is band-limited to 0.3 of
-            // the width. The decoder sees the read-out instead of attention blocks (docs/accuracy.md).
+            // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width); the 1/8
+            // block's plan gives a disparity that is refined on the 1/4 and 1/2 grids (±2 px each)
+            // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
             "hnet-plan" => ModelConfig {
-                disparity_band: 0.3,
-                plan_readout: Some(1),
-                ..with(Matching::Ot, Scope::Mea, &[1, 2, 3, 4], &[])
+                disparity_band: 0.2,
+                plan_readout: Some(2),
+                refine_radius: 2,
+                ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
             other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
         })
@@ -157,6 +163,12 @@ impl ModelConfig {
             if self.scope != Scope::Mea || self.disparity_band <= 0.0 {
                 bail!("model.plan_readout needs model.scope \"mea\" and a model.disparity_band > 0 (an unbanded read-out starts at the row centre)");
             }
+        }
+        if !(0..=8).contains(&self.refine_radius) {
+            bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
+        }
+        if self.refine_radius > 0 && self.plan_readout.is_none() {
+            bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
         }
         if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
             bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);

@@ -182,3 +182,25 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
     assert!(meta.step >= 3, "the interrupt checkpoint holds the steps taken: {}", meta.step);
     assert!(hnet::train::checkpoint::load_model(&run, tch::Device::Cpu).is_ok());
 }
+
+#[test]
+fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("d.json");
+    let o = hnet(&["diagnose", "--from-scratch", "--variant", "hnet-plan", "--width", "96", "--height", "64", "--count", "2", "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let blocks: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let blocks = blocks.as_array().unwrap();
+    assert_eq!(blocks.len(), 3, "hnet-plan has three encoder MEA blocks: {blocks:?}");
+    for b in blocks {
+        assert!(b["pixels"].as_u64().unwrap() > 0, "{b}");
+        for k in ["peak_within_1px", "output_within_1px", "output_agrees_with_peak"] {
+            let v = b[k].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&v), "{k} = {v}");
+        }
+    }
+    // A fresh band-limited plan already finds most matches at 1/8 on textured synthetic scenes.
+    assert!(blocks[0]["peak_within_1px"].as_f64().unwrap() > 0.5, "{}", blocks[0]);
+    let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1"]);
+    assert!(!o.status.success() && text(&o).contains("no MEA attention block") && !text(&o).contains("panicked"), "{}", text(&o));
+}

@@ -4,6 +4,7 @@ use anyhow::Result;
 use hnet::config::RunConfig;
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{source, StereoDataset, StereoPair};
+use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
 use hnet::train::checkpoint::load_model;
@@ -26,10 +27,10 @@ fn tiny(variant: &str) -> RunConfig {
     cfg
 }
 
-#[test]
-fn two_steps_reduce_the_loss_on_a_fixed_batch() {
+/// The loss of the first and the third step on a fixed batch.
+fn first_and_third_loss(variant: &str, precision: Precision) -> (f64, f64) {
     tch::manual_seed(0);
-    let cfg = tiny("hnet");
+    let cfg = tiny(variant);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = HNet::new(&vs.root(), &cfg.model);
     let mut opt = Adam::new(&vs, 1e-4);
@@ -38,10 +39,29 @@ fn two_steps_reduce_the_loss_on_a_fixed_batch() {
     let l = Tensor::stack(&pairs.iter().map(|p| p.left.shallow_clone()).collect::<Vec<_>>(), 0);
     let r = Tensor::stack(&pairs.iter().map(|p| p.right.shallow_clone()).collect::<Vec<_>>(), 0);
     let lc = loss_config(&cfg);
-    let first = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
-    train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap();
-    let third = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
-    assert!(third < first, "loss did not fall: {first} -> {third}");
+    precision::with(precision, || {
+        let first = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
+        train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap();
+        (first, train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0)
+    })
+}
+
+#[test]
+fn two_steps_reduce_the_loss_on_a_fixed_batch() {
+    for variant in ["hnet", "hnet-plan"] {
+        let (first, third) = first_and_third_loss(variant, Precision::Fp32);
+        assert!(third < first, "{variant}: loss did not fall: {first} -> {third}");
+    }
+}
+
+#[test]
+fn bf16_steps_reduce_the_loss_like_fp32() {
+    let (f32_first, f32_third) = first_and_third_loss("hnet", Precision::Fp32);
+    let (bf_first, bf_third) = first_and_third_loss("hnet", Precision::Bf16);
+    assert!(bf_third < bf_first, "bf16: loss did not fall: {bf_first} -> {bf_third}");
+    assert!((bf_first - f32_first).abs() < 0.02 * f32_first, "first losses differ: bf16 {bf_first} fp32 {f32_first}");
+    let (drop_bf, drop_f32) = (bf_first - bf_third, f32_first - f32_third);
+    assert!(drop_bf > 0.5 * drop_f32, "bf16 fell by {drop_bf}, fp32 by {drop_f32}");
 }
 
 fn weights(path: &std::path::Path) -> Vec<(String, Tensor)> {
@@ -62,6 +82,7 @@ fn resume_continues_exactly_and_checkpoints_reload_identically() {
         run_dir: dir.path().join(run),
         resume,
         max_steps: Some(max),
+        max_minutes: None,
         progress: false,
         device: Device::Cpu,
     };
@@ -108,7 +129,7 @@ impl StereoDataset for Poisoned {
 #[test]
 fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = TrainOptions { config: tiny("backbone"), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), progress: false, device: Device::Cpu };
+    let opts = TrainOptions { config: tiny("backbone"), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), max_minutes: None, progress: false, device: Device::Cpu };
     let err = format!("{:#}", train(&opts, &Poisoned, None).err().expect("training on NaN must fail"));
     assert!(err.contains("non-finite loss") && err.contains("step 0"), "{err}");
     assert!(err.contains("step-00000000"), "names the last good checkpoint: {err}");

@@ -12,7 +12,7 @@ use tch::{nn, Device, Kind, Tensor};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Variant to time (one of backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet).
+    /// Variant to time (one of backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet, hnet-plan).
     #[arg(long, default_value = "hnet")]
     pub variant: String,
     #[arg(long, default_value_t = 192)]

@@ -68,7 +68,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());
     println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
     let device = Device::cuda_if_available();
-    let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), progress: false, device };
+    let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), max_minutes: None, progress: false, device };
     train(&opts, train_set.as_ref(), None)?;
     let size = (cfg.train.height, cfg.train.width);
     let before = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;

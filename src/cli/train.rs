@@ -12,7 +12,7 @@ pub struct TrainArgs {
     /// Run configuration (JSON, see configs/). Without it, `--variant` with default settings.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Variant when no --config is given: backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet.
+    /// Variant when no --config is given: backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet (the paper), hnet-plan (plan read-out, beyond the paper).
     #[arg(long, default_value = "hnet")]
     pub variant: String,
     /// Training data: `synthetic` (built-in world), `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`
@@ -59,6 +59,9 @@ pub struct TrainArgs {
     /// Stop after this many optimiser steps in total.
     #[arg(long)]
     pub max_steps: Option<i64>,
+    /// Stop after this many minutes of training (with a checkpoint and a validation).
+    #[arg(long)]
+    pub max_minutes: Option<f64>,
     /// Where the run's checkpoints and metrics.jsonl go (default: runs/<variant>-<unix time>).
     #[arg(long)]
     pub run_dir: Option<PathBuf>,
@@ -116,7 +119,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (None, None) => default_run_dir(&cfg.variant),
     };
     install_interrupt_handler();
-    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume: args.resume.clone(), max_steps: args.max_steps, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
+    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume: args.resume.clone(), max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
     let summary = train(&opts, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);

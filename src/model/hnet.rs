@@ -12,6 +12,7 @@ use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
 use super::layers::split_views;
 use super::readout::plan_disparity;
+use super::refine::refine;
 use crate::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use anyhow::{bail, Result};
@@ -156,13 +157,25 @@ impl HNet {
             if let Some(att) = &self.encoder_attention[level] {
                 let (y, m) = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
                 if self.cfg.plan_readout == Some(level) {
-                    let (fh, fw) = (f.size()[2], f.size()[3]);
-                    readout = Some(plan_disparity(&m, 2 * batch, fh) * per_pixel(fw));
+                    readout = Some(plan_disparity(&m, 2 * batch, f.size()[2])); // pixels of this grid
                 }
                 f = y;
             }
             feats.push(f);
         }
+        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2,
+        // then in network units.
+        let readout = readout.map(|mut px| {
+            if self.cfg.refine_radius > 0 {
+                for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+                    let (fh, fw, from_w) = (f.size()[2], f.size()[3], px.size()[3]);
+                    let coarse = px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / from_w as f64);
+                    px = refine(f, &coarse, self.cfg.refine_radius);
+                }
+            }
+            let fw = px.size()[3];
+            px * per_pixel(fw)
+        });
         if self.cfg.siamese {
             feats = feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect();
         }
@@ -336,6 +349,23 @@ mod tests {
         let rel = ((&out.disps[2] - &base).abs() / (base.abs() + 1e-3)).max().double_value(&[]);
         assert!(rel < 1e-5, "scale 2 departs from the read-out by {rel}");
         assert!(readout.max().double_value(&[]) > 0.0, "read-out is all zero");
+    }
+
+    #[test]
+    fn bf16_forward_matches_fp32() {
+        use crate::model::precision::{with, Precision};
+        for v in ["backbone", "hnet", "hnet-plan"] {
+            tch::manual_seed(8);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            perturb_zero_init(&vs);
+            let (l, r) = images(1, 64, 96);
+            let (a, _) = net.predict_disp(&l, &r);
+            let (b, _) = with(Precision::Bf16, || net.predict_disp(&l, &r));
+            // bf16 keeps 8 bits of mantissa: a few parts in a thousand per layer.
+            let rel = ((&a - &b).abs() / a.abs().clamp_min(1e-3)).mean(Kind::Float).double_value(&[]);
+            assert!(rel < 0.03, "{v}: bf16 disparity differs from fp32 by {rel} on average");
+        }
     }
 
     #[test]

@@ -11,6 +11,7 @@ pub mod params;
 pub mod precision;
 pub mod pretrained;
 pub mod readout;
+pub mod refine;
 pub mod sinkhorn;
 
 pub use hnet::{HNet, HNetOutput};

@@ -52,14 +52,14 @@ mod tests {
             let (_, plan) = block.forward_pair_with_matching(&pair);
             let d = plan_disparity(&plan, 2, 3);
             assert_eq!(d.size(), vec![2, 1, 3, 40]);
-            // Left pixels x ≥ 5 and right pixels x < 35 have their true match inside the image.
-            let left = d.get(0).narrow(2, 5, 35);
-            let right = d.get(1).narrow(2, 0, 35);
-            // OT's unit masses make the 5 occluded columns push some mass onto visible ones, so a
-            // few pixels may be off; nearly all must read the shift.
+            // OT's uniform masses make the columns without a partner (the 5 occluded ones at
+            // each end) push mass onto their neighbours' matches, which the learned masses Θ are
+            // there to prevent; away from both ends every pixel must read the shift.
+            let left = d.get(0).narrow(2, 10, 25);
+            let right = d.get(1).narrow(2, 5, 25);
             for (view, t) in [("left", left), ("right", right)] {
                 let within = (t - 5.0).abs().lt(0.5).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-                assert!(within > 0.9, "{matching:?} {view}: only {within} of the pixels read 5 ± 0.5 px");
+                assert!(within > 0.95, "{matching:?} {view}: only {within} of the pixels read 5 ± 0.5 px");
             }
         }
     }

@@ -39,6 +39,9 @@ pub struct TrainOptions {
     pub resume: Option<PathBuf>,
     /// Stop after this many optimiser steps in total (None = all epochs).
     pub max_steps: Option<i64>,
+    /// Stop (with a checkpoint and a validation) once training has run this long, for
+    /// equal-time comparisons and CPU budgets.
+    pub max_minutes: Option<f64>,
     pub progress: bool,
     pub device: Device,
 }
@@ -187,6 +190,18 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     while step < end_step {
         if INTERRUPTED.load(Ordering::SeqCst) {
             interrupted = true;
+            break;
+        }
+        if opts.max_minutes.is_some_and(|m| started.elapsed().as_secs_f64() >= 60.0 * m) {
+            if step > start_step {
+                last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(step))?;
+                if let Some(v) = val_set {
+                    let m = validate(&net, opts.device, v, (t.height, t.width))?;
+                    say(&bar, format!("time limit at step {step}: validation:\n{}", m.table()));
+                    append_jsonl(&log, &json!({"step": step, "epoch": step as usize / spe, "val": m}))?;
+                    val = Some(m);
+                }
+            }
             break;
         }
         let epoch = step as usize / spe;
