@@ -18,17 +18,9 @@ use std::path::PathBuf;
 use tch::{nn, Device, Tensor};
 
 #[derive(Args, Debug)]
-#[command(group(clap::ArgGroup::new("start").required(true).args(["checkpoint", "from_scratch"])))]
 pub struct AdaptArgs {
-    /// Checkpoint to start from (run folder or checkpoint folder).
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// Start from a freshly initialised network of `--variant` instead.
-    #[arg(long)]
-    pub from_scratch: bool,
-    /// Variant for --from-scratch.
-    #[arg(long, default_value = "hnet")]
-    pub variant: String,
+    #[command(flatten)]
+    pub start: super::start::ModelStart,
     #[arg(long)]
     pub left: PathBuf,
     #[arg(long)]
@@ -85,14 +77,14 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let (_, h, w) = left.size3()?;
     let device = Device::cuda_if_available();
     // Start: a checkpoint (scored as it would normally predict) or a fresh network.
-    let (vs, net, mut cfg, before_disp) = match &args.checkpoint {
+    let (vs, net, mut cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
             let m = load_model(p, device)?;
             let before = m.predict_pair(&left, &right)?.0;
             (m.vs, m.net, m.meta.config, before)
         }
         None => {
-            let cfg = RunConfig::for_variant(&args.variant).context("--variant")?;
+            let cfg = RunConfig::for_variant(&args.start.variant).context("--variant")?;
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);

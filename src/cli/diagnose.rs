@@ -12,16 +12,9 @@ use std::path::PathBuf;
 use tch::{nn, Device};
 
 #[derive(Args, Debug)]
-#[command(group(clap::ArgGroup::new("start").required(true).args(["checkpoint", "from_scratch"])))]
 pub struct DiagnoseArgs {
-    /// Checkpoint to diagnose (run folder or checkpoint folder).
-    #[arg(long)]
-    pub checkpoint: Option<PathBuf>,
-    /// Diagnose a freshly initialised network of `--variant` (at --width × --height) instead.
-    #[arg(long)]
-    pub from_scratch: bool,
-    #[arg(long, default_value = "hnet")]
-    pub variant: String,
+    #[command(flatten)]
+    pub start: super::start::ModelStart,
     #[arg(long, default_value_t = 320)]
     pub width: i64,
     #[arg(long, default_value_t = 96)]
@@ -39,17 +32,17 @@ pub struct DiagnoseArgs {
 
 pub fn run(args: DiagnoseArgs) -> Result<()> {
     let device = Device::cuda_if_available();
-    let model = match &args.checkpoint {
+    let model = match &args.start.checkpoint {
         Some(c) => load_model(c, device)?,
         None => {
-            let mut cfg = RunConfig::for_variant(&args.variant)?;
+            let mut cfg = RunConfig::for_variant(&args.start.variant)?;
             cfg.train.width = args.width;
             cfg.train.height = args.height;
             cfg.validate()?;
             tch::manual_seed(cfg.train.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);
-            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.variant)) }
+            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.start.variant)) }
         }
     };
     if args.count == 0 {

@@ -9,6 +9,7 @@ mod diagnose;
 mod params;
 mod plot;
 mod predict;
+mod start;
 mod synth;
 pub mod train;
 mod eval;

@@ -298,13 +298,19 @@ mod tests {
         });
     }
 
+    /// A network of `variant` from `seed` whose zero-initialised parts are perturbed.
+    fn perturbed_net(variant: &str, seed: i64) -> (nn::VarStore, HNet) {
+        tch::manual_seed(seed);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &ModelConfig::preset(variant).unwrap());
+        perturb_zero_init(&vs);
+        (vs, net)
+    }
+
     #[test]
     fn views_exchange_information_and_pairs_stay_separate() {
         for v in VARIANTS {
-            tch::manual_seed(7);
-            let vs = nn::VarStore::new(Device::Cpu);
-            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
-            perturb_zero_init(&vs);
+            let (_vs, net) = perturbed_net(v, 7);
             let (l, r) = images(2, 64, 96);
             let (d0, _) = net.predict_disp(&l, &r);
             // Change the right image of pair 0 only.
@@ -355,10 +361,7 @@ mod tests {
     fn bf16_forward_matches_fp32() {
         use crate::model::precision::{with, Precision};
         for v in ["backbone", "hnet", "hnet-plan"] {
-            tch::manual_seed(8);
-            let vs = nn::VarStore::new(Device::Cpu);
-            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
-            perturb_zero_init(&vs);
+            let (_vs, net) = perturbed_net(v, 8);
             let (l, r) = images(1, 64, 96);
             let (a, _) = net.predict_disp(&l, &r);
             let (b, _) = with(Precision::Bf16, || net.predict_disp(&l, &r));
