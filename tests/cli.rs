@@ -194,7 +194,7 @@ fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
     assert_eq!(blocks.len(), 3, "hnet-plan has three encoder MEA blocks: {blocks:?}");
     for b in blocks {
         assert!(b["pixels"].as_u64().unwrap() > 0, "{b}");
-        for k in ["peak_within_1px", "output_within_1px", "output_agrees_with_peak"] {
+        for k in ["peak_within_1px", "output_within_1px", "output_agrees_with_peak", "output_within_1_image_px"] {
             let v = b[k].as_f64().unwrap();
             assert!((0.0..=1.0).contains(&v), "{k} = {v}");
         }

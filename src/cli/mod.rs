@@ -27,8 +27,8 @@ stereo pairs. Start with `hnet demo`; see README.md."
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
-    /// Convolution precision: bf16 (channels-last; about 5x faster on CPUs with AMX/AVX512-BF16) or
-    /// fp32. Default: bf16 where the CPU has amx_bf16 or avx512_bf16, else fp32. Weights, optimiser
+    /// Convolution precision: bf16 (channels-last; fast only where the CPU has AMX or AVX512-BF16,
+    /// emulated and slower elsewhere) or fp32. Default: bf16 where the CPU has amx_bf16 or avx512_bf16, else fp32. Weights, optimiser
     /// state, losses and Sinkhorn stay fp32 either way, and checkpoints load under both.
     #[arg(long, global = true, value_enum)]
     pub precision: Option<crate::model::precision::Precision>,

@@ -25,6 +25,9 @@ pub struct BlockMatching {
     pub output_within_1px: f64,
     /// Fraction where the network's disparity is within 1 feature pixel of the plan's peak.
     pub output_agrees_with_peak: f64,
+    /// Fraction where the network's disparity is within 1 image pixel of the truth (a feature
+    /// pixel at 1/8 spans 8 image pixels, too coarse to tell a ground prior from a match).
+    pub output_within_1_image_px: f64,
     /// Largest relative deviation of a row's / column's sum from the mean row / column sum.
     pub row_sum_error: f64,
     pub col_sum_error: f64,
@@ -33,7 +36,7 @@ pub struct BlockMatching {
 /// Scores `model` on every pair of `data` that has `depth_left` (MEA blocks only).
 pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<BlockMatching>> {
     let mut blocks: Vec<BlockMatching> = Vec::new();
-    let mut counts: Vec<[usize; 3]> = Vec::new();
+    let mut counts: Vec<[usize; 4]> = Vec::new();
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let Some(gt) = &pair.depth_left else { continue };
@@ -48,7 +51,7 @@ pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<Blo
         for (b, rec) in records.iter().filter(|r| r.scope == Scope::Mea).enumerate() {
             if blocks.len() <= b {
                 blocks.push(BlockMatching { place: rec.place.clone(), ..Default::default() });
-                counts.push([0; 3]);
+                counts.push([0; 4]);
             }
             let (fh, fw) = (rec.height, rec.width);
             let m = rec.matching.to_kind(Kind::Float).to_device(tch::Device::Cpu); // [fh, fw, fw]
@@ -79,6 +82,7 @@ pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<Blo
                     c[0] += ((peak_d - true_d).abs() <= 1.0) as usize;
                     c[1] += ((out_d - true_d).abs() <= 1.0) as usize;
                     c[2] += ((out_d - peak_d).abs() <= 1.0) as usize;
+                    c[3] += ((out_d - true_d).abs() <= scale) as usize;
                     block.pixels += 1;
                 }
             }
@@ -89,17 +93,18 @@ pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<Blo
         block.peak_within_1px = c[0] as f64 / n;
         block.output_within_1px = c[1] as f64 / n;
         block.output_agrees_with_peak = c[2] as f64 / n;
+        block.output_within_1_image_px = c[3] as f64 / n;
     }
     Ok(blocks)
 }
 
 /// The table `hnet diagnose` prints.
 pub fn table(blocks: &[BlockMatching]) -> String {
-    let mut s = format!("{:<28} {:>8} {:>10} {:>10} {:>10} {:>9} {:>9}\n", "block (MEA, l→r)", "pixels", "peak ±1", "output ±1", "out≈peak", "row err", "col err");
+    let mut s = format!("{:<28} {:>8} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}\n", "block (MEA, l→r)", "pixels", "peak ±1", "output ±1", "out≈peak", "out ±1 px", "row err", "col err");
     for b in blocks {
         s += &format!(
-            "{:<28} {:>8} {:>9.1}% {:>9.1}% {:>9.1}% {:>9.4} {:>9.4}\n",
-            b.place, b.pixels, 100.0 * b.peak_within_1px, 100.0 * b.output_within_1px, 100.0 * b.output_agrees_with_peak, b.row_sum_error, b.col_sum_error
+            "{:<28} {:>8} {:>9.1}% {:>9.1}% {:>9.1}% {:>9.1}% {:>9.4} {:>9.4}\n",
+            b.place, b.pixels, 100.0 * b.peak_within_1px, 100.0 * b.output_within_1px, 100.0 * b.output_agrees_with_peak, 100.0 * b.output_within_1_image_px, b.row_sum_error, b.col_sum_error
         );
     }
     s
