@@ -32,7 +32,7 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let run = dir.path().join("adapted");
     let o = hnet(&[
-        "adapt", "--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--steps", "30",
+        "adapt", "--from-scratch", "--variant", "hnet", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--steps", "30",
         "--crop-height", "64", "--crop-width", "96", "--gt-disp", gt_path.to_str().unwrap(), "--out", run.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
