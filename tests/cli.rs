@@ -202,5 +202,5 @@ fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
     // A fresh band-limited plan already finds most matches at 1/8 on textured synthetic scenes.
     assert!(blocks[0]["peak_within_1px"].as_f64().unwrap() > 0.5, "{}", blocks[0]);
     let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1"]);
-    assert!(!o.status.success() && text(&o).contains("no MEA attention block") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(!o.status.success() && text(&o).contains("backbone") && text(&o).contains("no attention block") && !text(&o).contains("panicked"), "{}", text(&o));
 }
