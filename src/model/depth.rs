@@ -24,6 +24,11 @@ pub fn disp_to_pixels(disp: &Tensor, width: i64) -> Tensor {
     disp * (FOCAL_NORM * STEREO_T * width as f64)
 }
 
+/// Horizontal shift in pixels of an image `width` pixels wide → network disparity (the inverse).
+pub fn pixels_to_disp(pixels: f64, width: i64) -> f64 {
+    pixels / (FOCAL_NORM * STEREO_T * width as f64)
+}
+
 /// Network disparity → metric depth for a rig with focal `fx_px` (at `width`) and `baseline` metres.
 pub fn disp_to_metric_depth(disp: &Tensor, width: i64, fx_px: f64, baseline: f64) -> Tensor {
     (disp_to_pixels(disp, width).clamp_min(1e-6)).reciprocal() * (fx_px * baseline)

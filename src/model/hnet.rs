@@ -6,7 +6,7 @@
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
 use super::decoder::{DepthDecoder, NUM_SCALES};
-use super::depth::{sigmoid_to_disp, FOCAL_NORM, STEREO_T};
+use super::depth::{pixels_to_disp, sigmoid_to_disp};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
@@ -137,7 +137,7 @@ impl HNet {
     fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
         let batch = left.size()[0];
         // Network disparity per pixel of an image `w` pixels wide, in units of `disparity_width`.
-        let per_pixel = |w: i64| 1.0 / (FOCAL_NORM * STEREO_T * disparity_width as f64) * (left.size()[3] as f64 / w as f64);
+        let per_pixel = |w: i64| pixels_to_disp(left.size()[3] as f64 / w as f64, disparity_width);
         let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
             let (y, m) = att.forward_pair_with_matching(f);
             if let Some(rec) = record.as_deref_mut() {
