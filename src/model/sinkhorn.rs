@@ -12,8 +12,12 @@ use tch::Tensor;
 /// After the last update the column sums equal `nu` exactly and the row sums approach `mu`.
 pub fn sinkhorn_log(cost: &Tensor, mu: &Tensor, nu: &Tensor, eps: f64, iters: i64) -> Tensor {
     let log_k = cost / (-eps);
-    // A per-group constant shift of log K changes only the duals, not the plan.
-    let log_k = &log_k - log_k.amax([1, 2], true);
+    // Shifting a row or a column of log K changes only that dual, not the plan. After the row
+    // maxima and then the column maxima are subtracted, every row and column of K peaks at 1, so
+    // the scalings stay within a few orders of the masses; a group-wide shift leaves a row that
+    // matches nothing well at e^{−64} (ε = 0.1), and backward squares its 1e27 scaling to inf.
+    let log_k = &log_k - log_k.amax([2], true);
+    let log_k = &log_k - log_k.amax([1], true);
     match sinkhorn_scaling(&log_k.exp(), mu, nu, iters) {
         Some(plan) => plan,
         None => sinkhorn_log_domain(&log_k, mu, nu, iters),
@@ -104,6 +108,25 @@ mod tests {
         let z = Tensor::from_slice(&[0.0f32, 0.5, 0.5]).view([1, 3]);
         let plan = sinkhorn_log(&cost, &z, &u, 0.1, 20);
         assert!(plan.isfinite().all().int64_value(&[]) == 1, "zero mass");
+    }
+
+    #[test]
+    fn gradients_stay_finite_when_a_row_matches_nothing_well() {
+        // Float32 at ε = 0.1, as in training: row 0 sees only the worst cost e² (similarity −1),
+        // the other rows have perfect matches, and a band leaves each row three admissible
+        // columns. Shifted by the group's maximum, row 0's kernel is e^{−63.9}: its scaling u
+        // reaches 1e27 and backward squares it past float's range.
+        let p = 6;
+        let sim = Tensor::eye(p, (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+        let _ = sim.get(0).fill_(-1.0);
+        let cost = (sim.neg() + 1.0).exp();
+        let outside = crate::model::band::outside_band(p, 2, Device::Cpu).get(0).get(0);
+        let cost = cost.masked_fill(&outside, 1e4).unsqueeze(0).set_requires_grad(true);
+        let u = Tensor::full([1, p], 1.0 / p as f64, (Kind::Float, Device::Cpu));
+        let plan = sinkhorn_log(&cost, &u, &u, 0.1, 10);
+        let weights = Tensor::arange(p * p, (Kind::Float, Device::Cpu)).view([1, p, p]);
+        let grad = Tensor::run_backward(&[(plan * weights).sum(Kind::Float)], &[&cost], false, false).remove(0);
+        assert!(grad.isfinite().all().int64_value(&[]) == 1, "non-finite gradient: {grad:?}");
     }
 
     #[test]
