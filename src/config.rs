@@ -68,6 +68,10 @@ pub struct ModelConfig {
     /// ±`refine_radius` pixels of that grid (0 = off).
     #[serde(default)]
     pub refine_radius: i64,
+    /// Give the read-out's edge pixels whose match lies outside the other image their inner
+    /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
+    #[serde(default)]
+    pub border_fill: bool,
 }
 
 fn default_residual_range() -> f64 {
@@ -93,6 +97,7 @@ impl ModelConfig {
             plan_readout: None,
             residual_range: default_residual_range(),
             refine_radius: 0,
+            border_fill: false,
         };
         let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
             matching,
@@ -117,6 +122,7 @@ impl ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
+                border_fill: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
             other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
@@ -169,6 +175,9 @@ impl ModelConfig {
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
+        }
+        if self.border_fill && self.plan_readout.is_none() {
+            bail!("model.border_fill fills the plan's read-out: set model.plan_readout");
         }
         if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
             bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);

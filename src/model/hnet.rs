@@ -10,7 +10,9 @@ use super::depth::{pixels_to_disp, sigmoid_to_disp};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
+use super::band::band_pixels;
 use super::layers::split_views;
+use super::occlusion::fill_border_occlusions;
 use super::readout::plan_disparity;
 use super::refine::refine;
 use crate::config::ModelConfig;
@@ -163,14 +165,19 @@ impl HNet {
             }
             feats.push(f);
         }
-        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2,
-        // then in network units.
-        let readout = readout.map(|mut px| {
+        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2
+        // (edge pixels without a match filled from inside at each grid), then in network units.
+        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3])) {
+            (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
+            _ => px,
+        };
+        let readout = readout.map(|px| {
+            let mut px = fill(px);
             if self.cfg.refine_radius > 0 {
                 for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
                     let (fh, fw, from_w) = (f.size()[2], f.size()[3], px.size()[3]);
                     let coarse = px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / from_w as f64);
-                    px = refine(f, &coarse, self.cfg.refine_radius);
+                    px = fill(refine(f, &coarse, self.cfg.refine_radius));
                 }
             }
             let fw = px.size()[3];

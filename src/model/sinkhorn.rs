@@ -24,8 +24,15 @@ pub fn sinkhorn_log(cost: &Tensor, mu: &Tensor, nu: &Tensor, eps: f64, iters: i6
     }
 }
 
+/// Largest scaling u or v the fast path accepts. With K's rows and columns peaking at 1, a
+/// feasible problem keeps u ≲ 1 and v ≲ P; masses a band cannot carry (a column reachable only
+/// from rows with almost no mass) make them grow geometrically, and backward, which divides by
+/// K v and Kᵀ u, overflows long before the plan itself does.
+const MAX_SCALING: f64 = 1e6;
+
 /// Sinkhorn–Knopp scaling `u = mu / K v`, `v = nu / Kᵀ u` from `v = 1`, the same iterates as the
-/// log-domain updates below; None when K's entries under- or overflow (the plan is not finite).
+/// log-domain updates below; None when K's entries under- or overflow or the scalings leave
+/// (0, [`MAX_SCALING`]].
 fn sinkhorn_scaling(k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Option<Tensor> {
     let kt = k.transpose(1, 2);
     let mut v = Tensor::ones_like(nu);
@@ -35,8 +42,9 @@ fn sinkhorn_scaling(k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Option<
         v = nu / kt.matmul(&u.unsqueeze(2)).squeeze_dim(2);
     }
     let plan = u.unsqueeze(2) * k * v.unsqueeze(1);
-    let finite = tch::no_grad(|| plan.isfinite().all().int64_value(&[]) == 1);
-    finite.then_some(plan)
+    let in_range = |t: &Tensor| t.isfinite().all().int64_value(&[]) == 1 && t.max().double_value(&[]) <= MAX_SCALING;
+    let ok = tch::no_grad(|| in_range(&plan) && in_range(&u) && in_range(&v));
+    ok.then_some(plan)
 }
 
 /// The same iterations on the duals f = log u, g = log v (logsumexp instead of mat-vecs).
@@ -127,6 +135,37 @@ mod tests {
         let weights = Tensor::arange(p * p, (Kind::Float, Device::Cpu)).view([1, p, p]);
         let grad = Tensor::run_backward(&[(plan * weights).sum(Kind::Float)], &[&cost], false, false).remove(0);
         assert!(grad.isfinite().all().int64_value(&[]) == 1, "non-finite gradient: {grad:?}");
+    }
+
+    #[test]
+    fn gradients_stay_finite_when_the_band_makes_the_masses_infeasible() {
+        // Learned masses need not fit a band: the last right column can only be reached from the
+        // last left row (d ≥ 0), which carries almost no mass, so Sinkhorn's scalings diverge.
+        let p = 10;
+        let opts = (Kind::Float, Device::Cpu);
+        tch::manual_seed(5);
+        let cost = (Tensor::rand([1, p, p], opts) * 2.0 - 1.0).neg().exp() + 0.0;
+        let outside = crate::model::band::outside_band(p, 2, Device::Cpu).get(0);
+        let cost = cost.masked_fill(&outside, 1e4).set_requires_grad(true);
+        let mut mu = vec![1.0f32; p as usize];
+        mu[p as usize - 1] = 1e-7;
+        let mut nu = vec![1.0f32; p as usize];
+        nu[p as usize - 1] = 5.0;
+        let norm = |m: Vec<f32>| {
+            let t = Tensor::from_slice(&m).view([1, p]);
+            &t / t.sum(Kind::Float)
+        };
+        let (mu, nu) = (norm(mu).set_requires_grad(true), norm(nu));
+        let weights = Tensor::arange(p * p, opts).view([1, p, p]);
+        // Some iteration counts leave the plan finite while the scalings are already far out of
+        // range, which only backward notices.
+        for iters in 1..=10 {
+            let plan = sinkhorn_log(&cost, &mu, &nu, 0.1, iters);
+            let grads = Tensor::run_backward(&[(plan * &weights).sum(Kind::Float)], &[&cost, &mu], false, false);
+            for g in grads {
+                assert!(g.isfinite().all().int64_value(&[]) == 1, "{iters} iterations: non-finite gradient {g:?}");
+            }
+        }
     }
 
     #[test]

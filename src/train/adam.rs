@@ -32,7 +32,21 @@ impl Adam {
     }
 
     /// One update with bias-corrected moments; variables without a gradient are left alone.
-    pub fn step(&mut self) {
+    /// A non-finite gradient anywhere is an error naming the variable, and nothing is updated
+    /// (one NaN would otherwise spread through the moments into every weight).
+    pub fn step(&mut self) -> Result<()> {
+        let bad: Vec<&str> = self
+            .params
+            .iter()
+            .filter(|(_, p)| {
+                let g = p.grad();
+                g.defined() && tch::no_grad(|| g.isfinite().all().int64_value(&[]) == 0)
+            })
+            .map(|(name, _)| name.as_str())
+            .collect();
+        if let Some(first) = bad.first() {
+            bail!("non-finite gradient in `{first}` and {} more of {} variables", bad.len() - 1, self.params.len());
+        }
         self.step += 1;
         let t = self.step as i32;
         let bc1 = 1.0 - self.beta1.powi(t);
@@ -50,6 +64,7 @@ impl Adam {
                 let _ = p.g_sub_(&update);
             }
         });
+        Ok(())
     }
 
     /// Writes the moments and the step count as safetensors (`m.<name>`, `v.<name>`, `step`).
@@ -98,7 +113,7 @@ mod tests {
         for _ in 0..300 {
             opt.zero_grad();
             (&x * &x).sum(Kind::Float).backward();
-            opt.step();
+            opt.step().unwrap();
         }
         assert!(x.abs().max().double_value(&[]) < 0.05, "{x:?}");
         let dir = tempfile::tempdir().unwrap();
@@ -108,5 +123,18 @@ mod tests {
         other.load(&p).unwrap();
         assert_eq!(other.step, 300);
         assert!(other.m[0].equal(&opt.m[0]) && other.v[0].equal(&opt.v[0]));
+    }
+
+    #[test]
+    fn a_non_finite_gradient_names_the_variable_and_changes_nothing() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[2], nn::Init::Const(1.0));
+        let mut opt = Adam::new(&vs, 0.1);
+        opt.zero_grad();
+        (&x * Tensor::from_slice(&[1.0f32, f32::NAN])).sum(Kind::Float).backward();
+        let err = opt.step().unwrap_err().to_string();
+        assert!(err.contains("`x`"), "{err}");
+        assert_eq!(opt.step, 0);
+        assert!(x.equal(&Tensor::ones([2], (Kind::Float, Device::Cpu))) && opt.m[0].abs().sum(Kind::Float).double_value(&[]) == 0.0);
     }
 }

@@ -112,7 +112,7 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, left_in: &T
     }
     opt.zero_grad();
     terms.total.backward();
-    opt.step();
+    opt.step()?;
     Ok((total, terms.photometric, terms.smoothness))
 }
 
