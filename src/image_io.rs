@@ -31,16 +31,25 @@ pub fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
 }
 
-/// Writes with `write` into a temporary file, then renames it over `path`.
+/// Flushes a file, or a folder's entries (after a rename), to the disk.
+pub fn sync_path(path: &Path) -> Result<()> {
+    std::fs::File::open(path).and_then(|f| f.sync_all()).with_context(|| format!("cannot sync {} to disk", path.display()))
+}
+
+/// The folder holding `path` ("." for a bare file name).
+fn parent_dir(path: &Path) -> &Path {
+    path.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."))
+}
+
+/// Writes with `write` into a temporary file, syncs it, renames it over `path` and syncs the
+/// folder, so that after a crash `path` holds either the old or the whole new content.
 pub fn write_atomic(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
-    if let Some(dir) = path.parent() {
-        if !dir.as_os_str().is_empty() {
-            std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
-        }
-    }
+    let dir = parent_dir(path);
+    std::fs::create_dir_all(dir).with_context(|| format!("cannot create folder {}", dir.display()))?;
     let tmp = temp_path(path);
-    let result = write(&tmp).and_then(|_| {
-        std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))
+    let result = write(&tmp).and_then(|_| sync_path(&tmp)).and_then(|_| {
+        std::fs::rename(&tmp, path).with_context(|| format!("cannot move {} to {}", tmp.display(), path.display()))?;
+        sync_path(dir)
     });
     if result.is_err() {
         let _ = std::fs::remove_file(&tmp);

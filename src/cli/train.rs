@@ -3,7 +3,7 @@ use crate::config::RunConfig;
 use crate::data::pairs::PairsOptions;
 use crate::data::source;
 use crate::train::{install_interrupt_handler, train, TrainOptions};
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
 
@@ -13,8 +13,9 @@ pub struct TrainArgs {
     #[arg(long)]
     pub config: Option<PathBuf>,
     /// Variant when no --config is given: backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet (the paper), hnet-plan (plan read-out, beyond the paper).
-    #[arg(long, default_value = "hnet")]
-    pub variant: String,
+    /// [default: hnet]
+    #[arg(long)]
+    pub variant: Option<String>,
     /// Training data: `synthetic` (built-in world), `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`
     /// (a folder with left/ and right/; images are resized to the training size). Overrides the config.
     #[arg(long)]
@@ -76,10 +77,15 @@ pub struct TrainArgs {
 impl TrainArgs {
     /// The config file (or variant preset) with this command's overrides applied.
     pub fn run_config(&self) -> Result<RunConfig> {
-        let mut cfg = match &self.config {
+        let cfg = match &self.config {
             Some(p) => RunConfig::load(p)?,
-            None => RunConfig::for_variant(&self.variant).context("--variant")?,
+            None => RunConfig::for_variant(self.variant.as_deref().unwrap_or("hnet")).context("--variant")?,
         };
+        self.overridden(cfg)
+    }
+
+    /// `cfg` with this command's flags applied.
+    fn overridden(&self, mut cfg: RunConfig) -> Result<RunConfig> {
         let t = &mut cfg.train;
         macro_rules! set {
             ($($field:ident),*) => { $( if let Some(v) = self.$field.clone() { t.$field = v; } )* };
@@ -102,15 +108,20 @@ pub fn default_run_dir(variant: &str) -> PathBuf {
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {
-    let mut cfg = args.run_config()?;
-    if let Some(r) = &args.resume {
-        // A resumed run keeps its own config unless flags override it.
-        let dir = crate::train::checkpoint::resolve(r)?;
-        let meta = crate::train::checkpoint::load_meta(&dir)?;
-        if args.config.is_none() {
-            cfg = meta.config;
+    // A resumed run keeps its checkpoint's settings, with this command's flags applied (the
+    // trainer logs each change and refuses those that cannot change mid-run).
+    let (cfg, resume) = match &args.resume {
+        None => (args.run_config()?, None),
+        Some(r) => {
+            let dir = crate::train::checkpoint::resolve_resume(r)?;
+            let meta = crate::train::checkpoint::load_meta(&dir)?;
+            if let Some(v) = args.variant.as_ref().filter(|v| **v != meta.variant) {
+                bail!("--resume {}: the run trains `{}`; --variant {v} cannot change mid-run", dir.display(), meta.variant);
+            }
+            let cfg = if args.config.is_some() { args.run_config()? } else { args.overridden(meta.config)? };
+            (cfg, Some(dir))
         }
-    }
+    };
     let pairs = PairsOptions { skip_bad: args.skip_bad, left_glob: args.left_glob.clone(), right_glob: args.right_glob.clone() };
     let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split, &pairs)?;
     let run_dir = match (&args.run_dir, &args.resume) {
@@ -119,7 +130,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (None, None) => default_run_dir(&cfg.variant),
     };
     install_interrupt_handler();
-    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume: args.resume.clone(), max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
+    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume, max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
     let summary = train(&opts, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);

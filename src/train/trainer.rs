@@ -7,7 +7,7 @@ use crate::config::RunConfig;
 use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
-use crate::image_io::resize_bilinear;
+use crate::image_io::{resize_bilinear, write_bytes_atomic};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::HNet;
 use crate::rng::Rng;
@@ -120,6 +120,33 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
     LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask, disparity_width: None }
 }
 
+/// Logs each training setting a resumed run changes from its checkpoint's.
+fn log_changed_settings(then: &RunConfig, now: &RunConfig) {
+    let (a, b) = (json!(then.train), json!(now.train));
+    if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+        for (key, new) in b {
+            if a.get(key) != Some(new) {
+                tracing::info!("resume: train.{key} {} → {new}", a.get(key).map_or("unset".into(), |v| v.to_string()));
+            }
+        }
+    }
+    if then.data != now.data {
+        tracing::info!("resume: data {} → {}", then.data, now.data);
+    }
+}
+
+/// Drops the metrics a crashed run logged after the checkpoint it resumes from (and a line torn
+/// by the crash), so the log reads as one unbroken run.
+fn truncate_metrics(path: &Path, step: i64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_i64()).is_some_and(|s| s <= step))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_bytes_atomic(path, kept)
+}
+
 fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
     let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)
         .with_context(|| format!("cannot open metrics log {}", path.display()))?;
@@ -146,19 +173,27 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     let mut start_step = 0i64;
     let net;
     let mut opt;
+    let mut resumed_from = None;
     if let Some(resume) = &opts.resume {
-        let dir = checkpoint::resolve(resume)?;
+        let dir = checkpoint::resolve_resume(resume)?;
         let meta = checkpoint::load_meta(&dir)?;
         if meta.config.model != cfg.model {
             bail!("--resume {}: its model config differs from this run's (variant `{}` vs `{}`)", dir.display(), meta.variant, cfg.variant);
         }
+        for (key, then, now) in [("train.height", meta.config.train.height, cfg.train.height), ("train.width", meta.config.train.width, cfg.train.width)] {
+            if then != now {
+                bail!("--resume {}: `{key}` cannot change mid-run ({then} in the checkpoint, {now} now)", dir.display());
+            }
+        }
         cfg.train.seed = meta.config.train.seed;
+        log_changed_settings(&meta.config, &cfg);
         net = HNet::new(&vs.root(), &cfg.model);
         vs.load(dir.join(checkpoint::MODEL_FILE)).with_context(|| format!("cannot load weights from {}", dir.display()))?;
         opt = Adam::new(&vs, cfg.train.lr);
         opt.load(&dir.join(checkpoint::OPTIMIZER_FILE))?;
         start_step = meta.step;
         tracing::info!("resuming from {} at step {}", dir.display(), start_step);
+        resumed_from = Some(dir);
     } else {
         tch::manual_seed(cfg.train.seed as i64);
         net = HNet::new(&vs.root(), &cfg.model);
@@ -174,13 +209,21 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     let total_steps = (spe * t.epochs) as i64;
     let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
     let log = opts.run_dir.join("metrics.jsonl");
-    std::fs::write(opts.run_dir.join("config.json"), serde_json::to_string_pretty(&cfg)?)?;
+    write_bytes_atomic(&opts.run_dir.join("config.json"), serde_json::to_string_pretty(&cfg)?)?;
+    if resumed_from.is_some() {
+        truncate_metrics(&log, start_step)?;
+    }
     tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
 
     let meta_at = |step: i64| CheckpointMeta::new(&cfg, step as usize / spe, step);
     let bar = if opts.progress { ProgressBar::new((end_step - start_step).max(0) as u64) } else { ProgressBar::hidden() };
     bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").unwrap());
-    let mut last_ckpt = checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(start_step))?;
+    // A fresh run saves its start, so that a crash before the first checkpoint can resume; a
+    // resumed run already has that checkpoint (saving it again would only risk it).
+    let mut last_ckpt = match resumed_from {
+        Some(dir) => dir,
+        None => checkpoint::save(&opts.run_dir, &vs, Some(&opt), &meta_at(start_step))?,
+    };
     let mut val = None;
     let mut order_epoch = usize::MAX;
     let mut order = Vec::new();
@@ -210,6 +253,8 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
             order_epoch = epoch;
         }
         opt.lr = learning_rate(&t, epoch);
+        // libtorch's own generator, seeded per step, so a resumed run draws what an unbroken one does.
+        tch::manual_seed((t.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step as u64) >> 1) as i64);
         let b = load_batch(train_set, &order, step, &cfg, opts.device)?;
         let (loss, photo, smooth) = train_step(&net, &mut opt, &loss_cfg, &b.left_in, &b.right_in, &b.left, &b.right)
             .map_err(|e| e.context(format!("training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}", last_ckpt.display())))?;
