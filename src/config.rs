@@ -72,6 +72,10 @@ pub struct ModelConfig {
     /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
     pub border_fill: bool,
+    /// OT only: an occlusion bin (SuperGlue/STTR) that positions without a match send their mass
+    /// to, instead of onto their neighbours' matches (`model/sinkhorn.rs`).
+    #[serde(default)]
+    pub occlusion_bin: bool,
 }
 
 fn default_residual_range() -> f64 {
@@ -98,6 +102,7 @@ impl ModelConfig {
             residual_range: default_residual_range(),
             refine_radius: 0,
             border_fill: false,
+            occlusion_bin: false,
         };
         let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
             matching,
@@ -123,6 +128,7 @@ impl ModelConfig {
                 plan_readout: Some(2),
                 refine_radius: 2,
                 border_fill: true,
+                occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
             other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
@@ -175,6 +181,9 @@ impl ModelConfig {
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
+        }
+        if self.occlusion_bin && self.matching != Matching::Ot {
+            bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");
         }
         if self.border_fill && self.plan_readout.is_none() {
             bail!("model.border_fill fills the plan's read-out: set model.plan_readout");
@@ -280,6 +289,24 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&self.val_fraction) {
             bail!("train.val_fraction must be in [0, 1), got {}", self.val_fraction);
         }
+        if self.epochs < 1 {
+            bail!("train.epochs must be at least 1, got {}", self.epochs);
+        }
+        if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
+            bail!("train.lr_decay must be in (0, 1], got {}", self.lr_decay);
+        }
+        if !(self.smoothness >= 0.0 && self.smoothness.is_finite()) {
+            bail!("train.smoothness must be a finite number ≥ 0, got {}", self.smoothness);
+        }
+        if !(0.0..=1.0).contains(&self.flip_prob) {
+            bail!("train.flip_prob must be in [0, 1], got {}", self.flip_prob);
+        }
+        if !(0.0..1.0).contains(&self.color_jitter) {
+            bail!("train.color_jitter must be in [0, 1), got {}", self.color_jitter);
+        }
+        if self.synthetic_train < 1 {
+            bail!("train.synthetic_train must be at least 1, got {}", self.synthetic_train);
+        }
         Ok(())
     }
 }
@@ -347,6 +374,7 @@ impl RunConfig {
 /// `base` with the keys of the JSON object `overrides` replaced, re-read with unknown keys rejected.
 fn merged<T: Serialize + serde::de::DeserializeOwned>(base: &T, overrides: &Value) -> Result<T> {
     let mut v = serde_json::to_value(base)?;
+    let pristine = v.clone();
     let (Some(dst), Some(src)) = (v.as_object_mut(), overrides.as_object()) else {
         bail!("expected a JSON object");
     };
@@ -356,7 +384,18 @@ fn merged<T: Serialize + serde::de::DeserializeOwned>(base: &T, overrides: &Valu
         }
         dst.insert(k.clone(), val.clone());
     }
-    serde_json::from_value(v).map_err(|e| anyhow::anyhow!("{e}"))
+    serde_json::from_value(v).map_err(|e| {
+        // serde names the expected type, not the key: find the key by trying each alone.
+        let key = src.iter().find(|(k, val)| {
+            let mut one = pristine.clone();
+            one[k.as_str()] = (*val).clone();
+            serde_json::from_value::<T>(one).is_err()
+        });
+        match key {
+            Some((k, val)) => anyhow::anyhow!("key `{k}`: {e} (got {val})"),
+            None => anyhow::anyhow!("{e}"),
+        }
+    })
 }
 
 #[cfg(test)]
@@ -399,6 +438,34 @@ mod tests {
         assert!(err(r#"{"variant":"resnet-xl"}"#).contains("resnet-xl"));
         assert!(err(r#"{"variant":"hnet","model":{"sinkhorn_iters":-2}}"#).contains("sinkhorn_iters"));
         assert!(err(r#"{"variant":"hnet","extra":1}"#).contains("extra"));
-        assert!(err(r#"{"variant":"hnet","model":{"sinkhorn_iters":"ten"}}"#).contains("cfg.json"));
+        let wrong_type = err(r#"{"variant":"hnet","model":{"sinkhorn_iters":"ten"}}"#);
+        assert!(wrong_type.contains("cfg.json") && wrong_type.contains("`sinkhorn_iters`"), "{wrong_type}");
+    }
+
+    #[test]
+    fn wrong_types_and_out_of_range_values_name_the_key() {
+        let err = |s: &str| format!("{:#}", RunConfig::from_json(s, "cfg.json").unwrap_err());
+        for (json, key) in [
+            (r#"{"variant":"hnet","train":{"width":"wide"}}"#, "width"),
+            (r#"{"variant":"hnet","train":{"batch_size":2.5}}"#, "batch_size"),
+            (r#"{"variant":"hnet","train":{"epochs":-1}}"#, "epochs"),
+            (r#"{"variant":"hnet","train":{"epochs":0}}"#, "train.epochs"),
+            (r#"{"variant":"hnet","train":{"height":0}}"#, "train.height"),
+            (r#"{"variant":"hnet","train":{"batch_size":0}}"#, "train.batch_size"),
+            (r#"{"variant":"hnet","train":{"lr":-0.1}}"#, "train.lr"),
+            (r#"{"variant":"hnet","train":{"flip_prob":1.5}}"#, "train.flip_prob"),
+            (r#"{"variant":"hnet","train":{"smoothness":-1}}"#, "train.smoothness"),
+            (r#"{"variant":"hnet","train":{"lr_decay":0}}"#, "train.lr_decay"),
+            (r#"{"variant":"hnet","train":{"synthetic_train":0}}"#, "train.synthetic_train"),
+            (r#"{"variant":"hnet","model":{"disparity_band":2}}"#, "model.disparity_band"),
+            (r#"{"variant":"hnet","model":{"sinkhorn_eps":0}}"#, "model.sinkhorn_eps"),
+            (r#"{"variant":"hnet","model":{"encoder_attention":[7]}}"#, "model.encoder_attention"),
+            (r#"{"variant":"hnet","model":{"encoder_attention":"all"}}"#, "encoder_attention"),
+            (r#"{"variant":"se-sd","model":{"occlusion_bin":true}}"#, "model.occlusion_bin"),
+            (r#"{"variant":"hnet","model":{"border_fill":true}}"#, "model.border_fill"),
+        ] {
+            let e = err(json);
+            assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");
+        }
     }
 }

@@ -13,7 +13,7 @@
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
 use super::band::{band_pixels, mask_outside, outside_band};
 use super::layers::{conv1x1, conv1x1_const, swap_views, Conv2d};
-use super::sinkhorn::sinkhorn_log;
+use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
 use crate::config::{Matching, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
 
@@ -26,7 +26,12 @@ pub struct AttentionConfig {
     pub sinkhorn_eps: f64,
     /// Band-limited matching: the largest disparity as a fraction of the width (0 = whole row).
     pub disparity_band: f64,
+    /// OT only: an occlusion bin that positions without a match send their mass to.
+    pub occlusion_bin: bool,
 }
+
+/// Initial similarity that a match must beat to be preferred to the occlusion bin (cost e^{1−s}).
+pub const BIN_SIMILARITY_INIT: f64 = 0.5;
 
 /// One mutual attention block applied to both directions l→r and r→l.
 #[derive(Debug)]
@@ -41,6 +46,8 @@ pub struct MutualAttention {
     mass: Option<Conv2d>,
     /// Zero-initialised output projection back to the branch's channels.
     out: Conv2d,
+    /// The occlusion bin's similarity s (its cost is e^{1−s}), learned.
+    bin_similarity: Option<Tensor>,
 }
 
 /// `[N, C, H, W]` → `[G, P, C]`: MEA groups are image rows (G = N·H, P = W), MNL groups are
@@ -86,6 +93,7 @@ impl MutualAttention {
             value: conv1x1(&vs / "value", channels, inner),
             mass,
             out: conv1x1_const(&vs / "out", inner, channels, 0.0),
+            bin_similarity: (cfg.matching == Matching::Ot && cfg.occlusion_bin).then(|| vs.var("bin_similarity", &[], nn::Init::Const(BIN_SIMILARITY_INIT))),
         }
     }
 
@@ -120,7 +128,10 @@ impl MutualAttention {
                     None => cost,
                 };
                 let (mu, nu) = (self.masses(x1), self.masses(x2));
-                sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters)
+                match &self.bin_similarity {
+                    Some(s) => sinkhorn_with_bin(&cost, &mu, &nu, &(s.neg() + 1.0).exp(), self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
+                    None => sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
+                }
             }
             Matching::None => unreachable!("no attention block is built for matching = none"),
         }
@@ -174,7 +185,7 @@ mod tests {
     use tch::{Device, Kind};
 
     fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
-        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0 };
+        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, occlusion_bin: false };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
 
@@ -235,7 +246,7 @@ mod tests {
         tch::manual_seed(9);
         for matching in [Matching::Eg, Matching::Ot] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3 };
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, occlusion_bin: false };
             let b = MutualAttention::new(vs.root() / "att", 8, cfg);
             let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10
             let (_, m) = b.forward_pair_with_matching(&x); // [2·3, 10, 10]

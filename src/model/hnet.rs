@@ -76,6 +76,7 @@ impl HNet {
             sinkhorn_iters: cfg.sinkhorn_iters,
             sinkhorn_eps: cfg.sinkhorn_eps,
             disparity_band: cfg.disparity_band,
+            occlusion_bin: cfg.occlusion_bin,
         };
         let block = |path: nn::Path, on: bool, c: i64| (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, att_cfg));
         let encoder_attention = (0..5)

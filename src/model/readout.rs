@@ -44,22 +44,25 @@ mod tests {
 
     #[test]
     fn read_out_recovers_a_constant_shift() {
-        for matching in [Matching::Ot, Matching::Eg] {
+        for (matching, occlusion_bin) in [(Matching::Ot, false), (Matching::Ot, true), (Matching::Eg, false)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 1, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3 };
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 1, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, occlusion_bin };
             let block = MutualAttention::new(vs.root() / "a", 16, cfg);
             let pair = shifted_pair(5);
             let (_, plan) = block.forward_pair_with_matching(&pair);
             let d = plan_disparity(&plan, 2, 3);
             assert_eq!(d.size(), vec![2, 1, 3, 40]);
-            // OT's uniform masses make the columns without a partner (the 5 occluded ones at
-            // each end) push mass onto their neighbours' matches, which the learned masses Θ are
-            // there to prevent; away from both ends every pixel must read the shift.
-            let left = d.get(0).narrow(2, 10, 25);
-            let right = d.get(1).narrow(2, 5, 25);
+            // The 5 columns at each end without a partner: with uniform masses and no bin, OT
+            // makes them push mass onto their neighbours' matches, so only pixels away from both
+            // ends read the shift; with the occlusion bin, every pixel that has a match does.
+            let (left, right) = if occlusion_bin {
+                (d.get(0).narrow(2, 5, 35), d.get(1).narrow(2, 0, 35))
+            } else {
+                (d.get(0).narrow(2, 10, 25), d.get(1).narrow(2, 5, 25))
+            };
             for (view, t) in [("left", left), ("right", right)] {
                 let within = (t - 5.0).abs().lt(0.5).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-                assert!(within > 0.95, "{matching:?} {view}: only {within} of the pixels read 5 ± 0.5 px");
+                assert!(within > 0.95, "{matching:?} (bin {occlusion_bin}) {view}: only {within} of the pixels read 5 ± 0.5 px");
             }
         }
     }

@@ -24,6 +24,25 @@ pub fn sinkhorn_log(cost: &Tensor, mu: &Tensor, nu: &Tensor, eps: f64, iters: i6
     }
 }
 
+/// [`sinkhorn_log`] with an occlusion bin (SuperGlue, Sarlin et al. 2020; STTR): one extra row and
+/// column that any position may send its mass to at `bin_cost` (a scalar tensor, learnable), with
+/// mass ½ on each bin against ½ on the real positions, so every position can go unmatched. A left
+/// pixel whose match lies outside the right image (or is hidden) no longer has to push its mass
+/// onto its neighbours' matches. Returns the `[G, P, Q]` plan between real positions, ×2 so that
+/// a fully matched group keeps the total mass 1 that the plan without bins has.
+pub fn sinkhorn_with_bin(cost: &Tensor, mu: &Tensor, nu: &Tensor, bin_cost: &Tensor, eps: f64, iters: i64) -> Tensor {
+    let (g, p, q) = cost.size3().expect("[G, P, Q] cost");
+    let opts = (cost.kind(), cost.device());
+    let bin = bin_cost.to_kind(cost.kind());
+    let column = Tensor::ones([g, p, 1], opts) * &bin;
+    let row = Tensor::ones([g, 1, q + 1], opts) * &bin;
+    let augmented = Tensor::cat(&[Tensor::cat(&[cost.shallow_clone(), column], 2), row], 1);
+    let half = Tensor::full([g, 1], 1.0, opts);
+    let mu = Tensor::cat(&[mu.shallow_clone(), half.shallow_clone()], 1) * 0.5;
+    let nu = Tensor::cat(&[nu.shallow_clone(), half], 1) * 0.5;
+    sinkhorn_log(&augmented, &mu, &nu, eps, iters).narrow(1, 0, p).narrow(2, 0, q) * 2.0
+}
+
 /// Largest scaling u or v the fast path accepts. With K's rows and columns peaking at 1, a
 /// feasible problem keeps u ≲ 1 and v ≲ P; masses a band cannot carry (a column reachable only
 /// from rows with almost no mass) make them grow geometrically, and backward, which divides by
@@ -165,6 +184,29 @@ mod tests {
             for g in grads {
                 assert!(g.isfinite().all().int64_value(&[]) == 1, "{iters} iterations: non-finite gradient {g:?}");
             }
+        }
+    }
+
+    #[test]
+    fn the_bin_takes_the_mass_of_positions_without_a_match() {
+        // Rows 0..3 of view 1 match columns 0..3 of view 2 perfectly (cost 1); row 4 and column 4
+        // have no partner (cost e² against everything). Without a bin, row 4 must send its mass
+        // to column 4; with one, both go to the bin and the real matches keep theirs.
+        let p = 5;
+        let opts = (Kind::Float, Device::Cpu);
+        let sim = Tensor::eye(p, opts) * 2.0 - 1.0;
+        let _ = sim.get(p - 1).get(p - 1).fill_(-1.0);
+        let cost = (sim.neg() + 1.0).exp().unsqueeze(0);
+        let u = Tensor::full([1, p], 1.0 / p as f64, opts);
+        let bin = Tensor::from((1.0f64 - 0.0).exp() as f32);
+        let plain = sinkhorn_log(&cost, &u, &u, 0.1, 50);
+        let binned = sinkhorn_with_bin(&cost, &u, &u, &bin, 0.1, 50);
+        let last = |m: &Tensor| m.get(0).get(p - 1).sum(Kind::Float).double_value(&[]);
+        assert!(last(&plain) > 0.19, "without a bin the unmatched row keeps its mass: {}", last(&plain));
+        assert!(last(&binned) < 0.01, "the unmatched row should go to the bin: {}", last(&binned));
+        for j in 0..p - 1 {
+            let m = binned.double_value(&[0, j, j]);
+            assert!((m - 0.2).abs() < 0.01, "match {j} lost mass: {m}");
         }
     }
 
