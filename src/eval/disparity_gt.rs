@@ -135,6 +135,7 @@ fn read_npy_disparity(path: &Path) -> Result<Tensor> {
 
 /// The array named `disp` or `disparity`, else the first array of the archive.
 fn read_npz_disparity(path: &Path) -> Result<Tensor> {
+    check_zip(path)?;
     let arrays = Tensor::read_npz(path).with_context(|| format!("cannot read .npz {}", path.display()))?;
     let index = arrays
         .iter()
@@ -144,6 +145,16 @@ fn read_npz_disparity(path: &Path) -> Result<Tensor> {
         bail!(".npz archive holds no arrays");
     };
     disparity_array(t, &format!("array \"{name}\" of the .npz"))
+}
+
+/// Opens every entry of a zip archive: tch's `read_npz` panics on an entry it cannot open.
+fn check_zip(path: &Path) -> Result<()> {
+    let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).with_context(|| format!("{} is not a valid .npz (zip) archive", path.display()))?;
+    for i in 0..zip.len() {
+        zip.by_index(i).with_context(|| format!("{}: entry {i} of the .npz archive is damaged", path.display()))?;
+    }
+    Ok(())
 }
 
 #[cfg(test)]

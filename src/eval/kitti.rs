@@ -199,6 +199,14 @@ mod tests {
         assert!(msg.contains("hold 2 maps") && msg.contains("3 frames"), "{msg}");
         Tensor::ones([3, 10], (Kind::Float, Device::Cpu)).write_npy(&p).unwrap();
         assert!(format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap()).contains("N×H×W"));
+        let nan = Tensor::ones([3, 10, 30], (Kind::Float, Device::Cpu));
+        let _ = nan.get(1).get(4).get(7).fill_(f64::NAN);
+        nan.write_npy(&p).unwrap();
+        let msg = format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap());
+        assert!(msg.contains("map 1") && msg.contains("NaN"), "{msg}");
+        Tensor::ones([3, 10, 30], (Kind::Int64, Device::Cpu)).write_npy(&p).unwrap();
+        let msg = format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap());
+        assert!(msg.contains("float32"), "{msg}");
         std::fs::write(&p, b"not a numpy file").unwrap();
         assert!(format!("{:#}", super::super::protocol::load_pred_disps(&p, 3).err().unwrap()).contains("p.npy"));
     }

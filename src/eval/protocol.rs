@@ -192,5 +192,10 @@ pub fn load_pred_disps(path: &Path, expected: usize) -> Result<Tensor> {
     if n != expected {
         bail!("predicted disparities {} hold {n} maps but the split has {expected} frames (they must be in split order)", path.display());
     }
-    Ok(t.to_kind(Kind::Float))
+    let t = t.to_kind(Kind::Float);
+    let finite = t.isfinite().view([n as i64, -1]).all_dim(1, false);
+    if let Some(i) = (0..n as i64).find(|&i| finite.int64_value(&[i]) == 0) {
+        bail!("predicted disparities {}: map {i} holds NaN or infinite values", path.display());
+    }
+    Ok(t)
 }
