@@ -204,3 +204,15 @@ fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
     let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1"]);
     assert!(!o.status.success() && text(&o).contains("backbone") && text(&o).contains("no attention block") && !text(&o).contains("panicked"), "{}", text(&o));
 }
+
+#[test]
+fn a_size_that_cannot_fit_in_memory_is_refused_with_the_number() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path().join("huge");
+    let o = hnet(&["train", "--variant", "se-sd-ot-mnl", "--height", "2048", "--width", "4096", "--batch-size", "1", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(!o.status.success() && t.contains("GiB") && t.contains("4096×2048") && !t.contains("panicked"), "{t}");
+    assert!(!run.exists(), "a refused run must not leave a folder");
+    let o = hnet(&["bench", "--variant", "se-sd-ot-mnl", "--height", "2048", "--width", "4096", "--batch", "1"]);
+    assert!(!o.status.success() && text(&o).contains("GiB"), "{}", text(&o));
+}

@@ -64,6 +64,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     }
     let device = Device::cuda_if_available();
     let cfg = RunConfig::for_variant(&args.variant)?;
+    crate::model::memory::check_fits(&cfg.model, args.batch, args.height, args.width, true, crate::model::memory::available_bytes())?;
     let vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &cfg.model);
     let mut opt = Adam::new(&vs, 1e-4);

@@ -7,6 +7,7 @@ pub mod encoder;
 pub mod fusion;
 pub mod hnet;
 pub mod layers;
+pub mod memory;
 pub mod occlusion;
 pub mod params;
 pub mod precision;

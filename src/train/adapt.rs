@@ -9,7 +9,7 @@ use crate::loss::{stereo_loss, LossConfig};
 use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
 use crate::rng::Rng;
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use tch::{nn, Kind, Tensor};
 
@@ -49,6 +49,9 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
     if ch < MIN_INPUT_SIDE || cw < MIN_INPUT_SIDE {
         bail!("the image and the crop must be at least {MIN_INPUT_SIDE}x{MIN_INPUT_SIDE} pixels, got a {cw}x{ch} crop of {w}x{h}");
     }
+    let avail = crate::model::memory::available_bytes();
+    crate::model::memory::check_fits(&cfg.model, opts.batch, ch, cw, true, avail)?;
+    crate::model::memory::check_fits(&cfg.model, 1, h, w, false, avail).context("predicting the whole pair after adaptation")?;
     let lc = adapt_loss_config(cfg, w);
     let mut opt = Adam::new(vs, opts.lr);
     let dev = vs.device();

@@ -230,6 +230,8 @@ pub struct LoadedModel {
 pub fn load_model(path: &Path, device: Device) -> Result<LoadedModel> {
     let dir = resolve(path)?;
     let meta = load_meta(&dir)?;
+    crate::model::memory::check_fits(&meta.config.model, 1, meta.height, meta.width, false, crate::model::memory::available_bytes())
+        .with_context(|| format!("checkpoint {}", dir.display()))?;
     let mut vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &meta.config.model);
     let weights = dir.join(MODEL_FILE);

@@ -9,6 +9,7 @@ use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{resize_bilinear, write_bytes_atomic};
 use crate::loss::{stereo_loss, LossConfig};
+use crate::model::memory::{available_bytes, check_fits};
 use crate::model::HNet;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
@@ -167,6 +168,8 @@ pub fn train(opts: &TrainOptions, train_set: &dyn StereoDataset, val_set: Option
     if train_set.is_empty() {
         bail!("training set `{}` is empty", train_set.describe());
     }
+    let t = &opts.config.train;
+    check_fits(&opts.config.model, t.batch_size, t.height, t.width, true, available_bytes())?;
     std::fs::create_dir_all(&opts.run_dir).with_context(|| format!("cannot create run folder {}", opts.run_dir.display()))?;
     let mut cfg = opts.config.clone();
     let mut vs = nn::VarStore::new(opts.device);
