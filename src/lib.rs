@@ -13,6 +13,7 @@ pub mod eval;
 pub mod image_io;
 pub mod loss;
 pub mod model;
+pub mod profile;
 pub mod rng;
 pub mod train;
 pub mod viz;

@@ -30,6 +30,10 @@ pub struct BenchArgs {
     /// Print one JSON object instead of text.
     #[arg(long)]
     pub json: bool,
+    /// Also time each component of the training step (encoder, attention, read-out, fusion,
+    /// decoder, loss, backward, optimiser), averaged over the timed repetitions.
+    #[arg(long)]
+    pub profile: bool,
 }
 
 /// Peak resident set size of this process in bytes (Linux `VmHWM`), if available.
@@ -73,6 +77,15 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let img = |_: u8| Tensor::rand([args.batch, 3, args.height, args.width], (Kind::Float, device));
     let (l, r) = (img(0), img(1));
     let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &l, &r, &l, &r).map(|_| ()))?;
+    let profile = if args.profile {
+        crate::profile::start();
+        for _ in 0..args.reps {
+            train_step(&net, &mut opt, &loss_cfg, &l, &r, &l, &r)?;
+        }
+        crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect()
+    } else {
+        vec![]
+    };
     let infer_s = median_seconds(args.reps, args.warmup, || {
         let _ = net.predict_disp(&l, &r);
         Ok(())
@@ -80,13 +93,21 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
     if args.json {
-        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}")}));
+        let sections: serde_json::Map<String, serde_json::Value> = profile.iter().map(|(n, s)| (n.to_string(), json!(s))).collect();
+        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections}));
     } else {
         println!("{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, crate::model::precision::current(), args.reps);
         println!("  train step (forward + backward + Adam): {train_s:.3} s");
         println!("  inference (both views):                 {infer_s:.3} s");
         if let Some(p) = peak {
             println!("  peak RSS: {:.2} GiB", p as f64 / (1u64 << 30) as f64);
+        }
+        if !profile.is_empty() {
+            let total: f64 = profile.iter().map(|(_, s)| s).sum();
+            println!("  profile of a training step (mean of {}):", args.reps);
+            for (name, s) in &profile {
+                println!("    {name:<10} {s:7.3} s  {:5.1} %", 100.0 * s / total);
+            }
         }
     }
     Ok(())

@@ -17,6 +17,7 @@ use super::readout::plan_disparity;
 use super::refine::refine;
 use crate::config::ModelConfig;
 use crate::image_io::resize_bilinear;
+use crate::profile::{time, Section};
 use anyhow::{bail, Result};
 use tch::{nn, nn::Module, Tensor};
 
@@ -142,7 +143,7 @@ impl HNet {
         // Network disparity per pixel of an image `w` pixels wide, in units of `disparity_width`.
         let per_pixel = |w: i64| pixels_to_disp(left.size()[3] as f64 / w as f64, disparity_width);
         let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
-            let (y, m) = att.forward_pair_with_matching(f);
+            let (y, m) = time("attention", || att.forward_pair_with_matching(f));
             if let Some(rec) = record.as_deref_mut() {
                 let (h, w) = (f.size()[2], f.size()[3]);
                 // The first image's l→r groups: its h rows (MEA) or its one image (MNL).
@@ -153,14 +154,14 @@ impl HNet {
         };
         let x = Tensor::cat(&[left, right], 0);
         let (h, w) = (x.size()[2], x.size()[3]);
-        let mut feats = vec![self.encoder.stem(&x, train)];
+        let mut feats = vec![time("encoder", || self.encoder.stem(&x, train))];
         let mut readout = None;
         for level in 1..=4 {
-            let mut f = self.encoder.stage(level, &feats[level - 1], train);
+            let mut f = time("encoder", || self.encoder.stage(level, &feats[level - 1], train));
             if let Some(att) = &self.encoder_attention[level] {
                 let (y, m) = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
                 if self.cfg.plan_readout == Some(level) {
-                    readout = Some(plan_disparity(&m, 2 * batch, f.size()[2])); // pixels of this grid
+                    readout = Some(time("read-out", || plan_disparity(&m, 2 * batch, f.size()[2]))); // pixels of this grid
                 }
                 f = y;
             }
@@ -172,7 +173,7 @@ impl HNet {
             (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
             _ => px,
         };
-        let readout = readout.map(|px| {
+        let readout = readout.map(|px| time("read-out", || {
             let mut px = fill(px);
             if self.cfg.refine_radius > 0 {
                 for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
@@ -183,9 +184,9 @@ impl HNet {
             }
             let fw = px.size()[3];
             px * per_pixel(fw)
-        });
+        }));
         if self.cfg.siamese {
-            feats = feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect();
+            feats = time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect());
         }
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
         let guide = readout.as_ref().map(|d| d * (10.0 / (w as f64 * per_pixel(w))));
@@ -193,11 +194,12 @@ impl HNet {
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         for i in (0..5).rev() {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
-            y = self.decoder.up_block(i, &y, skip, (h, w), guide.as_ref());
+            y = time("decoder", || self.decoder.up_block(i, &y, skip, (h, w), guide.as_ref()));
             if let Some(att) = &self.decoder_attention[i] {
                 y = attend(att, &y, format!("decoder block {i} (1/{})", 1 << i)).0;
             }
             if i < NUM_SCALES {
+                let _decoder = Section::new("decoder");
                 let head = self.decoder.disp_head(i, &y);
                 disps[i] = match &readout {
                     None => sigmoid_to_disp(&head.sigmoid(), self.cfg.min_depth, self.cfg.max_depth),

@@ -11,6 +11,7 @@ use crate::image_io::{resize_bilinear, write_bytes_atomic};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::memory::{available_bytes, check_fits};
 use crate::model::HNet;
+use crate::profile::time;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -106,14 +107,14 @@ pub fn steps_per_epoch(t: &crate::config::TrainConfig, n: usize) -> usize {
 pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, left_in: &Tensor, right_in: &Tensor, left: &Tensor, right: &Tensor) -> Result<(f64, f64, f64)> {
     let out = net.forward_crop(left_in, right_in, true, loss_cfg.disparity_width.unwrap_or(left_in.size()[3]));
     let disps = out.loss_disps(loss_cfg.scales);
-    let terms = stereo_loss(loss_cfg, &disps, left, right);
+    let terms = time("loss", || stereo_loss(loss_cfg, &disps, left, right));
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
     }
     opt.zero_grad();
-    terms.total.backward();
-    opt.step()?;
+    time("backward", || terms.total.backward());
+    time("optimiser", || opt.step())?;
     Ok((total, terms.photometric, terms.smoothness))
 }
 
