@@ -118,3 +118,40 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("train.width"), "{err}");
 }
+
+#[test]
+fn a_failed_write_keeps_the_previous_checkpoint_and_latest() {
+    use hnet::config::RunConfig;
+    use hnet::train::checkpoint::{is_complete, resolve, save, CheckpointMeta};
+    let dir = tempfile::tempdir().unwrap();
+    let run = dir.path();
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let _w = vs.root().var("w", &[4], tch::nn::Init::Const(1.0));
+    let cfg = RunConfig::for_variant("backbone").unwrap();
+    let opt = hnet::train::adam::Adam::new(&vs, 1e-3);
+    let first = save(run, &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 1)).unwrap();
+    // The next save's temporary folder cannot be created: a file is in its way (what a full disk
+    // or a read-only folder does to a write, injected without needing either).
+    let blocker = run.join(format!("checkpoints/.step-00000002.{}.tmp", std::process::id()));
+    std::fs::write(&blocker, b"in the way").unwrap();
+    let err = format!("{:#}", save(run, &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 2)).unwrap_err());
+    assert!(err.contains("step-00000002"), "{err}");
+    assert_eq!(resolve(run).unwrap(), first, "latest must still name the previous checkpoint");
+    assert!(is_complete(&first, true));
+    assert!(!run.join("checkpoints/step-00000002").exists());
+    // Saving a step that exists replaces it whole.
+    std::fs::remove_file(&blocker).unwrap();
+    let again = save(run, &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 1)).unwrap();
+    assert!(is_complete(&again, true));
+}
+
+#[test]
+fn an_unwritable_run_folder_is_a_clear_error() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("not-a-folder");
+    std::fs::write(&file, b"x").unwrap();
+    let cfg = config(dir.path());
+    let out = train(&cfg, &file.join("run"), false).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("not-a-folder/run") && !err.contains("panicked"), "{err}");
+}
