@@ -104,7 +104,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
     let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
     let fx = calib.as_ref().and_then(|c| c.fx).unwrap_or(FOCAL_NORM * w as f64);
-    let baseline = calib.as_ref().and_then(|c| c.baseline).unwrap_or(0.54);
+    let baseline = calib.as_ref().and_then(|c| c.baseline).unwrap_or(crate::data::calib::DEFAULT_BASELINE);
     let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
     write_depth(&args.out, &stem, &disp_to_metric_depth(&after_disp, w, fx, baseline))?;
     println!("photometric loss on the whole pair: {loss_before:.4} -> {loss_after:.4}");

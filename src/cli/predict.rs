@@ -27,7 +27,7 @@ pub struct PredictArgs {
     #[arg(long)]
     pub both: bool,
     /// Stereo baseline of your rig in metres (default KITTI's 0.54).
-    #[arg(long, default_value_t = 0.54)]
+    #[arg(long, default_value_t = crate::model::depth::KITTI_BASELINE)]
     pub baseline: f64,
     /// Focal length in pixels at the input size (default 0.58 × width, KITTI's ratio).
     #[arg(long)]

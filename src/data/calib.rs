@@ -9,7 +9,7 @@ const IGNORED_KEYS: [&str; 5] = ["fy", "cx", "cy", "width", "height"];
 
 /// The network's KITTI convention used when a rig has no calibration (src/model/depth.rs):
 /// fx = 0.58 · width and a 0.54 m baseline.
-pub const DEFAULT_BASELINE: f64 = 0.54;
+pub const DEFAULT_BASELINE: f64 = crate::model::depth::KITTI_BASELINE;
 
 /// Rig calibration. `None` means "not given"; [`RigCalib::fx_or_default`] and
 /// [`RigCalib::baseline_or_default`] fill the KITTI convention in.

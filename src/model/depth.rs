@@ -11,6 +11,9 @@ use tch::Tensor;
 pub const STEREO_T: f64 = 0.1;
 /// Normalised focal length (fx / width) the network's depth units assume (KITTI's average).
 pub const FOCAL_NORM: f64 = 0.58;
+/// KITTI's stereo baseline in metres: the default for a rig without a calibration, and the
+/// synthetic world's.
+pub const KITTI_BASELINE: f64 = 0.54;
 
 /// `D = 1/(aΩ+b)` with a, b chosen so D spans [min_depth, max_depth]; returns the disparity aΩ+b.
 pub fn sigmoid_to_disp(sigmoid: &Tensor, min_depth: f64, max_depth: f64) -> Tensor {
@@ -42,7 +45,7 @@ mod tests {
     fn kitti_convention_gives_5_4_over_disp() {
         let d = Tensor::from_slice(&[0.1f32, 1.0, 5.0]);
         let width = 1242;
-        let depth = disp_to_metric_depth(&d, width, FOCAL_NORM * width as f64, 0.54);
+        let depth = disp_to_metric_depth(&d, width, FOCAL_NORM * width as f64, KITTI_BASELINE);
         let expect = Tensor::from_slice(&[54.0f32, 5.4, 1.08]);
         assert!((depth - expect).abs().max().double_value(&[]) < 1e-4);
         let s = Tensor::from_slice(&[0.0f32, 1.0]);

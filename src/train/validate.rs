@@ -8,8 +8,7 @@ use crate::model::HNet;
 use anyhow::{bail, Result};
 use tch::{Device, Tensor};
 
-pub const MIN_DEPTH: f32 = 1e-3;
-pub const MAX_DEPTH: f32 = 80.0;
+pub use crate::eval::protocol::{MAX_DEPTH, MIN_DEPTH};
 
 /// Metric depth of the left view `[H, W]` for a pair `[3, H, W]`: the images are resized to the
 /// network's input `size` (h, w), and the disparity back to H×W before conversion.

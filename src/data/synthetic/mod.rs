@@ -16,7 +16,7 @@ mod writer;
 pub use writer::write_dataset;
 
 /// Stereo baseline of the KITTI rig in metres; the right camera sits at +0.54 m along x.
-pub const BASELINE: f64 = 0.54;
+pub const BASELINE: f64 = crate::model::depth::KITTI_BASELINE;
 /// Standard deviation of the per-view gaussian pixel noise (images in [0, 1]).
 pub const NOISE_SIGMA: f64 = 0.01;
 /// Largest relative exposure change of one view (gain drawn uniformly in 1 +- this).
