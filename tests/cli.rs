@@ -216,3 +216,36 @@ fn a_size_that_cannot_fit_in_memory_is_refused_with_the_number() {
     let o = hnet(&["bench", "--variant", "se-sd-ot-mnl", "--height", "2048", "--width", "4096", "--batch", "1"]);
     assert!(!o.status.success() && text(&o).contains("GiB"), "{}", text(&o));
 }
+
+#[test]
+fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
+    use std::os::unix::ffi::OsStrExt;
+    let dir = tempfile::tempdir().unwrap();
+    let empty = dir.path().join("empty");
+    std::fs::create_dir_all(empty.join("left")).unwrap();
+    std::fs::create_dir_all(empty.join("right")).unwrap();
+    let run = dir.path().join("run");
+    let data = format!("pairs:{}", empty.display());
+    let o = hnet(&["train", "--variant", "backbone", "--data", &data, "--height", "64", "--width", "96", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(!o.status.success() && t.contains("empty") && !t.contains("panicked"), "{t}");
+    // Every pair broken: a left image without a partner and a corrupt pair.
+    let bad = dir.path().join("bad");
+    std::fs::create_dir_all(bad.join("left")).unwrap();
+    std::fs::create_dir_all(bad.join("right")).unwrap();
+    std::fs::write(bad.join("left/a.png"), b"not a png").unwrap();
+    std::fs::write(bad.join("right/a.png"), b"not a png either").unwrap();
+    std::fs::write(bad.join("left/b.png"), b"alone").unwrap();
+    let data = format!("pairs:{}", bad.display());
+    let o = hnet(&["train", "--variant", "backbone", "--data", &data, "--skip-bad", "--height", "64", "--width", "96", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(!o.status.success() && t.contains("a.png") && !t.contains("panicked"), "{t}");
+    // A file name that is not UTF-8.
+    let odd = dir.path().join(std::ffi::OsStr::from_bytes(b"l\xffeft.png"));
+    std::fs::write(&odd, b"not a png").unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hnet"))
+        .args(["adapt", "--from-scratch", "--steps", "1", "--left"]).arg(&odd).arg("--right").arg(&odd).arg("--out").arg(dir.path().join("out"))
+        .output().unwrap();
+    let t = text(&o);
+    assert!(!o.status.success() && t.contains("eft.png") && !t.contains("panicked"), "{t}");
+}
