@@ -98,17 +98,38 @@ fn resume_continues_exactly_and_checkpoints_reload_identically() {
         let diff = (ta - tb).abs().max().double_value(&[]);
         assert!(diff <= 1e-6, "{na} differs by {diff} after resume");
     }
-    // Save → load → identical outputs.
     let m1 = load_model(&dir.path().join("straight"), Device::Cpu).unwrap();
-    let m2 = load_model(&straight.checkpoint, Device::Cpu).unwrap();
-    let p = train_set.get(0).unwrap();
-    let (d1, _) = m1.predict_pair(&p.left, &p.right).unwrap();
-    let (d2, _) = m2.predict_pair(&p.left, &p.right).unwrap();
-    assert!(d1.equal(&d2));
     assert_eq!(m1.meta.step, 4);
     assert_eq!((m1.meta.height, m1.meta.width), (64, 96));
     let log = std::fs::read_to_string(dir.path().join("split/metrics.jsonl")).unwrap();
     assert_eq!(log.lines().filter(|l| l.contains("\"loss\"")).count(), 4);
+}
+
+#[test]
+fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
+    // Two training steps move the weights and BatchNorm's running statistics away from their
+    // initial values; the checkpoint must carry both.
+    tch::manual_seed(5);
+    let cfg = tiny("hnet-plan");
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = HNet::new(&vs.root(), &cfg.model);
+    let mut opt = Adam::new(&vs, 1e-3);
+    let (train_set, _) = source::synthetic(&cfg.train);
+    let p = train_set.get(0).unwrap();
+    let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
+    for _ in 0..2 {
+        train_step(&net, &mut opt, &loss_config(&cfg), &l, &r, &l, &r).unwrap();
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let saved = hnet::train::checkpoint::save(dir.path(), &vs, Some(&opt), &hnet::train::checkpoint::CheckpointMeta::new(&cfg, 0, 2)).unwrap();
+    let loaded = load_model(&saved, Device::Cpu).unwrap();
+    let (before, _) = net.predict_disp(&l, &r);
+    let (after, _) = loaded.net.predict_disp(&l, &r);
+    assert!(before.equal(&after), "reloaded prediction differs by {}", (&before - &after).abs().max().double_value(&[]));
+    // And the check can fail: a fresh network predicts something else.
+    let other = nn::VarStore::new(Device::Cpu);
+    let fresh = HNet::new(&other.root(), &cfg.model);
+    assert!(!fresh.predict_disp(&l, &r).0.equal(&before));
 }
 
 /// A dataset whose images are NaN.
