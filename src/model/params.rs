@@ -106,8 +106,13 @@ mod tests {
         assert_eq!(get("backbone").fusion, 0);
         assert_eq!(get("se-sd").attention, 0);
         assert!(get("se-sd").fusion > 0);
-        for r in &rows {
-            assert_eq!(r.total, r.encoder + r.fusion + r.attention + r.decoder);
+        // The total against tch's own list of trainable tensors (an independent count: a
+        // component the match above missed would panic, one counted twice would show here).
+        for v in VARIANTS {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let _net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            let trainable: i64 = vs.trainable_variables().iter().map(|t| t.numel() as i64).sum();
+            assert_eq!(get(v).total, trainable, "{v}");
         }
         let hnet = get("hnet");
         assert!(hnet.delta_over_se_sd > 0 && (hnet.delta_over_se_sd as f64) < 0.05 * get("se-sd").total as f64);
