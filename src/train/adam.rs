@@ -137,6 +137,25 @@ mod tests {
     }
 
     #[test]
+    fn the_first_steps_move_every_weight_by_the_learning_rate_whatever_its_gradient_scale() {
+        // Adam's bias-corrected m / √v is ±1 while a gradient keeps its sign, so weights with
+        // gradients 1e-3 and 1e3 both move by lr per step (SGD would move them 1e6 apart).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let x = vs.root().var("x", &[2], nn::Init::Const(0.0));
+        let scale = Tensor::from_slice(&[1e-3f32, 1e3]);
+        let mut opt = Adam::new(&vs, 0.01);
+        for _ in 0..3 {
+            opt.zero_grad();
+            (&x * &scale).sum(Kind::Float).backward();
+            opt.step().unwrap();
+        }
+        for i in 0..2 {
+            let moved = x.double_value(&[i]);
+            assert!((moved + 0.03).abs() < 1e-4, "weight {i} moved {moved}, expected −3 × lr");
+        }
+    }
+
+    #[test]
     fn a_non_finite_gradient_names_the_variable_and_changes_nothing() {
         let vs = nn::VarStore::new(Device::Cpu);
         let x = vs.root().var("x", &[2], nn::Init::Const(1.0));
