@@ -155,3 +155,22 @@ fn an_unwritable_run_folder_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("not-a-folder/run") && !err.contains("panicked"), "{err}");
 }
+
+#[test]
+fn a_checkpoint_whose_weights_or_sidecar_disagree_with_its_variant_is_refused() {
+    use hnet::config::RunConfig;
+    use hnet::train::checkpoint::{load_model, save, CheckpointMeta};
+    let dir = tempfile::tempdir().unwrap();
+    // backbone weights under a sidecar that says hnet.
+    let vs = tch::nn::VarStore::new(tch::Device::Cpu);
+    let _net = hnet::model::HNet::new(&vs.root(), &RunConfig::for_variant("backbone").unwrap().model);
+    let saved = save(dir.path(), &vs, None, &CheckpointMeta::new(&RunConfig::for_variant("hnet").unwrap(), 0, 1)).unwrap();
+    let err = format!("{:#}", load_model(&saved, tch::Device::Cpu).err().unwrap());
+    assert!(err.contains("cannot load weights") && err.contains("model.safetensors"), "{err}");
+    // A sidecar whose variant and config disagree.
+    let json = saved.join("checkpoint.json");
+    let text = std::fs::read_to_string(&json).unwrap().replacen("\"variant\": \"hnet\"", "\"variant\": \"se-sd\"", 1);
+    std::fs::write(&json, text).unwrap();
+    let err = format!("{:#}", load_model(&saved, tch::Device::Cpu).err().unwrap());
+    assert!(err.contains("se-sd") && err.contains("hnet"), "{err}");
+}

@@ -215,6 +215,9 @@ pub fn load_meta(dir: &Path) -> Result<CheckpointMeta> {
     let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
     let meta: CheckpointMeta = serde_json::from_str(&text).with_context(|| format!("{} is not a valid checkpoint sidecar", p.display()))?;
     meta.config.validate().with_context(|| format!("config stored in {}", p.display()))?;
+    if meta.variant != meta.config.variant {
+        bail!("{} names variant `{}` but its config is for `{}`", p.display(), meta.variant, meta.config.variant);
+    }
     Ok(meta)
 }
 
