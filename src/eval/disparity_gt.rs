@@ -150,9 +150,9 @@ fn read_npz_disparity(path: &Path) -> Result<Tensor> {
 /// Opens every entry of a zip archive: tch's `read_npz` panics on an entry it cannot open.
 fn check_zip(path: &Path) -> Result<()> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).with_context(|| format!("{} is not a valid .npz (zip) archive", path.display()))?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).with_context(|| format!("cannot read .npz {}: not a zip archive", path.display()))?;
     for i in 0..zip.len() {
-        zip.by_index(i).with_context(|| format!("{}: entry {i} of the .npz archive is damaged", path.display()))?;
+        zip.by_index(i).with_context(|| format!("cannot read .npz {}: entry {i} of the archive is damaged", path.display()))?;
     }
     Ok(())
 }
