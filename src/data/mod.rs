@@ -46,3 +46,20 @@ pub trait StereoDataset: Send + Sync {
         self.len()
     }
 }
+
+/// Error (or, with `skip`, the indices to skip) for evaluation frames with missing files:
+/// `missing[i]` lists frame i's; the error gives the count and the first five paths. `what`
+/// names the frames ("test frames", "Cityscapes frames").
+pub fn check_missing(what: &str, missing: &[Vec<std::path::PathBuf>], skip: bool) -> Result<Vec<usize>> {
+    let bad: Vec<usize> = (0..missing.len()).filter(|&i| !missing[i].is_empty()).collect();
+    if bad.is_empty() || skip {
+        return Ok(bad);
+    }
+    let first: Vec<String> = bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
+    anyhow::bail!(
+        "{} of {} {what} have missing files (pass --skip-missing to evaluate the rest); first missing:\n{}",
+        bad.len(),
+        missing.len(),
+        first.join("\n")
+    )
+}

@@ -19,11 +19,7 @@ pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_miss
     let frames = ds.frames();
     let need_images = matches!(preds, Predictions::Predictor(_));
     let missing: Vec<_> = frames.iter().map(|f| ds.missing_files(f, need_images)).collect();
-    let bad: Vec<usize> = (0..frames.len()).filter(|&i| !missing[i].is_empty()).collect();
-    if !bad.is_empty() && !skip_missing {
-        let first: Vec<String> = bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
-        bail!("{} of {} Cityscapes frames have missing files (pass --skip-missing to evaluate the rest); first missing:\n{}", bad.len(), frames.len(), first.join("\n"));
-    }
+    let bad = crate::data::check_missing("Cityscapes frames", &missing, skip_missing)?;
     if let Predictions::Array(a) = &preds {
         if a.dim() != 3 || a.size()[0] as usize != frames.len() {
             bail!("predicted disparities have shape {:?}; expected {}×H×W (frames sorted by city, then name)", a.size(), frames.len());

@@ -3,7 +3,8 @@
 use super::protocol::{evaluate_frames, DispToDepth, EvalReport, Protocol, KITTI_STEREO_SCALE};
 use super::DisparityPredictor;
 use crate::data::kitti::gt::GroundTruth;
-use crate::data::kitti::{check_missing, KittiRaw};
+use crate::data::check_missing;
+use crate::data::kitti::KittiRaw;
 use crate::data::StereoDataset;
 use anyhow::{bail, Result};
 use tch::Tensor;
@@ -23,7 +24,7 @@ pub fn evaluate_npy(ds: &KittiRaw, gt: &GroundTruth, disps: &Tensor, p: &Protoco
 pub fn evaluate_predictor(ds: &KittiRaw, gt: &GroundTruth, predictor: &mut dyn DisparityPredictor, p: &Protocol, skip_missing: bool) -> Result<EvalReport> {
     let entries = ds.entries();
     let missing: Vec<_> = entries.iter().enumerate().map(|(i, e)| if gt.maps[i].is_some() { ds.missing_files(e, true, false) } else { vec![] }).collect();
-    let skipped = check_missing(entries, &missing, skip_missing)?;
+    let skipped = check_missing("test frames", &missing, skip_missing)?;
     let maps: Vec<Option<Tensor>> =
         gt.maps.iter().enumerate().map(|(i, m)| if skipped.contains(&i) { None } else { m.as_ref().map(|t| t.shallow_clone()) }).collect();
     let names: Vec<String> = entries.iter().map(|e| e.name()).collect();

@@ -1,7 +1,8 @@
 //! Ground-truth depth for a KITTI test split, and its cache file (safetensors: one `[H, W]`
 //! float map per frame named by index, `[0, 0]` for a skipped frame, plus the split's fingerprint).
 use super::split::{fingerprint, SplitEntry};
-use super::{check_missing, KittiRaw};
+use super::KittiRaw;
+use crate::data::check_missing;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use tch::{Kind, Tensor};
@@ -53,7 +54,7 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
             }
         })
         .collect();
-    let skipped = check_missing(entries, &missing, skip_missing)?;
+    let skipped = check_missing("test frames", &missing, skip_missing)?;
     let mut maps = Vec::with_capacity(entries.len());
     for (i, e) in entries.iter().enumerate() {
         if !missing[i].is_empty() {

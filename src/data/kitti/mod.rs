@@ -166,21 +166,5 @@ impl StereoDataset for KittiRaw {
     }
 }
 
-/// Error (or, with `skip`, the list of skipped names) for entries with missing files: the count
-/// and the first few paths. `missing[i]` lists entry i's missing files.
-pub fn check_missing(entries: &[SplitEntry], missing: &[Vec<PathBuf>], skip: bool) -> Result<Vec<usize>> {
-    let bad: Vec<usize> = (0..entries.len()).filter(|&i| !missing[i].is_empty()).collect();
-    if bad.is_empty() || skip {
-        return Ok(bad);
-    }
-    let first: Vec<String> = bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
-    bail!(
-        "{} of {} test frames have missing files (pass --skip-missing to evaluate the rest); first missing:\n{}",
-        bad.len(),
-        entries.len(),
-        first.join("\n")
-    )
-}
-
 #[cfg(test)]
 pub(crate) mod tests;
