@@ -14,7 +14,7 @@
 use super::band::{band_pixels, mask_outside, outside_band};
 use super::layers::{conv1x1, conv1x1_const, swap_views, Conv2d};
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
-use crate::config::{Matching, Scope};
+use super::config::{Matching, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]

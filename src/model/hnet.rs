@@ -15,7 +15,7 @@ use super::layers::split_views;
 use super::occlusion::fill_border_occlusions;
 use super::readout::plan_disparity;
 use super::refine::refine;
-use crate::config::ModelConfig;
+use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
@@ -40,7 +40,7 @@ pub struct HNet {
 /// (MEA, per row) or `[1, hw, hw]` (MNL); rows index left positions, columns right positions.
 pub struct AttentionRecord {
     pub place: String,
-    pub scope: crate::config::Scope,
+    pub scope: super::config::Scope,
     pub height: i64,
     pub width: i64,
     pub matching: Tensor,
@@ -236,7 +236,7 @@ impl HNet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::VARIANTS;
+    use crate::model::config::VARIANTS;
     use tch::{Device, Kind};
 
     fn images(b: i64, h: i64, w: i64) -> (Tensor, Tensor) {

@@ -2,7 +2,7 @@
 //! the square of a row (MEA, `h·w²` per image) or of the whole feature map (MNL, `(h·w)²`), and
 //! Sinkhorn keeps a few of them per iteration for backward. Estimating those bytes before a run
 //! lets `train`, `bench` and inference refuse an input size with the number instead of dying.
-use crate::config::{ModelConfig, Scope};
+use super::config::{ModelConfig, Scope};
 use anyhow::{bail, Result};
 
 /// Matrices of one block's size kept per image: the cost, kernel and plan, plus two per Sinkhorn

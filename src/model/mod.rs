@@ -1,5 +1,6 @@
 //! The H-Net network (§3.1–3.3).
 pub mod attention;
+pub mod config;
 pub mod band;
 pub mod decoder;
 pub mod depth;

@@ -1,6 +1,6 @@
 //! Parameter counts per variant and component, beside the paper's Table 3.
 use super::HNet;
-use crate::config::{ModelConfig, VARIANTS};
+use super::config::{ModelConfig, VARIANTS};
 use anyhow::Result;
 use serde::Serialize;
 use tch::{nn, Device};

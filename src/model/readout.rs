@@ -30,7 +30,7 @@ pub fn plan_disparity(plan: &Tensor, batch2: i64, height: i64) -> Tensor {
 mod tests {
     use super::*;
     use crate::model::attention::{AttentionConfig, MutualAttention};
-    use crate::config::{Matching, Scope};
+    use crate::model::config::{Matching, Scope};
     use tch::{nn, Device};
 
     /// A textured feature map pair with disparity `d`: left x matches right x − d.

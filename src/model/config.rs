@@ -1,0 +1,198 @@
+//! The network's configuration (the `model` section of a run config), its per-variant presets and
+//! their range checks; it lives with the model it configures, candle-style.
+use anyhow::{bail, Result};
+use serde::{Deserialize, Serialize};
+
+/// The paper's ablation variants (Table 2/3).
+/// `hnet-plan` goes beyond the paper: it reads a disparity out of a band-limited transport plan
+/// and lets the decoder refine it (docs/accuracy.md).
+pub const VARIANTS: [&str; 7] = ["backbone", "se-sd", "se-sd-eg-mnl", "se-sd-eg-mea", "se-sd-ot-mnl", "hnet", "hnet-plan"];
+
+/// How two views' features are matched inside a mutual attention block.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Matching {
+    /// No attention block.
+    None,
+    /// Embedded Gaussian, Eq. 2: softmax of C1(X1)ᵀC2(X2).
+    Eg,
+    /// Optimal transport, Eq. 4–5, solved by unrolled Sinkhorn.
+    Ot,
+}
+
+/// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Scope {
+    Mea,
+    Mnl,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Two views in, Siamese encoder + per-scale fusion + Siamese decoder (§3.1). False = Monodepth2 backbone.
+    pub siamese: bool,
+    pub matching: Matching,
+    pub scope: Scope,
+    /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
+    pub encoder_attention: Vec<usize>,
+    /// Decoder up-blocks (4 = first, at 1/16 … 0 = last) followed by an attention block; the paper: [4, 3, 2].
+    pub decoder_attention: Vec<usize>,
+    /// Attention embedding width = channels / reduction (Wang et al.'s non-local blocks use 2).
+    pub attention_reduction: i64,
+    /// Unrolled Sinkhorn iterations for OT matching.
+    pub sinkhorn_iters: i64,
+    /// Entropic regularisation ε of the OT problem (cost e^{1-sim} lies in [1, e²]).
+    pub sinkhorn_eps: f64,
+    /// Initial bias of the sigmoid disparity heads; −4 starts at ≈1 % of the width (see docs).
+    pub disp_head_bias: f64,
+    /// Depth range of D = 1/(aΩ+b), §3.1.
+    pub min_depth: f64,
+    pub max_depth: f64,
+    /// Band-limited matching (MEA only): a left pixel at x may match right pixels x − d with
+    /// 0 ≤ d ≤ disparity_band · width, and symmetrically r→l. 0 = the whole row (the paper).
+    #[serde(default)]
+    pub disparity_band: f64,
+    /// Beyond the paper: read a disparity out of the plan of the attention block after this encoder
+    /// level (its expected displacement, STTR-style) and let the decoder predict a residual around it.
+    #[serde(default)]
+    pub plan_readout: Option<usize>,
+    /// Largest decoder residual around the read-out, as a fraction of the width (tanh-bounded).
+    #[serde(default = "default_residual_range")]
+    pub residual_range: f64,
+    /// Refine the read-out coarse-to-fine on each finer encoder level's grid (down to 1/2) over
+    /// ±`refine_radius` pixels of that grid (0 = off).
+    #[serde(default)]
+    pub refine_radius: i64,
+    /// Give the read-out's edge pixels whose match lies outside the other image their inner
+    /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
+    #[serde(default)]
+    pub border_fill: bool,
+    /// OT only: an occlusion bin (SuperGlue/STTR) that positions without a match send their mass
+    /// to, instead of onto their neighbours' matches (`model/sinkhorn.rs`).
+    #[serde(default)]
+    pub occlusion_bin: bool,
+}
+
+fn default_residual_range() -> f64 {
+    0.05
+}
+
+impl ModelConfig {
+    /// The preset for one of [`VARIANTS`].
+    pub fn preset(variant: &str) -> Result<Self> {
+        let base = ModelConfig {
+            siamese: true,
+            matching: Matching::None,
+            scope: Scope::Mea,
+            encoder_attention: vec![],
+            decoder_attention: vec![],
+            attention_reduction: 2,
+            sinkhorn_iters: 10,
+            sinkhorn_eps: 0.1,
+            disp_head_bias: -4.0,
+            min_depth: 0.1,
+            max_depth: 100.0,
+            disparity_band: 0.0,
+            plan_readout: None,
+            residual_range: default_residual_range(),
+            refine_radius: 0,
+            border_fill: false,
+            occlusion_bin: false,
+        };
+        let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
+            matching,
+            scope,
+            encoder_attention: enc.to_vec(),
+            decoder_attention: dec.to_vec(),
+            ..base.clone()
+        };
+        Ok(match variant {
+            "backbone" => ModelConfig { siamese: false, ..base },
+            "se-sd" => base,
+            // Global matching is quadratic in h·w, so MNL blocks sit on the encoder levels only
+            // (which is also what the paper's +0.3M vs +0.6M parameter counts suggest).
+            "se-sd-eg-mnl" => with(Matching::Eg, Scope::Mnl, &[2, 3, 4], &[]),
+            "se-sd-eg-mea" => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            "se-sd-ot-mnl" => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
+            "hnet" => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width); the 1/8
+            // block's plan gives a disparity that is refined on the 1/4 and 1/2 grids (±2 px each)
+            // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
+            "hnet-plan" => ModelConfig {
+                disparity_band: 0.2,
+                plan_readout: Some(2),
+                refine_radius: 2,
+                border_fill: true,
+                occlusion_bin: true,
+                ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
+            },
+            other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
+        })
+    }
+
+    /// Checks ranges; errors name the offending key.
+    pub fn validate(&self) -> Result<()> {
+        if self.sinkhorn_iters < 1 {
+            bail!("model.sinkhorn_iters must be at least 1, got {}", self.sinkhorn_iters);
+        }
+        if !(self.sinkhorn_eps > 0.0 && self.sinkhorn_eps.is_finite()) {
+            bail!("model.sinkhorn_eps must be positive, got {}", self.sinkhorn_eps);
+        }
+        if self.attention_reduction < 1 {
+            bail!("model.attention_reduction must be at least 1, got {}", self.attention_reduction);
+        }
+        if !(self.min_depth > 0.0 && self.max_depth > self.min_depth) {
+            bail!("model.min_depth/max_depth must satisfy 0 < min_depth < max_depth");
+        }
+        if let Some(l) = self.encoder_attention.iter().find(|&&l| !(1..=4).contains(&l)) {
+            bail!("model.encoder_attention level {l} is out of range 1..=4");
+        }
+        if let Some(l) = self.decoder_attention.iter().find(|&&l| l > 4) {
+            bail!("model.decoder_attention up-block {l} is out of range 0..=4");
+        }
+        let has_blocks = !self.encoder_attention.is_empty() || !self.decoder_attention.is_empty();
+        if self.matching != Matching::None && !self.siamese {
+            bail!("model.matching needs two views: set model.siamese to true");
+        }
+        if self.matching == Matching::None && has_blocks {
+            bail!("model.encoder_attention/decoder_attention are set but model.matching is \"none\"");
+        }
+        if !(0.0..=1.0).contains(&self.disparity_band) {
+            bail!("model.disparity_band must be in [0, 1] (a fraction of the width), got {}", self.disparity_band);
+        }
+        if self.disparity_band > 0.0 && self.scope != Scope::Mea {
+            bail!("model.disparity_band needs model.scope \"mea\" (a band is a part of one row)");
+        }
+        if let Some(l) = self.plan_readout {
+            if !self.encoder_attention.contains(&l) {
+                bail!("model.plan_readout level {l} has no attention block: add it to model.encoder_attention");
+            }
+            if self.scope != Scope::Mea || self.disparity_band <= 0.0 {
+                bail!("model.plan_readout needs model.scope \"mea\" and a model.disparity_band > 0 (an unbanded read-out starts at the row centre)");
+            }
+        }
+        if !(0..=8).contains(&self.refine_radius) {
+            bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
+        }
+        if self.refine_radius > 0 && self.plan_readout.is_none() {
+            bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
+        }
+        if self.occlusion_bin && self.matching != Matching::Ot {
+            bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");
+        }
+        if self.border_fill && self.plan_readout.is_none() {
+            bail!("model.border_fill fills the plan's read-out: set model.plan_readout");
+        }
+        if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
+            bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);
+        }
+        Ok(())
+    }
+
+    /// True when attention blocks are built.
+    pub fn has_attention(&self) -> bool {
+        self.matching != Matching::None
+    }
+}
