@@ -166,3 +166,23 @@ fn cityscapes_eval_from_npy() {
     assert!(v["abs_rel"].as_f64().unwrap() < 5e-3 && v["a1"].as_f64().unwrap() == 1.0, "{v}");
     assert_eq!(v["n"].as_u64(), Some(2));
 }
+
+#[test]
+fn a_missing_calibration_file_or_nan_predictions_fail_cleanly() {
+    let (dir, split, root) = setup(1.0);
+    let out = dir.path().join("m.json");
+    let good = dir.path().join("good.npy");
+    Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu)).write_npy(&good).unwrap();
+    let eval = |pred: &Path| hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", pred.to_str().unwrap(), "--json", out.to_str().unwrap()]);
+    let nan = dir.path().join("nan.npy");
+    let t = Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu));
+    let _ = t.get(2).get(0).get(0).fill_(f64::NAN);
+    t.write_npy(&nan).unwrap();
+    let o = eval(&nan);
+    assert!(!o.status.success() && text(&o).contains("map 2") && text(&o).contains("nan.npy") && !text(&o).contains("panicked"), "{}", text(&o));
+    let calib = Path::new(&root).join("2011_09_26/calib_cam_to_cam.txt");
+    std::fs::remove_file(&calib).unwrap();
+    let o = eval(&good);
+    assert!(!o.status.success() && text(&o).contains("calib_cam_to_cam.txt") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(!out.exists(), "no output after a failure");
+}
