@@ -21,12 +21,14 @@ pub fn fill_border_occlusions(disp_px: &Tensor, d_max: i64) -> Tensor {
 fn fill_left_edge(disp: &Tensor, d_max: i64) -> Tensor {
     let w = disp.size()[3];
     let last = d_max.min(w - 1);
-    let mut cols: Vec<Tensor> = (0..w).map(|x| disp.narrow(3, x, 1)).collect();
+    // Only the columns 0..=last can change; the rest pass through as one piece.
+    let mut cols: Vec<Tensor> = (0..=last).map(|x| disp.narrow(3, x, 1)).collect();
     for x in (0..last).rev() {
         let inner = cols[x as usize + 1].shallow_clone();
         let outside = inner.gt(x as f64);
         cols[x as usize] = inner.where_self(&outside, &cols[x as usize]);
     }
+    cols.push(disp.narrow(3, last + 1, w - last - 1));
     Tensor::cat(&cols, 3)
 }
 

@@ -50,8 +50,8 @@ pub fn sinkhorn_with_bin(cost: &Tensor, mu: &Tensor, nu: &Tensor, bin_cost: &Ten
 const MAX_SCALING: f64 = 1e6;
 
 /// Sinkhorn–Knopp scaling `u = mu / K v`, `v = nu / Kᵀ u` from `v = 1`, the same iterates as the
-/// log-domain updates below; None when K's entries under- or overflow or the scalings leave
-/// (0, [`MAX_SCALING`]].
+/// log-domain updates below; None when a scaling is not finite (K's entries under- or overflow)
+/// or exceeds [`MAX_SCALING`].
 fn sinkhorn_scaling(k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Option<Tensor> {
     let kt = k.transpose(1, 2);
     let mut v = Tensor::ones_like(nu);
@@ -60,10 +60,10 @@ fn sinkhorn_scaling(k: &Tensor, mu: &Tensor, nu: &Tensor, iters: i64) -> Option<
         u = mu / k.matmul(&v.unsqueeze(2)).squeeze_dim(2);
         v = nu / kt.matmul(&u.unsqueeze(2)).squeeze_dim(2);
     }
-    let plan = u.unsqueeze(2) * k * v.unsqueeze(1);
-    let in_range = |t: &Tensor| t.isfinite().all().int64_value(&[]) == 1 && t.max().double_value(&[]) <= MAX_SCALING;
-    let ok = tch::no_grad(|| in_range(&plan) && in_range(&u) && in_range(&v));
-    ok.then_some(plan)
+    // One sync: the largest scaling is NaN or inf when any is, and fails the comparison then; with
+    // finite scalings up to the bound and K in [0, 1], the plan is finite too.
+    let largest = tch::no_grad(|| u.max().maximum(&v.max()).double_value(&[]));
+    (largest <= MAX_SCALING).then(|| u.unsqueeze(2) * k * v.unsqueeze(1))
 }
 
 /// The same iterations on the duals f = log u, g = log v (logsumexp instead of mat-vecs).

@@ -37,9 +37,8 @@ impl Adam {
     pub fn step(&mut self) -> Result<()> {
         // One sum over every gradient is non-finite exactly when some entry is (NaN and ±inf
         // propagate); only then are the variables checked one by one, to name them.
-        let total = tch::no_grad(|| {
-            self.params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).fold(0.0, |acc, g| acc + g.sum(Kind::Double).double_value(&[]))
-        });
+        let sums: Vec<Tensor> = tch::no_grad(|| self.params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).map(|g| g.sum(Kind::Double)).collect());
+        let total = if sums.is_empty() { 0.0 } else { tch::no_grad(|| Tensor::stack(&sums, 0).sum(Kind::Double).double_value(&[])) };
         let bad: Vec<&str> = if total.is_finite() {
             vec![]
         } else {
