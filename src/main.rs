@@ -1,9 +1,12 @@
 use clap::Parser;
+use std::io::IsTerminal;
 
 fn main() {
     tracing_subscriber::fmt()
         .with_env_filter(tracing_subscriber::EnvFilter::try_from_env("HNET_LOG").unwrap_or_else(|_| "info".into()))
         .with_writer(std::io::stderr)
+        // Colours only on a terminal: a log redirected to a file or a pipe stays plain text.
+        .with_ansi(std::io::stderr().is_terminal())
         .init();
     let cli = hnet::cli::Cli::parse();
     if let Err(err) = hnet::cli::run(cli) {

@@ -81,3 +81,17 @@ fn synth_rejects_bad_arguments_clearly() {
     let text = String::from_utf8_lossy(&help.stdout);
     assert!(help.status.success() && text.contains("depth_left") && text.contains("calib.json"), "{text}");
 }
+
+#[test]
+fn logs_to_a_pipe_carry_no_colour_codes() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_hnet"))
+        .args(["synth", "--out", dir.path().join("p").to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"])
+        .env("HNET_LOG", "info")
+        .output()
+        .expect("hnet runs");
+    assert!(out.status.success());
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(log.contains("INFO"), "expected an info line on stderr, got {log:?}");
+    assert!(!log.contains('\u{1b}'), "escape codes in a piped log: {log:?}");
+}
