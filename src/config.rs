@@ -4,9 +4,10 @@
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
+use crate::data::spec::DataSource;
 use std::path::Path;
 
-pub use crate::model::config::{Matching, ModelConfig, Scope, VARIANTS};
+pub use crate::model::config::{Matching, ModelConfig, Scope, Variant};
 
 /// Training settings; defaults are the paper's (§4.1) except the image size and batch.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -122,22 +123,16 @@ impl TrainConfig {
 /// A whole run: variant, model, training settings and the data source.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RunConfig {
-    pub variant: String,
+    pub variant: Variant,
     pub model: ModelConfig,
     pub train: TrainConfig,
-    /// `synthetic`, `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`.
-    pub data: String,
+    pub data: DataSource,
 }
 
 impl RunConfig {
     /// A run of `variant` with default training settings.
-    pub fn for_variant(variant: &str) -> Result<Self> {
-        Ok(RunConfig {
-            variant: variant.to_string(),
-            model: ModelConfig::preset(variant)?,
-            train: TrainConfig::default(),
-            data: "synthetic".into(),
-        })
+    pub fn for_variant(variant: Variant) -> Self {
+        RunConfig { variant, model: ModelConfig::preset(variant), train: TrainConfig::default(), data: DataSource::Synthetic }
     }
 
     /// Parses a config from JSON text; `origin` names it in errors.
@@ -149,12 +144,12 @@ impl RunConfig {
                 bail!("{origin}: unknown key `{key}` (expected variant, model, train, data)");
             }
         }
-        let variant = match obj.get("variant") {
-            Some(Value::String(s)) => s.clone(),
+        let variant: Variant = match obj.get("variant") {
+            Some(Value::String(s)) => s.parse().with_context(|| format!("{origin}: key `variant`"))?,
             Some(_) => bail!("{origin}: key `variant` must be a string"),
-            None => bail!("{origin}: missing key `variant` (one of {})", VARIANTS.join(", ")),
+            None => bail!("{origin}: missing key `variant` (one of {})", Variant::names()),
         };
-        let mut run = RunConfig::for_variant(&variant).with_context(|| format!("{origin}: key `variant`"))?;
+        let mut run = RunConfig::for_variant(variant);
         if let Some(m) = obj.get("model") {
             run.model = merged(&run.model, m).with_context(|| format!("{origin}: section `model`"))?;
         }
@@ -162,7 +157,7 @@ impl RunConfig {
             run.train = merged(&run.train, t).with_context(|| format!("{origin}: section `train`"))?;
         }
         if let Some(d) = obj.get("data") {
-            run.data = d.as_str().with_context(|| format!("{origin}: key `data` must be a string"))?.to_string();
+            run.data = d.as_str().with_context(|| format!("{origin}: key `data` must be a string"))?.parse().with_context(|| format!("{origin}: key `data`"))?;
         }
         run.validate().with_context(|| format!("invalid config {origin}"))?;
         Ok(run)
@@ -212,8 +207,8 @@ mod tests {
 
     #[test]
     fn every_variant_has_a_valid_preset() {
-        for v in VARIANTS {
-            RunConfig::for_variant(v).unwrap().validate().unwrap();
+        for v in Variant::ALL {
+            RunConfig::for_variant(v).validate().unwrap();
         }
     }
 
@@ -225,14 +220,24 @@ mod tests {
             let path = entry.unwrap().path();
             let run = RunConfig::load(&path).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
             let stem = path.file_stem().unwrap().to_string_lossy().into_owned();
-            if VARIANTS.contains(&stem.as_str()) {
-                assert_eq!(run.variant, stem);
-                assert_eq!(run.model, ModelConfig::preset(&stem).unwrap());
+            if let Ok(v) = stem.parse::<Variant>() {
+                assert_eq!(run.variant, v);
+                assert_eq!(run.model, ModelConfig::preset(v));
                 assert_eq!((run.train.width, run.train.height, run.train.batch_size, run.train.epochs), (640, 192, 8, 20));
             }
             n += 1;
         }
-        assert!(n >= VARIANTS.len() + 2);
+        assert!(n >= Variant::ALL.len() + 2);
+    }
+
+    #[test]
+    fn variant_and_data_are_parsed_once_and_bad_values_named() {
+        let run = RunConfig::from_json(r#"{"variant":"hnet-plan","data":"pairs:/rig"}"#, "t").unwrap();
+        assert_eq!((run.variant, run.data), (Variant::HnetPlan, DataSource::Pairs("/rig".into())));
+        let err = format!("{:#}", RunConfig::from_json(r#"{"variant":"hnet-pln"}"#, "t").unwrap_err());
+        assert!(err.contains("variant") && err.contains("hnet-pln") && err.contains("hnet-plan"), "{err}");
+        let err = format!("{:#}", RunConfig::from_json(r#"{"variant":"hnet","data":"kitti"}"#, "t").unwrap_err());
+        assert!(err.contains("`data`") && err.contains("needs a folder"), "{err}");
     }
 
     #[test]

@@ -126,6 +126,11 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     }
     let o = hnet(&["train", "--data", "nowhere:/x", "--max-steps", "1"]);
     assert!(!o.status.success() && text(&o).contains("nowhere"), "{}", text(&o));
+    // Variants are a closed set: a typo is refused before any work, and --help lists them.
+    let o = hnet(&["train", "--variant", "hnet-pln", "--max-steps", "1"]);
+    assert!(!o.status.success() && text(&o).contains("hnet-pln") && text(&o).contains("hnet-plan"), "{}", text(&o));
+    let help = text(&hnet(&["bench", "--help"]));
+    assert!(["backbone", "se-sd-ot-mnl", "hnet-plan"].iter().all(|v| help.contains(v)), "{help}");
     assert!(!dir.path().join("r").exists(), "no run folder for a rejected config");
 }
 

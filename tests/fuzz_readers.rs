@@ -1,6 +1,6 @@
 //! Every reader of outside files (issue 10) is fed random, truncated and bit-flipped versions of a
 //! valid file: each must return (an error or a value) without panicking and without hanging.
-use hnet::config::RunConfig;
+use hnet::config::{RunConfig, Variant};
 use hnet::data::calib::RigCalib;
 use hnet::data::kitti::calib::CameraCalib;
 use hnet::data::kitti::velodyne::{read_velodyne, write_velodyne};
@@ -139,7 +139,7 @@ fn checkpoint_sidecar_and_safetensors() {
     let (_d, root) = dir();
     let ckpt = root.join("step-00000001");
     std::fs::create_dir_all(&ckpt).unwrap();
-    let meta = CheckpointMeta::new(&RunConfig::for_variant("hnet-plan").unwrap(), 0, 1);
+    let meta = CheckpointMeta::new(&RunConfig::for_variant(Variant::HnetPlan), 0, 1);
     let json = root.join("step-00000001/checkpoint.json");
     std::fs::write(&json, serde_json::to_string_pretty(&meta).unwrap()).unwrap();
     fuzz("checkpoint.json", &json, &std::fs::read(&json).unwrap(), |p| load_meta(p.parent().unwrap()).is_ok());

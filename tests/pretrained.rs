@@ -1,6 +1,6 @@
 //! A torchvision-named ResNet18 state dict (made here, with torchvision's extra entries) fills the
 //! encoder through `VarStore::load`, and through the full model's `load_encoder`.
-use hnet::config::ModelConfig;
+use hnet::config::{ModelConfig, Variant};
 use hnet::model::encoder::ResnetEncoder;
 use hnet::model::{pretrained, HNet};
 use tch::{nn, Device, Kind, Tensor};
@@ -35,7 +35,7 @@ fn torchvision_names_load_into_the_encoder() {
     }
 
     let vs = nn::VarStore::new(Device::Cpu);
-    let _net = HNet::new(&vs.root(), &ModelConfig::preset("hnet").unwrap());
+    let _net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::Hnet));
     let loaded = pretrained::load_encoder(&vs, &path).unwrap();
     assert_eq!(loaded, vars.len());
     let w = &vs.variables()["encoder.layer2.0.conv1.weight"];
@@ -54,7 +54,7 @@ fn fresh_batchnorm_is_one_and_zero_and_bad_files_error() {
     let bad = dir.path().join("bad.safetensors");
     std::fs::write(&bad, b"not a safetensors file").unwrap();
     let vs = nn::VarStore::new(Device::Cpu);
-    let _net = HNet::new(&vs.root(), &ModelConfig::preset("se-sd").unwrap());
+    let _net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::SeSd));
     let err = format!("{:#}", pretrained::load_encoder(&vs, &bad).unwrap_err());
     assert!(err.contains("bad.safetensors"), "{err}");
     let partial = dir.path().join("partial.safetensors");

@@ -121,13 +121,13 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
 
 #[test]
 fn a_failed_write_keeps_the_previous_checkpoint_and_latest() {
-    use hnet::config::RunConfig;
+    use hnet::config::{RunConfig, Variant};
     use hnet::train::checkpoint::{is_complete, resolve, save, CheckpointMeta};
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path();
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let _w = vs.root().var("w", &[4], tch::nn::Init::Const(1.0));
-    let cfg = RunConfig::for_variant("backbone").unwrap();
+    let cfg = RunConfig::for_variant(Variant::Backbone);
     let opt = hnet::train::adam::Adam::new(&vs, 1e-3);
     let first = save(run, &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 1)).unwrap();
     // The next save's temporary folder cannot be created: a file is in its way (what a full disk
@@ -158,13 +158,13 @@ fn an_unwritable_run_folder_is_a_clear_error() {
 
 #[test]
 fn a_checkpoint_whose_weights_or_sidecar_disagree_with_its_variant_is_refused() {
-    use hnet::config::RunConfig;
+    use hnet::config::{RunConfig, Variant};
     use hnet::train::checkpoint::{load_model, save, CheckpointMeta};
     let dir = tempfile::tempdir().unwrap();
     // backbone weights under a sidecar that says hnet.
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
-    let _net = hnet::model::HNet::new(&vs.root(), &RunConfig::for_variant("backbone").unwrap().model);
-    let saved = save(dir.path(), &vs, None, &CheckpointMeta::new(&RunConfig::for_variant("hnet").unwrap(), 0, 1)).unwrap();
+    let _net = hnet::model::HNet::new(&vs.root(), &RunConfig::for_variant(Variant::Backbone).model);
+    let saved = save(dir.path(), &vs, None, &CheckpointMeta::new(&RunConfig::for_variant(Variant::Hnet), 0, 1)).unwrap();
     let err = format!("{:#}", load_model(&saved, tch::Device::Cpu).err().unwrap());
     assert!(err.contains("cannot load weights") && err.contains("model.safetensors"), "{err}");
     // A sidecar whose variant and config disagree.

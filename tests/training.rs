@@ -1,7 +1,7 @@
 //! End-to-end training behaviour on the synthetic world at a tiny size: learning on a fixed batch,
 //! exact save/load, exact resume, and a clear stop on a non-finite loss.
 use anyhow::Result;
-use hnet::config::RunConfig;
+use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{source, StereoDataset, StereoPair};
 use hnet::model::precision::{self, Precision};
@@ -12,8 +12,8 @@ use hnet::train::trainer::{loss_config, train_step};
 use hnet::train::{train, TrainOptions};
 use tch::{nn, Device, Tensor};
 
-fn tiny(variant: &str) -> RunConfig {
-    let mut cfg = RunConfig::for_variant(variant).unwrap();
+fn tiny(variant: Variant) -> RunConfig {
+    let mut cfg = RunConfig::for_variant(variant);
     cfg.model.sinkhorn_iters = 3;
     let t = &mut cfg.train;
     t.height = 64;
@@ -28,7 +28,7 @@ fn tiny(variant: &str) -> RunConfig {
 }
 
 /// The loss of the first and the third step on a fixed batch.
-fn first_and_third_loss(variant: &str, precision: Precision) -> (f64, f64) {
+fn first_and_third_loss(variant: Variant, precision: Precision) -> (f64, f64) {
     tch::manual_seed(0);
     let cfg = tiny(variant);
     let vs = nn::VarStore::new(Device::Cpu);
@@ -48,7 +48,7 @@ fn first_and_third_loss(variant: &str, precision: Precision) -> (f64, f64) {
 
 #[test]
 fn two_steps_reduce_the_loss_on_a_fixed_batch() {
-    for variant in ["hnet", "hnet-plan"] {
+    for variant in [Variant::Hnet, Variant::HnetPlan] {
         let (first, third) = first_and_third_loss(variant, Precision::Fp32);
         assert!(third < first, "{variant}: loss did not fall: {first} -> {third}");
     }
@@ -56,8 +56,8 @@ fn two_steps_reduce_the_loss_on_a_fixed_batch() {
 
 #[test]
 fn bf16_steps_reduce_the_loss_like_fp32() {
-    let (f32_first, f32_third) = first_and_third_loss("hnet", Precision::Fp32);
-    let (bf_first, bf_third) = first_and_third_loss("hnet", Precision::Bf16);
+    let (f32_first, f32_third) = first_and_third_loss(Variant::Hnet, Precision::Fp32);
+    let (bf_first, bf_third) = first_and_third_loss(Variant::Hnet, Precision::Bf16);
     assert!(bf_third < bf_first, "bf16: loss did not fall: {bf_first} -> {bf_third}");
     assert!((bf_first - f32_first).abs() < 0.02 * f32_first, "first losses differ: bf16 {bf_first} fp32 {f32_first}");
     let (drop_bf, drop_f32) = (bf_first - bf_third, f32_first - f32_third);
@@ -75,7 +75,7 @@ fn weights(path: &std::path::Path) -> Vec<(String, Tensor)> {
 fn resume_continues_exactly_and_checkpoints_reload_identically() {
     tch::set_num_threads(1);
     let dir = tempfile::tempdir().unwrap();
-    let cfg = tiny("hnet");
+    let cfg = tiny(Variant::Hnet);
     let (train_set, _) = source::synthetic(&cfg.train);
     let opts = |run: &str, resume: Option<std::path::PathBuf>, max: i64| TrainOptions {
         config: cfg.clone(),
@@ -110,7 +110,7 @@ fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
     // Two training steps move the weights and BatchNorm's running statistics away from their
     // initial values; the checkpoint must carry both.
     tch::manual_seed(5);
-    let cfg = tiny("hnet-plan");
+    let cfg = tiny(Variant::HnetPlan);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = HNet::new(&vs.root(), &cfg.model);
     let mut opt = Adam::new(&vs, 1e-3);
@@ -150,7 +150,7 @@ impl StereoDataset for Poisoned {
 #[test]
 fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = TrainOptions { config: tiny("backbone"), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), max_minutes: None, progress: false, device: Device::Cpu };
+    let opts = TrainOptions { config: tiny(Variant::Backbone), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), max_minutes: None, progress: false, device: Device::Cpu };
     let err = format!("{:#}", train(&opts, &Poisoned, None).err().expect("training on NaN must fail"));
     assert!(err.contains("non-finite loss") && err.contains("step 0"), "{err}");
     assert!(err.contains("step-00000000"), "names the last good checkpoint: {err}");

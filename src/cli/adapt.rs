@@ -84,7 +84,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             (m.vs, m.net, m.meta.config, before)
         }
         None => {
-            let cfg = RunConfig::for_variant(&args.start.variant).context("--variant")?;
+            let cfg = RunConfig::for_variant(args.start.variant);
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);

@@ -1,6 +1,6 @@
 //! `hnet bench`: median time of one training step (forward + backward + Adam) and one inference
 //! for a variant, resolution and batch, after warm-up, and the process's peak memory.
-use crate::config::{RunConfig, VARIANTS};
+use crate::config::{RunConfig, Variant};
 use crate::model::HNet;
 use crate::train::adam::Adam;
 use crate::train::trainer::{loss_config, train_step};
@@ -12,9 +12,9 @@ use tch::{nn, Device, Kind, Tensor};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
-    /// Variant to time (one of backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet, hnet-plan).
-    #[arg(long, default_value = "hnet")]
-    pub variant: String,
+    /// Variant to time.
+    #[arg(long, value_enum, default_value_t = Variant::Hnet)]
+    pub variant: Variant,
     #[arg(long, default_value_t = 192)]
     pub height: i64,
     #[arg(long, default_value_t = 640)]
@@ -59,15 +59,12 @@ fn median_seconds(reps: usize, warmup: usize, mut f: impl FnMut() -> Result<()>)
 }
 
 pub fn run(args: BenchArgs) -> Result<()> {
-    if !VARIANTS.contains(&args.variant.as_str()) {
-        bail!("unknown --variant `{}` (expected one of {})", args.variant, VARIANTS.join(", "));
-    }
     let min = crate::model::hnet::MIN_INPUT_SIDE;
     if args.reps == 0 || args.batch < 1 || args.height < min || args.width < min {
         bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
     let device = Device::cuda_if_available();
-    let cfg = RunConfig::for_variant(&args.variant)?;
+    let cfg = RunConfig::for_variant(args.variant);
     crate::model::memory::check_fits(&cfg.model, args.batch, args.height, args.width, true, crate::model::memory::available_bytes())?;
     let vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &cfg.model);

@@ -35,7 +35,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     let model = match &args.start.checkpoint {
         Some(c) => load_model(c, device)?,
         None => {
-            let mut cfg = RunConfig::for_variant(&args.start.variant)?;
+            let mut cfg = RunConfig::for_variant(args.start.variant);
             cfg.train.width = args.width;
             cfg.train.height = args.height;
             cfg.validate()?;

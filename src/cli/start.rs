@@ -1,5 +1,6 @@
 //! Where a command's network comes from: a checkpoint, or a fresh network of a variant (shared by
 //! `adapt` and `diagnose`).
+use crate::config::Variant;
 use clap::Args;
 use std::path::PathBuf;
 
@@ -12,7 +13,7 @@ pub struct ModelStart {
     /// Start from a freshly initialised network of `--variant` instead.
     #[arg(long)]
     pub from_scratch: bool,
-    /// Variant for --from-scratch (one of backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet, hnet-plan).
-    #[arg(long, default_value = "hnet-plan")]
-    pub variant: String,
+    /// Variant for --from-scratch.
+    #[arg(long, value_enum, default_value_t = Variant::HnetPlan)]
+    pub variant: Variant,
 }

@@ -1,7 +1,7 @@
 //! `hnet train`: self-supervised training from a config, with flags that override it.
-use crate::config::RunConfig;
+use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
-use crate::data::source;
+use crate::data::source::{self, DataSource};
 use crate::train::{install_interrupt_handler, train, TrainOptions};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -12,14 +12,14 @@ pub struct TrainArgs {
     /// Run configuration (JSON, see configs/). Without it, `--variant` with default settings.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Variant when no --config is given: backbone, se-sd, se-sd-eg-mnl, se-sd-eg-mea, se-sd-ot-mnl, hnet (the paper), hnet-plan (plan read-out, beyond the paper).
-    /// [default: hnet]
-    #[arg(long)]
-    pub variant: Option<String>,
+    /// Variant when no --config is given: `hnet` is the paper's, `hnet-plan` reads the disparity
+    /// out of a band-limited plan (beyond the paper). [default: hnet]
+    #[arg(long, value_enum)]
+    pub variant: Option<Variant>,
     /// Training data: `synthetic` (built-in world), `kitti:ROOT`, `cityscapes:ROOT` or `pairs:DIR`
     /// (a folder with left/ and right/; images are resized to the training size). Overrides the config.
-    #[arg(long)]
-    pub data: Option<String>,
+    #[arg(long, value_parser = source::parse_data_source)]
+    pub data: Option<DataSource>,
     /// KITTI split for `kitti:ROOT` (eigen_zhou, eigen_full, or a split file's path).
     #[arg(long, default_value = "eigen_zhou")]
     pub split: String,
@@ -79,7 +79,7 @@ impl TrainArgs {
     pub fn run_config(&self) -> Result<RunConfig> {
         let cfg = match &self.config {
             Some(p) => RunConfig::load(p)?,
-            None => RunConfig::for_variant(self.variant.as_deref().unwrap_or("hnet")).context("--variant")?,
+            None => RunConfig::for_variant(self.variant.unwrap_or(Variant::Hnet)),
         };
         self.overridden(cfg)
     }
@@ -115,7 +115,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         Some(r) => {
             let dir = crate::train::checkpoint::resolve_resume(r)?;
             let meta = crate::train::checkpoint::load_meta(&dir)?;
-            if let Some(v) = args.variant.as_ref().filter(|v| **v != meta.variant) {
+            if let Some(v) = args.variant.filter(|v| *v != meta.variant) {
                 bail!("--resume {}: the run trains `{}`; --variant {v} cannot change mid-run", dir.display(), meta.variant);
             }
             let cfg = if args.config.is_some() { args.run_config()? } else { args.overridden(meta.config)? };
@@ -127,7 +127,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let run_dir = match (&args.run_dir, &args.resume) {
         (Some(d), _) => d.clone(),
         (None, Some(r)) => run_dir_of(r),
-        (None, None) => default_run_dir(&cfg.variant),
+        (None, None) => default_run_dir(cfg.variant.name()),
     };
     install_interrupt_handler();
     let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume, max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: tch::Device::cuda_if_available() };

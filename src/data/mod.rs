@@ -11,6 +11,7 @@ pub mod cityscapes;
 pub mod kitti;
 pub mod pairs;
 pub mod source;
+pub mod spec;
 pub mod synthetic;
 
 /// One rectified stereo pair at its stored resolution.

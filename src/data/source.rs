@@ -1,4 +1,4 @@
-//! Opens a training data source from its spec: `synthetic`, `kitti:ROOT`, `cityscapes:ROOT`, `pairs:DIR`.
+//! Opens a training data source ([`DataSource`]) as training and validation sets.
 use super::cache::Cached;
 use super::cityscapes::Cityscapes;
 use super::kitti::KittiRaw;
@@ -6,8 +6,8 @@ use super::pairs::{PairsDataset, PairsOptions};
 use super::synthetic::{SyntheticConfig, SyntheticWorld};
 use super::{StereoDataset, StereoPair};
 use crate::config::TrainConfig;
-use anyhow::{bail, Context, Result};
-use std::path::Path;
+use anyhow::{Context, Result};
+pub use super::spec::{parse_data_source, DataSource};
 
 /// Seed offset of the held-out synthetic validation scenes (disjoint from the training seeds).
 pub const SYNTHETIC_VAL_SEED_OFFSET: u64 = 1_000_003;
@@ -55,17 +55,13 @@ fn kitti_val_split(split: &str) -> Option<&'static str> {
     }
 }
 
-/// Training and validation sets for `spec`; `split` names the KITTI split list and `pairs` says
+/// Training and validation sets for `source`; `split` names the KITTI split list and `pairs` says
 /// how a folder of pairs is read.
-pub fn open(spec: &str, t: &TrainConfig, split: &str, pairs: &PairsOptions) -> Result<Split> {
-    let (kind, arg) = spec.split_once(':').unwrap_or((spec, ""));
-    if kind != "synthetic" && arg.is_empty() {
-        bail!("--data {kind}: give a folder, e.g. {kind}:/path/to/data");
-    }
-    let root = Path::new(arg);
-    match kind {
-        "synthetic" => Ok(synthetic(t)),
-        "kitti" => {
+pub fn open(source: &DataSource, t: &TrainConfig, split: &str, pairs: &PairsOptions) -> Result<Split> {
+    let spec = source.to_string();
+    match source {
+        DataSource::Synthetic => Ok(synthetic(t)),
+        DataSource::Kitti(root) => {
             let train = KittiRaw::open(root, split).with_context(|| format!("--data {spec} --split {split}"))?;
             let val: Option<Box<dyn StereoDataset>> = match kitti_val_split(split) {
                 Some(v) => Some(Box::new(Cached::new(Take::new(KittiRaw::open(root, v)?.with_depth(true), t.val_limit)))),
@@ -73,12 +69,12 @@ pub fn open(spec: &str, t: &TrainConfig, split: &str, pairs: &PairsOptions) -> R
             };
             Ok((Box::new(train), val))
         }
-        "cityscapes" => {
+        DataSource::Cityscapes(root) => {
             let train = Cityscapes::open(root, "train").with_context(|| format!("--data {spec}"))?;
             let val = Cityscapes::open(root, "val").ok().map(|v| Box::new(Cached::new(Take::new(v, t.val_limit))) as Box<dyn StereoDataset>);
             Ok((Box::new(train), val))
         }
-        "pairs" => {
+        DataSource::Pairs(root) => {
             let all = PairsDataset::open(root, pairs).with_context(|| format!("--data {spec}"))?;
             if all.skipped() > 0 {
                 tracing::warn!("skipped {} bad pairs in {}", all.skipped(), root.display());
@@ -92,6 +88,5 @@ pub fn open(spec: &str, t: &TrainConfig, split: &str, pairs: &PairsOptions) -> R
             let val: Option<Box<dyn StereoDataset>> = has_gt.then(|| Box::new(Take::new(val, t.val_limit)) as Box<dyn StereoDataset>);
             Ok((Box::new(train), val))
         }
-        other => bail!("unknown data source `{other}` (expected synthetic, kitti:ROOT, cityscapes:ROOT or pairs:DIR)"),
     }
 }

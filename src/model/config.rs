@@ -3,10 +3,65 @@
 use anyhow::{bail, Result};
 use serde::{Deserialize, Serialize};
 
-/// The paper's ablation variants (Table 2/3).
+/// The paper's ablation variants (Table 2/3), named as on the command line and in configs.
 /// `hnet-plan` goes beyond the paper: it reads a disparity out of a band-limited transport plan
 /// and lets the decoder refine it (docs/accuracy.md).
-pub const VARIANTS: [&str; 7] = ["backbone", "se-sd", "se-sd-eg-mnl", "se-sd-eg-mea", "se-sd-ot-mnl", "hnet", "hnet-plan"];
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Variant {
+    /// Monodepth2: each view alone.
+    Backbone,
+    /// Siamese encoder and decoder with per-scale fusion, no attention.
+    SeSd,
+    /// SE-SD with embedded-Gaussian matching over the whole image on the encoder.
+    SeSdEgMnl,
+    /// SE-SD with embedded-Gaussian matching along rows.
+    SeSdEgMea,
+    /// SE-SD with optimal-transport matching over the whole image on the encoder.
+    SeSdOtMnl,
+    /// The paper's H-Net: OT-MEA blocks on the encoder and the decoder.
+    Hnet,
+    /// Beyond the paper: the disparity read out of a band-limited plan, refined.
+    HnetPlan,
+}
+
+impl Variant {
+    pub const ALL: [Variant; 7] = [Variant::Backbone, Variant::SeSd, Variant::SeSdEgMnl, Variant::SeSdEgMea, Variant::SeSdOtMnl, Variant::Hnet, Variant::HnetPlan];
+
+    /// The name used on the command line, in configs and checkpoints.
+    pub fn name(self) -> &'static str {
+        match self {
+            Variant::Backbone => "backbone",
+            Variant::SeSd => "se-sd",
+            Variant::SeSdEgMnl => "se-sd-eg-mnl",
+            Variant::SeSdEgMea => "se-sd-eg-mea",
+            Variant::SeSdOtMnl => "se-sd-ot-mnl",
+            Variant::Hnet => "hnet",
+            Variant::HnetPlan => "hnet-plan",
+        }
+    }
+
+    /// Every variant's name, comma-separated (for error messages).
+    pub fn names() -> String {
+        Variant::ALL.map(Variant::name).join(", ")
+    }
+}
+
+impl std::fmt::Display for Variant {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Variant {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match Variant::ALL.into_iter().find(|v| v.name() == s) {
+            Some(v) => Ok(v),
+            None => bail!("unknown variant `{s}` (expected one of {})", Variant::names()),
+        }
+    }
+}
 
 /// How two views' features are matched inside a mutual attention block.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -65,6 +120,14 @@ pub struct ModelConfig {
     /// ±`refine_radius` pixels of that grid (0 = off).
     #[serde(default)]
     pub refine_radius: i64,
+    /// Refinement steps on each grid (each re-samples around the last estimate, so sub-pixel
+    /// offsets converge instead of being pulled towards the coarse estimate).
+    #[serde(default = "default_refine_iters")]
+    pub refine_iters: i64,
+    /// After the 1/2 grid, refine once more at full resolution by matching 3×3 image patches
+    /// (zero-mean, normalised: ZNCC), which needs no training and gives the finest grid.
+    #[serde(default)]
+    pub refine_image: bool,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -79,9 +142,13 @@ fn default_residual_range() -> f64 {
     0.05
 }
 
+fn default_refine_iters() -> i64 {
+    1
+}
+
 impl ModelConfig {
-    /// The preset for one of [`VARIANTS`].
-    pub fn preset(variant: &str) -> Result<Self> {
+    /// The preset of `variant`.
+    pub fn preset(variant: Variant) -> Self {
         let base = ModelConfig {
             siamese: true,
             matching: Matching::None,
@@ -98,6 +165,8 @@ impl ModelConfig {
             plan_readout: None,
             residual_range: default_residual_range(),
             refine_radius: 0,
+            refine_iters: default_refine_iters(),
+            refine_image: false,
             border_fill: false,
             occlusion_bin: false,
         };
@@ -108,19 +177,19 @@ impl ModelConfig {
             decoder_attention: dec.to_vec(),
             ..base.clone()
         };
-        Ok(match variant {
-            "backbone" => ModelConfig { siamese: false, ..base },
-            "se-sd" => base,
+        match variant {
+            Variant::Backbone => ModelConfig { siamese: false, ..base },
+            Variant::SeSd => base,
             // Global matching is quadratic in h·w, so MNL blocks sit on the encoder levels only
             // (which is also what the paper's +0.3M vs +0.6M parameter counts suggest).
-            "se-sd-eg-mnl" => with(Matching::Eg, Scope::Mnl, &[2, 3, 4], &[]),
-            "se-sd-eg-mea" => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
-            "se-sd-ot-mnl" => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
-            "hnet" => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            Variant::SeSdEgMnl => with(Matching::Eg, Scope::Mnl, &[2, 3, 4], &[]),
+            Variant::SeSdEgMea => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
+            Variant::SeSdOtMnl => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
+            Variant::Hnet => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
             // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width); the 1/8
             // block's plan gives a disparity that is refined on the 1/4 and 1/2 grids (±2 px each)
             // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
-            "hnet-plan" => ModelConfig {
+            Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
@@ -128,8 +197,7 @@ impl ModelConfig {
                 occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
-            other => bail!("unknown variant `{other}` (expected one of {})", VARIANTS.join(", ")),
-        })
+        }
     }
 
     /// Checks ranges; errors name the offending key.
@@ -175,6 +243,12 @@ impl ModelConfig {
         }
         if !(0..=8).contains(&self.refine_radius) {
             bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
+        }
+        if !(1..=4).contains(&self.refine_iters) {
+            bail!("model.refine_iters must be in 1..=4, got {}", self.refine_iters);
+        }
+        if self.refine_image && self.refine_radius == 0 {
+            bail!("model.refine_image refines the read-out at full resolution: set model.refine_radius");
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");

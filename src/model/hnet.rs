@@ -14,7 +14,7 @@ use super::band::band_pixels;
 use super::layers::split_views;
 use super::occlusion::fill_border_occlusions;
 use super::readout::plan_disparity;
-use super::refine::refine;
+use super::refine::{image_patches, refine};
 use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
@@ -167,8 +167,9 @@ impl HNet {
             }
             feats.push(f);
         }
-        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2
-        // (edge pixels without a match filled from inside at each grid), then in network units.
+        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
+        // with `refine_image`, on the image's own grid (edge pixels without a match filled from
+        // inside at each grid), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3])) {
             (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
             _ => px,
@@ -176,10 +177,14 @@ impl HNet {
         let readout = readout.map(|px| time("read-out", || {
             let mut px = fill(px);
             if self.cfg.refine_radius > 0 {
-                for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+                let patches = self.cfg.refine_image.then(|| image_patches(&x));
+                let grids = feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev().chain(patches.as_ref());
+                for f in grids {
                     let (fh, fw, from_w) = (f.size()[2], f.size()[3], px.size()[3]);
-                    let coarse = px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / from_w as f64);
-                    px = fill(refine(f, &coarse, self.cfg.refine_radius));
+                    px = px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / from_w as f64);
+                    for _ in 0..self.cfg.refine_iters {
+                        px = fill(refine(f, &px, self.cfg.refine_radius));
+                    }
                 }
             }
             let fw = px.size()[3];
@@ -236,7 +241,7 @@ impl HNet {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::model::config::VARIANTS;
+    use crate::model::config::Variant;
     use tch::{Device, Kind};
 
     fn images(b: i64, h: i64, w: i64) -> (Tensor, Tensor) {
@@ -247,9 +252,9 @@ mod tests {
     #[test]
     fn output_shapes_for_every_variant_and_odd_sizes() {
         tch::manual_seed(0);
-        for v in VARIANTS {
+        for v in Variant::ALL {
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v));
             for (h, w) in [(64, 96), (70, 100)] {
                 let (l, r) = images(2, h, w);
                 let out = net.forward_t(&l, &r, false);
@@ -267,7 +272,7 @@ mod tests {
     #[test]
     fn heads_start_near_one_percent_of_width() {
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig::preset("hnet").unwrap());
+        let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::Hnet));
         let (l, r) = images(1, 64, 128);
         let (d, _) = net.predict_disp(&l, &r);
         let px = crate::model::depth::disp_to_pixels(&d, 128).mean(Kind::Float).double_value(&[]);
@@ -277,9 +282,9 @@ mod tests {
     #[test]
     fn gradients_are_finite_for_every_variant() {
         tch::manual_seed(1);
-        for v in VARIANTS {
+        for v in Variant::ALL {
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = HNet::new(&vs.root(), &ModelConfig::preset(v).unwrap());
+            let net = HNet::new(&vs.root(), &ModelConfig::preset(v));
             let (l, r) = images(1, 64, 64);
             let out = net.forward_t(&l, &r, true);
             let loss = out.disps.iter().map(|s| s.mean(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b);
@@ -309,17 +314,17 @@ mod tests {
     }
 
     /// A network of `variant` from `seed` whose zero-initialised parts are perturbed.
-    fn perturbed_net(variant: &str, seed: i64) -> (nn::VarStore, HNet) {
+    fn perturbed_net(variant: Variant, seed: i64) -> (nn::VarStore, HNet) {
         tch::manual_seed(seed);
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig::preset(variant).unwrap());
+        let net = HNet::new(&vs.root(), &ModelConfig::preset(variant));
         perturb_zero_init(&vs);
         (vs, net)
     }
 
     #[test]
     fn views_exchange_information_and_pairs_stay_separate() {
-        for v in VARIANTS {
+        for v in Variant::ALL {
             let (_vs, net) = perturbed_net(v, 7);
             let (l, r) = images(2, 64, 96);
             let (d0, _) = net.predict_disp(&l, &r);
@@ -328,7 +333,7 @@ mod tests {
             let _ = r2.get(0).g_add_(&(Tensor::rand([3, 64, 96], (Kind::Float, Device::Cpu)) * 0.5));
             let (d1, _) = net.predict_disp(&l, &r2);
             let changed = (d1.get(0) - d0.get(0)).abs().max().double_value(&[]);
-            if v == "backbone" {
+            if v == Variant::Backbone {
                 assert_eq!(changed, 0.0, "backbone's left disparity must not see the right image");
             } else {
                 assert!(changed > 1e-6, "{v}: left disparity ignores the right image ({changed})");
@@ -342,9 +347,9 @@ mod tests {
     fn fresh_se_sd_computes_the_backbone() {
         tch::manual_seed(3);
         let vs = nn::VarStore::new(Device::Cpu);
-        let se_sd = HNet::new(&vs.root(), &ModelConfig::preset("se-sd").unwrap());
+        let se_sd = HNet::new(&vs.root(), &ModelConfig::preset(Variant::SeSd));
         let mut vb = nn::VarStore::new(Device::Cpu);
-        let backbone = HNet::new(&vb.root(), &ModelConfig::preset("backbone").unwrap());
+        let backbone = HNet::new(&vb.root(), &ModelConfig::preset(Variant::Backbone));
         vb.copy(&vs).unwrap(); // every backbone variable exists in SE-SD under the same name
         let (l, r) = images(1, 64, 96);
         let (a, b) = (se_sd.predict_disp(&l, &r), backbone.predict_disp(&l, &r));
@@ -356,7 +361,7 @@ mod tests {
     fn plan_variant_starts_at_its_read_out() {
         tch::manual_seed(5);
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig::preset("hnet-plan").unwrap());
+        let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::HnetPlan));
         let (l, r) = images(1, 64, 128);
         let out = tch::no_grad(|| net.forward_t(&l, &r, false));
         let readout = out.readout.as_ref().expect("hnet-plan returns its read-out");
@@ -370,7 +375,7 @@ mod tests {
     #[test]
     fn bf16_forward_matches_fp32() {
         use crate::model::precision::{with, Precision};
-        for v in ["backbone", "hnet", "hnet-plan"] {
+        for v in [Variant::Backbone, Variant::Hnet, Variant::HnetPlan] {
             let (_vs, net) = perturbed_net(v, 8);
             let (l, r) = images(1, 64, 96);
             let (a, _) = net.predict_disp(&l, &r);

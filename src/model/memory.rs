@@ -63,18 +63,19 @@ pub fn check_fits(cfg: &ModelConfig, batch: i64, h: i64, w: i64, training: bool,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::model::config::Variant;
 
     #[test]
     fn global_matching_on_a_huge_image_is_refused_with_the_number() {
-        let mnl = ModelConfig::preset("se-sd-ot-mnl").unwrap();
+        let mnl = ModelConfig::preset(Variant::SeSdOtMnl);
         let eight_gib = Some(8.0 * (1u64 << 30) as f64);
         // 640×192: level 2 is 80×24 = 1920 positions, 15 MB per matrix: fine.
         check_fits(&mnl, 2, 192, 640, true, eight_gib).unwrap();
         let err = check_fits(&mnl, 1, 2000, 3000, false, eight_gib).unwrap_err().to_string();
         assert!(err.contains("GiB") && err.contains("3000×2000") && err.contains("(h·w)²"), "{err}");
         // The same size with row-wise matching is far smaller: h·w² instead of (h·w)².
-        let mea = ModelConfig::preset("hnet").unwrap();
+        let mea = ModelConfig::preset(Variant::Hnet);
         assert!(attention_bytes(&mea, 1, 2000, 3000, false) * 10.0 < attention_bytes(&mnl, 1, 2000, 3000, false));
-        assert_eq!(attention_bytes(&ModelConfig::preset("se-sd").unwrap(), 8, 192, 640, true), 0.0);
+        assert_eq!(attention_bytes(&ModelConfig::preset(Variant::SeSd), 8, 192, 640, true), 0.0);
     }
 }

@@ -30,6 +30,17 @@ pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
     Tensor::cat(&[left, right], 0).clamp_min(0.0)
 }
 
+/// Features for refining at full resolution from the images `[2B, 3, H, W]` themselves: each
+/// pixel's 3×3 patch with every channel's patch mean removed (27 channels), so that the cosine of
+/// [`refine`] is the patches' zero-mean normalised cross-correlation.
+pub fn image_patches(images: &Tensor) -> Tensor {
+    let (n, c, h, w) = images.size4().expect("[2B, 3, H, W] images");
+    let padded = images.pad([1, 1, 1, 1], "replicate", None);
+    let patches = padded.im2col([3, 3], [1, 1], [0, 0], [1, 1]).view([n, c, 9, h, w]);
+    let centred = &patches - patches.mean_dim(2i64, true, Kind::Float);
+    centred.view([n, c * 9, h, w])
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -49,5 +60,24 @@ mod tests {
             let err = (t - d as f64).abs().mean(Kind::Float).double_value(&[]);
             assert!(err < 0.3, "mean error {err} px after refinement (2 px before)");
         }
+    }
+
+    #[test]
+    fn image_patches_refine_a_shift_on_the_image_grid_whatever_the_brightness() {
+        tch::manual_seed(3);
+        let d = 5;
+        let wide = Tensor::rand([1, 3, 8, 64 + d], (Kind::Float, Device::Cpu));
+        // The right view is darker and offset: ZNCC of zero-mean patches ignores both.
+        let pair = Tensor::cat(&[wide.narrow(3, 0, 64), wide.narrow(3, d, 64) * 0.5 + 0.2], 0); // left x ↔ right x − 5
+        let patches = image_patches(&pair);
+        assert_eq!(patches.size(), vec![2, 27, 8, 64]);
+        let mean = patches.view([2, 3, 9, 8, 64]).mean_dim(2i64, false, Kind::Float).abs().max().double_value(&[]);
+        assert!(mean < 1e-5, "patches are not zero-mean: {mean}");
+        let mut disp = Tensor::full([2, 1, 8, 64], 3.5, (Kind::Float, Device::Cpu));
+        for _ in 0..3 {
+            disp = refine(&patches, &disp, 2);
+        }
+        let err = (disp.get(0).narrow(2, 10, 50) - d as f64).abs().mean(Kind::Float).double_value(&[]);
+        assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
     }
 }

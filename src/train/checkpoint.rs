@@ -4,7 +4,7 @@
 //! run's `latest` pointer is replaced atomically, so a crash never leaves a torn checkpoint, and
 //! `--resume` continues from the newest complete one ([`resolve_resume`]).
 use super::adam::Adam;
-use crate::config::RunConfig;
+use crate::config::{RunConfig, Variant};
 use crate::eval::DisparityPredictor;
 use crate::image_io::{resize_bilinear, sync_path, write_bytes_atomic};
 use crate::model::HNet;
@@ -21,7 +21,7 @@ const KEEP: usize = 2;
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct CheckpointMeta {
-    pub variant: String,
+    pub variant: Variant,
     pub config: RunConfig,
     /// Epochs completed when this was written (the next epoch to run).
     pub epoch: usize,
@@ -38,7 +38,7 @@ impl CheckpointMeta {
     /// the config's training size.
     pub fn new(config: &RunConfig, epoch: usize, step: i64) -> Self {
         CheckpointMeta {
-            variant: config.variant.clone(),
+            variant: config.variant,
             config: config.clone(),
             epoch,
             step,
