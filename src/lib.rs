@@ -9,6 +9,7 @@
 pub mod cli;
 pub mod config;
 pub mod data;
+pub mod device;
 pub mod eval;
 pub mod image_io;
 pub mod loss;

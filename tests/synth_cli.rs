@@ -95,3 +95,19 @@ fn logs_to_a_pipe_carry_no_colour_codes() {
     assert!(log.contains("INFO"), "expected an info line on stderr, got {log:?}");
     assert!(!log.contains('\u{1b}'), "escape codes in a piped log: {log:?}");
 }
+
+#[test]
+fn quiet_hides_info_and_device_cuda_without_one_is_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env_remove("HNET_LOG").output().expect("hnet runs");
+    let out_dir = dir.path().join("p");
+    let quiet = run(&["-q", "synth", "--out", out_dir.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"]);
+    assert!(quiet.status.success() && out_dir.join("calib.json").is_file());
+    assert!(!String::from_utf8_lossy(&quiet.stderr).contains("INFO"), "{}", String::from_utf8_lossy(&quiet.stderr));
+    if !tch::Cuda::is_available() {
+        let o = run(&["--device", "cuda", "params"]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains("--device cuda") && !err.contains("panicked"), "{err}");
+    }
+    assert!(run(&["--device", "cpu", "params"]).status.success());
+}

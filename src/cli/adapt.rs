@@ -15,7 +15,7 @@ use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::json;
 use std::path::PathBuf;
-use tch::{nn, Device, Tensor};
+use tch::{nn, Tensor};
 
 #[derive(Args, Debug)]
 pub struct AdaptArgs {
@@ -75,7 +75,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     };
     let calib = args.calib.as_deref().map(RigCalib::load).transpose()?;
     let (_, h, w) = left.size3()?;
-    let device = Device::cuda_if_available();
+    let device = crate::device::selected();
     // Start: a checkpoint (scored as it would normally predict) or a fresh network.
     let (vs, net, mut cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {

@@ -8,7 +8,7 @@ use anyhow::{bail, Result};
 use clap::Args;
 use serde_json::json;
 use std::time::Instant;
-use tch::{nn, Device, Kind, Tensor};
+use tch::{nn, Kind, Tensor};
 
 #[derive(Args, Debug)]
 pub struct BenchArgs {
@@ -63,7 +63,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
     if args.reps == 0 || args.batch < 1 || args.height < min || args.width < min {
         bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
-    let device = Device::cuda_if_available();
+    let device = crate::device::selected();
     let cfg = RunConfig::for_variant(args.variant);
     crate::model::memory::check_fits(&cfg.model, args.batch, args.height, args.width, true, crate::model::memory::available_bytes())?;
     let vs = nn::VarStore::new(device);

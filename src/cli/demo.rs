@@ -12,7 +12,7 @@ use crate::train::{install_interrupt_handler, train, TrainOptions};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
-use tch::{Device, Tensor};
+use tch::Tensor;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
@@ -33,7 +33,7 @@ fn write_metrics(path: &Path, m: &DepthMetrics) -> Result<()> {
 
 /// A picture per example: left image, ground-truth depth and predicted depth, stacked.
 fn write_examples(dir: &Path, run: &Path, val: &dyn StereoDataset, count: usize) -> Result<Vec<PathBuf>> {
-    let model = load_model(run, Device::cuda_if_available())?;
+    let model = load_model(run, crate::device::selected())?;
     let mut written = Vec::new();
     for i in 0..count.min(val.len()) {
         let pair = val.get(i)?;
@@ -67,7 +67,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let val_set = val_set.expect("synthetic data has a validation set");
     println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());
     println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
-    let device = Device::cuda_if_available();
+    let device = crate::device::selected();
     let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), max_minutes: None, progress: false, device };
     train(&opts, train_set.as_ref(), None)?;
     let size = (cfg.train.height, cfg.train.width);

@@ -9,7 +9,7 @@ use crate::train::checkpoint::{load_model, CheckpointMeta, LoadedModel};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::path::PathBuf;
-use tch::{nn, Device};
+use tch::nn;
 
 #[derive(Args, Debug)]
 pub struct DiagnoseArgs {
@@ -31,7 +31,7 @@ pub struct DiagnoseArgs {
 }
 
 pub fn run(args: DiagnoseArgs) -> Result<()> {
-    let device = Device::cuda_if_available();
+    let device = crate::device::selected();
     let model = match &args.start.checkpoint {
         Some(c) => load_model(c, device)?,
         None => {

@@ -35,6 +35,28 @@ pub struct Cli {
     /// CPU threads for libtorch (default: libtorch's choice, the physical cores).
     #[arg(long, global = true)]
     pub threads: Option<i32>,
+    /// Device for the network: auto (CUDA where libtorch sees it, else the CPU), cpu or cuda.
+    #[arg(long, global = true, value_enum, default_value_t = crate::device::DeviceChoice::Auto)]
+    pub device: crate::device::DeviceChoice,
+    /// More log output (-v: debug, -vv: trace); HNET_LOG, if set, takes precedence.
+    #[arg(short, long, global = true, action = clap::ArgAction::Count, conflicts_with = "quiet")]
+    pub verbose: u8,
+    /// Less log output (-q: warnings and errors only, -qq: errors only).
+    #[arg(short, long, global = true, action = clap::ArgAction::Count)]
+    pub quiet: u8,
+}
+
+impl Cli {
+    /// The log filter that -v / -q ask for (HNET_LOG overrides it).
+    pub fn log_level(&self) -> &'static str {
+        match (self.verbose, self.quiet) {
+            (0, 0) => "info",
+            (1, _) => "debug",
+            (v, _) if v >= 2 => "trace",
+            (_, 1) => "warn",
+            _ => "error",
+        }
+    }
 }
 
 #[derive(Subcommand, Debug)]
@@ -70,7 +92,9 @@ pub fn run(cli: Cli) -> Result<()> {
         anyhow::ensure!(t >= 1, "--threads must be at least 1, got {t}");
         tch::set_num_threads(t);
     }
-    precision::set(cli.precision.unwrap_or_else(|| precision::detect_default(tch::Device::cuda_if_available())));
+    let device = crate::device::resolve(cli.device)?;
+    crate::device::select(device);
+    precision::set(cli.precision.unwrap_or_else(|| precision::detect_default(device)));
     match cli.command {
         Command::Demo(a) => demo::run(a),
         Command::Diagnose(a) => diagnose::run(a),

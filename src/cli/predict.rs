@@ -92,7 +92,7 @@ pub fn write_depth(out: &Path, stem: &str, depth: &tch::Tensor) -> Result<()> {
 
 pub fn run(args: PredictArgs) -> Result<()> {
     let pairs = collect_pairs(&args.left, &args.right)?;
-    let model = load_model(&args.checkpoint, tch::Device::cuda_if_available())?;
+    let model = load_model(&args.checkpoint, crate::device::selected())?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);

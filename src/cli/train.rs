@@ -130,7 +130,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (None, None) => default_run_dir(cfg.variant.name()),
     };
     install_interrupt_handler();
-    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume, max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: tch::Device::cuda_if_available() };
+    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume, max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: crate::device::selected() };
     let summary = train(&opts, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);

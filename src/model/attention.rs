@@ -26,6 +26,9 @@ pub struct AttentionConfig {
     pub sinkhorn_eps: f64,
     /// Band-limited matching: the largest disparity as a fraction of the width (0 = whole row).
     pub disparity_band: f64,
+    /// Columns of side padding on each side of this block's grid: the band is a fraction of the
+    /// width without them.
+    pub side_cells: i64,
     /// OT only: an occlusion bin that positions without a match send their mass to.
     pub occlusion_bin: bool,
 }
@@ -167,7 +170,7 @@ impl MutualAttention {
         // Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}.
         let x2 = swap_views(x);
         let outside = match self.cfg.scope {
-            Scope::Mea => band_pixels(self.cfg.disparity_band, x.size()[3]).map(|d| outside_band(x.size()[3], d, x.device())),
+            Scope::Mea => band_pixels(self.cfg.disparity_band, x.size()[3] - 2 * self.cfg.side_cells).map(|d| outside_band(x.size()[3], d, x.device())),
             Scope::Mnl => None,
         };
         let (y, m) = self.aggregate(x, &x2, outside.as_ref());
@@ -185,7 +188,7 @@ mod tests {
     use tch::{Device, Kind};
 
     fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
-        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, occlusion_bin: false };
+        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, side_cells: 0, occlusion_bin: false };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
 
@@ -246,7 +249,7 @@ mod tests {
         tch::manual_seed(9);
         for matching in [Matching::Eg, Matching::Ot] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, occlusion_bin: false };
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, side_cells: 0, occlusion_bin: false };
             let b = MutualAttention::new(vs.root() / "att", 8, cfg);
             let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10
             let (_, m) = b.forward_pair_with_matching(&x); // [2·3, 10, 10]

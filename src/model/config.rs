@@ -136,6 +136,13 @@ pub struct ModelConfig {
     /// to, instead of onto their neighbours' matches (`model/sinkhorn.rs`).
     #[serde(default)]
     pub occlusion_bin: bool,
+    /// Pixels (a multiple of 32) by which both images are padded left and right, edge columns
+    /// repeated, before the network runs; outputs are cropped back. Near the sides, the zero
+    /// padding of every convolution otherwise makes a pixel's features differ from its match's,
+    /// which sits at another distance from the side. The disparity band is a fraction of the
+    /// padded width.
+    #[serde(default)]
+    pub side_padding: i64,
 }
 
 fn default_residual_range() -> f64 {
@@ -167,6 +174,7 @@ impl ModelConfig {
             refine_radius: 0,
             refine_iters: default_refine_iters(),
             refine_image: false,
+            side_padding: 0,
             border_fill: false,
             occlusion_bin: false,
         };
@@ -243,6 +251,9 @@ impl ModelConfig {
         }
         if !(0..=8).contains(&self.refine_radius) {
             bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
+        }
+        if !(0..=256).contains(&self.side_padding) || self.side_padding % 32 != 0 {
+            bail!("model.side_padding must be a multiple of 32 in 0..=256, got {}", self.side_padding);
         }
         if !(1..=4).contains(&self.refine_iters) {
             bail!("model.refine_iters must be in 1..=4, got {}", self.refine_iters);

@@ -77,14 +77,18 @@ impl HNet {
             sinkhorn_iters: cfg.sinkhorn_iters,
             sinkhorn_eps: cfg.sinkhorn_eps,
             disparity_band: cfg.disparity_band,
+            side_cells: 0,
             occlusion_bin: cfg.occlusion_bin,
         };
-        let block = |path: nn::Path, on: bool, c: i64| (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, att_cfg));
+        // A block on a grid of stride 2^k sees side_padding >> k padded columns on each side.
+        let block = |path: nn::Path, on: bool, c: i64, k: usize| {
+            (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, AttentionConfig { side_cells: cfg.side_padding >> k, ..att_cfg }))
+        };
         let encoder_attention = (0..5)
-            .map(|l| block(vs / "attention" / format!("encoder{l}"), cfg.encoder_attention.contains(&l), ENCODER_CHANNELS[l]))
+            .map(|l| block(vs / "attention" / format!("encoder{l}"), cfg.encoder_attention.contains(&l), ENCODER_CHANNELS[l], l + 1))
             .collect();
         let decoder_attention = (0..5)
-            .map(|i| block(vs / "attention" / format!("decoder{i}"), cfg.decoder_attention.contains(&i), DECODER_CHANNELS[i]))
+            .map(|i| block(vs / "attention" / format!("decoder{i}"), cfg.decoder_attention.contains(&i), DECODER_CHANNELS[i], i))
             .collect();
         let fusion = if cfg.siamese {
             (0..5).map(|l| StereoFusion::new(vs / "fusion" / l.to_string(), ENCODER_CHANNELS[l])).collect()
@@ -139,9 +143,24 @@ impl HNet {
     }
 
     fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
-        let batch = left.size()[0];
-        // Network disparity per pixel of an image `w` pixels wide, in units of `disparity_width`.
-        let per_pixel = |w: i64| pixels_to_disp(left.size()[3] as f64 / w as f64, disparity_width);
+        let (batch, image_w) = (left.size()[0], left.size()[3]);
+        let pad = self.cfg.side_padding;
+        let x = Tensor::cat(&[left, right], 0);
+        let x = if pad > 0 { x.pad([pad, pad, 0, 0], "replicate", None) } else { x };
+        let (h, w) = (x.size()[2], x.size()[3]);
+        // Network disparity per pixel of a grid `fw` pixels wide over the (padded) input, in units
+        // of `disparity_width`.
+        let per_pixel = |fw: i64| pixels_to_disp(w as f64 / fw as f64, disparity_width);
+        // k of a grid `fw` wide over the (padded) input: 2^k input pixels per grid pixel.
+        let grid_shift = |fw: i64| (w as f64 / fw as f64).log2().round() as i64;
+        // A (padded) grid cropped back to the image.
+        let crop = |t: Tensor| -> Tensor {
+            if pad == 0 {
+                return t;
+            }
+            let k = grid_shift(t.size()[3]);
+            t.narrow(3, pad >> k, (image_w as f64 / (1 << k) as f64).ceil() as i64)
+        };
         let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
             let (y, m) = time("attention", || att.forward_pair_with_matching(f));
             if let Some(rec) = record.as_deref_mut() {
@@ -152,8 +171,6 @@ impl HNet {
             }
             (y, m)
         };
-        let x = Tensor::cat(&[left, right], 0);
-        let (h, w) = (x.size()[2], x.size()[3]);
         let mut feats = vec![time("encoder", || self.encoder.stem(&x, train))];
         let mut readout = None;
         for level in 1..=4 {
@@ -170,7 +187,7 @@ impl HNet {
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image`, on the image's own grid (edge pixels without a match filled from
         // inside at each grid), then in network units.
-        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3])) {
+        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3] - 2 * (pad >> grid_shift(px.size()[3])))) {
             (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
             _ => px,
         };
@@ -194,7 +211,7 @@ impl HNet {
             feats = time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect());
         }
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
-        let guide = readout.as_ref().map(|d| d * (10.0 / (w as f64 * per_pixel(w))));
+        let guide = readout.as_ref().map(|d| d * (10.0 / (image_w as f64 * per_pixel(w))));
         let mut y = feats[4].shallow_clone();
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         for i in (0..5).rev() {
@@ -211,13 +228,13 @@ impl HNet {
                     Some(r) => {
                         let (hs, ws) = (head.size()[2], head.size()[3]);
                         let base = r.upsample_bilinear2d([hs, ws], false, None, None);
-                        let residual = head.tanh() * (self.cfg.residual_range * w as f64 * per_pixel(w));
+                        let residual = head.tanh() * (self.cfg.residual_range * image_w as f64 * per_pixel(w));
                         (base + residual).clamp_min(1.0 / self.cfg.max_depth)
                     }
                 };
             }
         }
-        HNetOutput { disps, readout }
+        HNetOutput { disps: disps.into_iter().map(crop).collect(), readout: readout.map(crop) }
     }
 
     /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.
@@ -252,9 +269,12 @@ mod tests {
     #[test]
     fn output_shapes_for_every_variant_and_odd_sizes() {
         tch::manual_seed(0);
-        for v in Variant::ALL {
+        // Every preset, and hnet-plan padded at the sides and refined on the image grid.
+        let padded = ModelConfig { side_padding: 32, refine_image: true, ..ModelConfig::preset(Variant::HnetPlan) };
+        let configs = Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
+        for (v, cfg) in configs {
             let vs = nn::VarStore::new(Device::Cpu);
-            let net = HNet::new(&vs.root(), &ModelConfig::preset(v));
+            let net = HNet::new(&vs.root(), &cfg);
             for (h, w) in [(64, 96), (70, 100)] {
                 let (l, r) = images(2, h, w);
                 let out = net.forward_t(&l, &r, false);
@@ -263,10 +283,37 @@ mod tests {
                     let expect_w = if s == 0 { w } else { (w as f64 / 2f64.powi(s as i32)).ceil() as i64 };
                     assert_eq!(out.disps[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
                 }
+                if let Some(readout) = &out.readout {
+                    let k = if cfg.refine_image { 0 } else { 1 }; // refined on the image grid or at 1/2
+                    let expect_w = (w as f64 / (1 << k) as f64).ceil() as i64;
+                    assert_eq!(readout.size()[3], expect_w, "{v} {h}x{w} read-out");
+                }
                 let (dl, _) = net.predict_disp(&l, &r);
                 assert_eq!(dl.size(), vec![2, 1, h, w]);
             }
         }
+    }
+
+    #[test]
+    fn side_padding_keeps_the_disparity_units() {
+        // A fresh hnet-plan (the same weights twice) reads a textured pair's constant 6 px shift in
+        // the middle columns alike with and without padded sides: the crop and the disparity
+        // units follow the real image (units of the padded width would read 7.2 px).
+        tch::manual_seed(4);
+        let (h, w, d) = (64, 320, 6.0);
+        let wide = Tensor::rand([1, 3, h, w + 6], (Kind::Float, Device::Cpu)).upsample_nearest2d([h, 2 * (w + 6)], None, None).narrow(3, 0, w + 6);
+        let (l, r) = (wide.narrow(3, 0, w), wide.narrow(3, 6, w));
+        let middle_mean = |side_padding: i64| {
+            let vs = nn::VarStore::new(Device::Cpu);
+            tch::manual_seed(5);
+            let net = HNet::new(&vs.root(), &ModelConfig { side_padding, ..ModelConfig::preset(Variant::HnetPlan) });
+            let (dl, _) = net.predict_disp(&l, &r);
+            assert_eq!(dl.size(), vec![1, 1, h, w]);
+            crate::model::depth::disp_to_pixels(&dl, w).narrow(3, 64, 192).mean(Kind::Float).double_value(&[])
+        };
+        let (bare, padded) = (middle_mean(0), middle_mean(32));
+        assert!((bare - d).abs() < 1.0 && (padded - d).abs() < 1.0, "middle reads {bare} px bare, {padded} px padded (truth {d})");
+        assert!((padded - bare).abs() < 0.5, "padding moved the middle from {bare} to {padded} px");
     }
 
     #[test]

@@ -272,5 +272,5 @@ impl DisparityPredictor for LoadedModel {
 
 /// A boxed predictor for `hnet eval`.
 pub fn load_predictor(path: &Path) -> Result<Box<dyn DisparityPredictor>> {
-    Ok(Box::new(load_model(path, Device::cuda_if_available())?))
+    Ok(Box::new(load_model(path, crate::device::selected())?))
 }
