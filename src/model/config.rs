@@ -124,10 +124,11 @@ pub struct ModelConfig {
     /// offsets converge instead of being pulled towards the coarse estimate).
     #[serde(default = "default_refine_iters")]
     pub refine_iters: i64,
-    /// After the 1/2 grid, refine once more at full resolution by matching 3×3 image patches
-    /// (zero-mean, normalised: ZNCC), which needs no training and gives the finest grid.
+    /// After the 1/2 grid, refine once more at full resolution by matching the images' own
+    /// patches of this side (zero-mean, normalised: ZNCC), which needs no training and gives the
+    /// finest grid; 0 = no such step. Odd, 3..=9.
     #[serde(default)]
-    pub refine_image: bool,
+    pub refine_image_patch: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -173,7 +174,7 @@ impl ModelConfig {
             residual_range: default_residual_range(),
             refine_radius: 0,
             refine_iters: default_refine_iters(),
-            refine_image: false,
+            refine_image_patch: 0,
             side_padding: 0,
             border_fill: false,
             occlusion_bin: false,
@@ -194,14 +195,17 @@ impl ModelConfig {
             Variant::SeSdEgMea => with(Matching::Eg, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
             Variant::SeSdOtMnl => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
             Variant::Hnet => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
-            // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width); the 1/8
-            // block's plan gives a disparity that is refined on the 1/4 and 1/2 grids (±2 px each)
-            // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
+            // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width) and an
+            // occlusion bin, on images padded by 32 px at the sides; the 1/8 block's plan gives a
+            // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
+            // each), and then by the decoder, which sees it, instead of decoder blocks
+            // (docs/accuracy.md).
             Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
-                border_fill: true,
+                refine_image_patch: 5,
+                side_padding: 32,
                 occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
@@ -255,11 +259,18 @@ impl ModelConfig {
         if !(0..=256).contains(&self.side_padding) || self.side_padding % 32 != 0 {
             bail!("model.side_padding must be a multiple of 32 in 0..=256, got {}", self.side_padding);
         }
+        if self.side_padding > 0 && self.scope == Scope::Mnl && self.has_attention() {
+            bail!("model.side_padding works with MEA attention (row matching), not MNL");
+        }
         if !(1..=4).contains(&self.refine_iters) {
             bail!("model.refine_iters must be in 1..=4, got {}", self.refine_iters);
         }
-        if self.refine_image && self.refine_radius == 0 {
-            bail!("model.refine_image refines the read-out at full resolution: set model.refine_radius");
+        let patch = self.refine_image_patch;
+        if !(patch == 0 || (3..=9).contains(&patch) && patch % 2 == 1) {
+            bail!("model.refine_image_patch must be 0 (off) or odd in 3..=9, got {patch}");
+        }
+        if self.refine_image_patch > 0 && self.refine_radius == 0 {
+            bail!("model.refine_image_patch refines the read-out at full resolution: set model.refine_radius");
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");

@@ -14,7 +14,7 @@ use super::band::band_pixels;
 use super::layers::split_views;
 use super::occlusion::fill_border_occlusions;
 use super::readout::plan_disparity;
-use super::refine::{image_patches, refine};
+use super::refine::{refine, refine_on_images};
 use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
@@ -164,10 +164,15 @@ impl HNet {
         let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
             let (y, m) = time("attention", || att.forward_pair_with_matching(f));
             if let Some(rec) = record.as_deref_mut() {
-                let (h, w) = (f.size()[2], f.size()[3]);
-                // The first image's l→r groups: its h rows (MEA) or its one image (MNL).
+                // The first image's l→r groups: its h rows (MEA) or its one image (MNL), with the
+                // padded columns cropped (padding is MEA-only).
                 let groups = m.size()[0] / (2 * batch);
-                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: w, matching: m.narrow(0, 0, groups) });
+                let (h, fw) = (f.size()[2], f.size()[3]);
+                let k = grid_shift(fw);
+                let (c, real) = (pad >> k, (image_w as f64 / (1 << k) as f64).ceil() as i64);
+                let matching = m.narrow(0, 0, groups);
+                let matching = if pad > 0 { matching.narrow(1, c, real).narrow(2, c, real) } else { matching };
+                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: if pad > 0 { real } else { fw }, matching });
             }
             (y, m)
         };
@@ -185,7 +190,7 @@ impl HNet {
             feats.push(f);
         }
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
-        // with `refine_image`, on the image's own grid (edge pixels without a match filled from
+        // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
         // inside at each grid), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3] - 2 * (pad >> grid_shift(px.size()[3])))) {
             (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
@@ -193,15 +198,20 @@ impl HNet {
         };
         let readout = readout.map(|px| time("read-out", || {
             let mut px = fill(px);
-            if self.cfg.refine_radius > 0 {
-                let patches = self.cfg.refine_image.then(|| image_patches(&x));
-                let grids = feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev().chain(patches.as_ref());
-                for f in grids {
-                    let (fh, fw, from_w) = (f.size()[2], f.size()[3], px.size()[3]);
-                    px = px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / from_w as f64);
+            let (radius, patch) = (self.cfg.refine_radius, self.cfg.refine_image_patch);
+            let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
+            if radius > 0 {
+                for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+                    px = upsample(&px, f.size()[2], f.size()[3]);
                     for _ in 0..self.cfg.refine_iters {
-                        px = fill(refine(f, &px, self.cfg.refine_radius));
+                        px = fill(refine(f, &px, radius));
                     }
+                }
+            }
+            if patch > 0 {
+                px = upsample(&px, h, w);
+                for _ in 0..self.cfg.refine_iters {
+                    px = fill(refine_on_images(&x, &px, radius, patch));
                 }
             }
             let fw = px.size()[3];
@@ -270,7 +280,7 @@ mod tests {
     fn output_shapes_for_every_variant_and_odd_sizes() {
         tch::manual_seed(0);
         // Every preset, and hnet-plan padded at the sides and refined on the image grid.
-        let padded = ModelConfig { side_padding: 32, refine_image: true, ..ModelConfig::preset(Variant::HnetPlan) };
+        let padded = ModelConfig { side_padding: 32, refine_image_patch: 5, ..ModelConfig::preset(Variant::HnetPlan) };
         let configs = Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
         for (v, cfg) in configs {
             let vs = nn::VarStore::new(Device::Cpu);
@@ -284,7 +294,7 @@ mod tests {
                     assert_eq!(out.disps[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
                 }
                 if let Some(readout) = &out.readout {
-                    let k = if cfg.refine_image { 0 } else { 1 }; // refined on the image grid or at 1/2
+                    let k = if cfg.refine_image_patch > 0 { 0 } else { 1 }; // refined on the image grid or at 1/2
                     let expect_w = (w as f64 / (1 << k) as f64).ceil() as i64;
                     assert_eq!(readout.size()[3], expect_w, "{v} {h}x{w} read-out");
                 }

@@ -10,35 +10,57 @@ use tch::{Kind, Tensor};
 pub const SIMILARITY_SCALE: f64 = 10.0;
 
 /// `feats [2B, C, h, w]` (left views first), `disp_px [2B, 1, h, w]` in pixels of this grid;
-/// returns the refined disparity in the same units.
+/// returns the refined disparity in the same units. Similarity: the features' cosine.
 pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
     let b = feats.size()[0] / 2;
     let unit = |t: &Tensor| t / t.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
     let f = unit(feats);
     let (fl, fr) = (f.narrow(0, 0, b), f.narrow(0, b, b));
-    let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
-    let shifts: Vec<f64> = (-radius..=radius).map(|d| d as f64).collect();
-    // Left pixels match right ones at x − d; right pixels match left ones at x + d.
-    let scores = |own: &Tensor, other: &Tensor, d: &Tensor, target: Target| {
-        let s: Vec<Tensor> = shifts.iter().map(|&delta| (own * reconstruct(other, &(d + delta), target)).sum_dim_intlist(1i64, true, Kind::Float)).collect();
-        (Tensor::cat(&s, 1) * SIMILARITY_SCALE).softmax(1, Kind::Float)
-    };
-    let offsets = Tensor::from_slice(&shifts).to_kind(Kind::Float).to_device(feats.device()).view([1, -1, 1, 1]);
-    let step = |w: Tensor| (w * &offsets).sum_dim_intlist(1i64, true, Kind::Float);
-    let left = &dl + step(scores(&fl, &fr, &dl, Target::Left));
-    let right = &dr + step(scores(&fr, &fl, &dr, Target::Right));
-    Tensor::cat(&[left, right], 0).clamp_min(0.0)
+    step_towards_best_match(disp_px, radius, |left_view, d, target| {
+        let (own, other) = if left_view { (&fl, &fr) } else { (&fr, &fl) };
+        (own * reconstruct(other, d, target)).sum_dim_intlist(1i64, true, Kind::Float)
+    })
 }
 
-/// Features for refining at full resolution from the images `[2B, 3, H, W]` themselves: each
-/// pixel's 3×3 patch with every channel's patch mean removed (27 channels), so that the cosine of
-/// [`refine`] is the patches' zero-mean normalised cross-correlation.
-pub fn image_patches(images: &Tensor) -> Tensor {
-    let (n, c, h, w) = images.size4().expect("[2B, 3, H, W] images");
-    let padded = images.pad([1, 1, 1, 1], "replicate", None);
-    let patches = padded.im2col([3, 3], [1, 1], [0, 0], [1, 1]).view([n, c, 9, h, w]);
-    let centred = &patches - patches.mean_dim(2i64, true, Kind::Float);
-    centred.view([n, c * 9, h, w])
+/// [`refine`] on the images `[2B, 3, H, W]` themselves: the similarity is the zero-mean normalised
+/// cross-correlation (ZNCC) of `patch`×`patch` windows, computed with box filters over the other
+/// view sampled at each shift (3 channels per shift instead of 3·patch² for patch vectors).
+pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i64) -> Tensor {
+    let b = images.size()[0] / 2;
+    let window_mean = |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
+    let sum_channels = |t: Tensor| t.sum_dim_intlist(1i64, true, Kind::Float);
+    let (il, ir) = (images.narrow(0, 0, b), images.narrow(0, b, b));
+    // Each view's own window statistics: mean and variance (summed over channels).
+    let stats = |i: &Tensor| {
+        let mean = window_mean(i);
+        let var = sum_channels(window_mean(&i.square()) - mean.square());
+        (mean, var)
+    };
+    let (own_l, own_r) = (stats(&il), stats(&ir));
+    step_towards_best_match(disp_px, radius, |left_view, d, target| {
+        let (own, (own_mean, own_var), other) = if left_view { (&il, &own_l, &ir) } else { (&ir, &own_r, &il) };
+        let j = reconstruct(other, d, target);
+        let j_mean = window_mean(&j);
+        let j_var = sum_channels(window_mean(&j.square()) - j_mean.square());
+        let cov = sum_channels(window_mean(&(own * &j)) - own_mean * &j_mean);
+        cov / (own_var * j_var + 1e-8).sqrt()
+    })
+}
+
+/// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
+/// target)` `[B, 1, h, w]` at δ = −R … R, a softmax over δ, and the disparity moved by its mean δ.
+fn step_towards_best_match(disp_px: &Tensor, radius: i64, similarity: impl Fn(bool, &Tensor, Target) -> Tensor) -> Tensor {
+    let b = disp_px.size()[0] / 2;
+    let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
+    let shifts: Vec<f64> = (-radius..=radius).map(|d| d as f64).collect();
+    let offsets = Tensor::from_slice(&shifts).to_kind(Kind::Float).to_device(disp_px.device()).view([1, -1, 1, 1]);
+    // Left pixels match right ones at x − d; right pixels match left ones at x + d.
+    let step = |left_view: bool, d: &Tensor, target: Target| {
+        let s: Vec<Tensor> = shifts.iter().map(|&delta| similarity(left_view, &(d + delta), target)).collect();
+        let weights = (Tensor::cat(&s, 1) * SIMILARITY_SCALE).softmax(1, Kind::Float);
+        d + (weights * &offsets).sum_dim_intlist(1i64, true, Kind::Float)
+    };
+    Tensor::cat(&[step(true, &dl, Target::Left), step(false, &dr, Target::Right)], 0).clamp_min(0.0)
 }
 
 #[cfg(test)]
@@ -63,19 +85,15 @@ mod tests {
     }
 
     #[test]
-    fn image_patches_refine_a_shift_on_the_image_grid_whatever_the_brightness() {
+    fn image_windows_refine_a_shift_on_the_image_grid_whatever_the_brightness() {
         tch::manual_seed(3);
         let d = 5;
         let wide = Tensor::rand([1, 3, 8, 64 + d], (Kind::Float, Device::Cpu));
         // The right view is darker and offset: ZNCC of zero-mean patches ignores both.
         let pair = Tensor::cat(&[wide.narrow(3, 0, 64), wide.narrow(3, d, 64) * 0.5 + 0.2], 0); // left x ↔ right x − 5
-        let patches = image_patches(&pair);
-        assert_eq!(patches.size(), vec![2, 27, 8, 64]);
-        let mean = patches.view([2, 3, 9, 8, 64]).mean_dim(2i64, false, Kind::Float).abs().max().double_value(&[]);
-        assert!(mean < 1e-5, "patches are not zero-mean: {mean}");
         let mut disp = Tensor::full([2, 1, 8, 64], 3.5, (Kind::Float, Device::Cpu));
         for _ in 0..3 {
-            disp = refine(&patches, &disp, 2);
+            disp = refine_on_images(&pair, &disp, 2, 5);
         }
         let err = (disp.get(0).narrow(2, 10, 50) - d as f64).abs().mean(Kind::Float).double_value(&[]);
         assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
