@@ -30,6 +30,30 @@ def metrics(gt, pred):
     }
 
 
+def breakdown(gts, preds, fb):
+    """Where the abs_rel comes from: each group's share of the mean per-image abs_rel (summed over
+    images, each image's pixels weighted as in the mean) and its share of the pixels."""
+    groups = ["disparity < 3 px", "3-6 px", "6-10 px", "10-15 px", ">= 15 px", "first 16 columns",
+              "predicted too far", "gross (> 2 px off)", "within 2 px"]
+    share = {g: [0.0, 0] for g in groups}
+    total, count = 0.0, 0
+    for gt, pred in zip(gts, preds):
+        m = (gt > MIN_D) & (gt < MAX_D) & np.isfinite(gt)
+        p = np.clip(np.nan_to_num(pred, nan=MAX_D, posinf=MAX_D), MIN_D, MAX_D)
+        rel = np.where(m, np.abs(p - gt) / np.maximum(gt, MIN_D), 0.0) / m.sum() / len(gts)
+        gd, pd = fb / np.maximum(gt, MIN_D), fb / p
+        cols = np.arange(gt.shape[1])[None, :]
+        sel = dict(zip(groups, [gd < 3, (gd >= 3) & (gd < 6), (gd >= 6) & (gd < 10), (gd >= 10) & (gd < 15), gd >= 15,
+                                np.broadcast_to(cols < 16, gt.shape), p > gt, np.abs(gd - pd) > 2, np.abs(gd - pd) <= 2]))
+        for g in groups:
+            s = m & sel[g]
+            share[g][0] += rel[s].sum()
+            share[g][1] += s.sum()
+        total += rel.sum()
+        count += m.sum()
+    return {g: (v / total, v, n / count) for g, (v, n) in share.items()}
+
+
 def mean(ms):
     return {k: float(np.mean([m[k] for m in ms])) for k in ms[0]}
 
@@ -70,6 +94,7 @@ def main():
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--no-sgbm", action="store_true")
+    ap.add_argument("--breakdown", action="store_true", help="also print where each run's abs_rel comes from")
     ap.add_argument("--json", help="write the table as JSON here")
     ap.add_argument("--work", help="folder for the rendered pairs and predictions (default: a temporary one)")
     a = ap.parse_args()
@@ -97,8 +122,12 @@ def main():
         subprocess.run([a.hnet, "predict", "--checkpoint", run, "--left", os.path.join(data, "left"),
                         "--right", os.path.join(data, "right"), "--out", out, "--fx", str(fx),
                         "--baseline", str(baseline)], check=True, stdout=subprocess.DEVNULL)
-        ms = [metrics(gt, np.load(os.path.join(out, n + "_depth.npy"))) for n, gt in zip(names, gts)]
-        rows[run] = mean(ms)
+        preds = [np.load(os.path.join(out, n + "_depth.npy")) for n in names]
+        rows[run] = mean([metrics(gt, p) for gt, p in zip(gts, preds)])
+        if a.breakdown:
+            print(f"\nwhere {run}'s abs_rel {rows[run]['abs_rel']:.4f} comes from:")
+            for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline).items():
+                print(f"  {g:20s} {part:.4f} ({100 * frac:4.1f} % of it) on {100 * pixels:4.1f} % of the pixels")
     print(f"\n{a.count} held-out synthetic pairs, {a.width}x{a.height}, seed {a.seed} ({data})\n")
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
     print("| method | " + " | ".join(keys) + " |")

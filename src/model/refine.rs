@@ -33,7 +33,7 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
     // Each view's own window statistics: mean and variance (summed over channels).
     let stats = |i: &Tensor| {
         let mean = window_mean(i);
-        let var = sum_channels(window_mean(&i.square()) - mean.square());
+        let var = sum_channels(window_mean(&i.square()) - mean.square()).clamp_min(0.0);
         (mean, var)
     };
     let (own_l, own_r) = (stats(&il), stats(&ir));
@@ -41,9 +41,11 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
         let (own, (own_mean, own_var), other) = if left_view { (&il, &own_l, &ir) } else { (&ir, &own_r, &il) };
         let j = reconstruct(other, d, target);
         let j_mean = window_mean(&j);
-        let j_var = sum_channels(window_mean(&j.square()) - j_mean.square());
+        // Variances clamped at zero (rounding makes flat windows slightly negative) and a floor
+        // under their product: flat windows (sky) get a similarity near 0, never NaN.
+        let j_var = sum_channels(window_mean(&j.square()) - j_mean.square()).clamp_min(0.0);
         let cov = sum_channels(window_mean(&(own * &j)) - own_mean * &j_mean);
-        cov / (own_var * j_var + 1e-8).sqrt()
+        cov / (own_var * j_var).clamp_min(1e-6).sqrt()
     })
 }
 
@@ -97,5 +99,18 @@ mod tests {
         }
         let err = (disp.get(0).narrow(2, 10, 50) - d as f64).abs().mean(Kind::Float).double_value(&[]);
         assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
+    }
+
+    #[test]
+    fn flat_windows_give_finite_disparities_and_gradients() {
+        // A flat band (zero variance, as the sky) next to texture: no NaN forward or backward.
+        tch::manual_seed(6);
+        let textured = Tensor::rand([2, 3, 8, 32], (Kind::Float, Device::Cpu));
+        let images = Tensor::cat(&[Tensor::full([2, 3, 8, 32], 0.7, (Kind::Float, Device::Cpu)), textured], 3);
+        let disp = Tensor::full([2, 1, 8, 64], 2.0, (Kind::Float, Device::Cpu)).set_requires_grad(true);
+        let out = refine_on_images(&images, &disp, 2, 5);
+        assert_eq!(out.isfinite().all().int64_value(&[]), 1, "non-finite refined disparity");
+        out.sum(Kind::Float).backward();
+        assert_eq!(disp.grad().isfinite().all().int64_value(&[]), 1, "non-finite gradient");
     }
 }
