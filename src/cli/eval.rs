@@ -25,7 +25,6 @@ pub enum EvalSplit {
 /// Where the disparities come from.
 enum Source {
     Npy(PathBuf),
-    #[allow(dead_code)] // built once `load_predictor` is merged
     Predictor(Box<dyn DisparityPredictor>),
 }
 

@@ -3,7 +3,7 @@
 //! state dict saved as safetensors loads with `VarStore::load`. Multi-scale features as in
 //! monodepth2: 1/2 (64), 1/4 (64), 1/8 (128), 1/16 (256), 1/32 (512) channels.
 use super::layers::Conv2d;
-use tch::{nn, nn::Module, nn::ModuleT, Tensor};
+use tch::{nn, nn::ModuleT, Tensor};
 
 /// Channels of the five feature levels.
 pub const ENCODER_CHANNELS: [i64; 5] = [64, 64, 128, 256, 512];
@@ -91,22 +91,5 @@ impl ResnetEncoder {
             y = block.forward_t(&y, train);
         }
         y
-    }
-
-    /// All five feature levels of an image batch.
-    pub fn features(&self, image: &Tensor, train: bool) -> Vec<Tensor> {
-        let mut feats = vec![self.stem(image, train)];
-        for level in 1..=4 {
-            let next = self.stage(level, &feats[level - 1], train);
-            feats.push(next);
-        }
-        feats
-    }
-}
-
-impl Module for ResnetEncoder {
-    /// The deepest feature map (1/32), inference mode.
-    fn forward(&self, x: &Tensor) -> Tensor {
-        self.features(x, false).pop().expect("five levels")
     }
 }
