@@ -13,6 +13,7 @@ use super::decoder::DECODER_CHANNELS;
 use super::band::band_pixels;
 use super::layers::split_views;
 use super::occlusion::fill_border_occlusions;
+use super::padding::SidePadding;
 use super::readout::plan_disparity;
 use super::refine::{refine, refine_on_images};
 use super::config::ModelConfig;
@@ -144,23 +145,12 @@ impl HNet {
 
     fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
         let (batch, image_w) = (left.size()[0], left.size()[3]);
-        let pad = self.cfg.side_padding;
-        let x = Tensor::cat(&[left, right], 0);
-        let x = if pad > 0 { x.pad([pad, pad, 0, 0], "replicate", None) } else { x };
+        let sides = SidePadding { pad: self.cfg.side_padding, image_w };
+        let x = sides.apply(&Tensor::cat(&[left, right], 0));
         let (h, w) = (x.size()[2], x.size()[3]);
         // Network disparity per pixel of a grid `fw` pixels wide over the (padded) input, in units
         // of `disparity_width`.
         let per_pixel = |fw: i64| pixels_to_disp(w as f64 / fw as f64, disparity_width);
-        // k of a grid `fw` wide over the (padded) input: 2^k input pixels per grid pixel.
-        let grid_shift = |fw: i64| (w as f64 / fw as f64).log2().round() as i64;
-        // A (padded) grid cropped back to the image.
-        let crop = |t: Tensor| -> Tensor {
-            if pad == 0 {
-                return t;
-            }
-            let k = grid_shift(t.size()[3]);
-            t.narrow(3, pad >> k, (image_w as f64 / (1 << k) as f64).ceil() as i64)
-        };
         let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
             let (y, m) = time("attention", || att.forward_pair_with_matching(f));
             if let Some(rec) = record.as_deref_mut() {
@@ -168,11 +158,8 @@ impl HNet {
                 // padded columns cropped (padding is MEA-only).
                 let groups = m.size()[0] / (2 * batch);
                 let (h, fw) = (f.size()[2], f.size()[3]);
-                let k = grid_shift(fw);
-                let (c, real) = (pad >> k, (image_w as f64 / (1 << k) as f64).ceil() as i64);
-                let matching = m.narrow(0, 0, groups);
-                let matching = if pad > 0 { matching.narrow(1, c, real).narrow(2, c, real) } else { matching };
-                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: if pad > 0 { real } else { fw }, matching });
+                let matching = sides.crop(sides.crop(m.narrow(0, 0, groups)).transpose(1, 2)).transpose(1, 2);
+                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: sides.real_columns(fw).1.min(fw), matching });
             }
             (y, m)
         };
@@ -192,7 +179,7 @@ impl HNet {
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
         // inside at each grid), then in network units.
-        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, px.size()[3] - 2 * (pad >> grid_shift(px.size()[3])))) {
+        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
             (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
             _ => px,
         };
@@ -244,7 +231,7 @@ impl HNet {
                 };
             }
         }
-        HNetOutput { disps: disps.into_iter().map(crop).collect(), readout: readout.map(crop) }
+        HNetOutput { disps: disps.into_iter().map(|d| sides.crop(d)).collect(), readout: readout.map(|r| sides.crop(r)) }
     }
 
     /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.

@@ -14,6 +14,7 @@ pub mod params;
 pub mod precision;
 pub mod pretrained;
 pub mod readout;
+pub mod padding;
 pub mod refine;
 pub mod sinkhorn;
 
