@@ -1,17 +1,10 @@
 //! Test-time adaptation on one textured synthetic pair lowers its photometric loss and its
 //! disparity error, and the attention picture's peak at the first encoder attention level lands
 //! near the true match.
+mod common;
+use common::{hnet, text};
 use std::path::Path;
-use std::process::{Command, Output};
 use tch::Kind;
-
-fn hnet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 fn json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()

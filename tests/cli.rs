@@ -1,16 +1,10 @@
 //! End-to-end command-line behaviour: `hnet train` writes a run, `hnet predict` writes depth maps
 //! a person can open, `hnet eval --split pairs` scores them, and bad input fails cleanly.
+mod common;
+use common::{hnet, text};
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::process::Command;
 use tch::{Device, Kind, Tensor};
-
-fn hnet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 fn files_in(dir: &Path) -> Vec<PathBuf> {
     std::fs::read_dir(dir).map(|r| r.flatten().map(|e| e.path()).collect()).unwrap_or_default()

@@ -1,21 +1,14 @@
 //! End-to-end `hnet export-gt` and `hnet eval` on a small synthetic KITTI-format tree.
+mod common;
+use common::{hnet, text};
 use hnet::data::kitti::fixture::{wall_depth, write_fixture};
 use std::path::Path;
-use std::process::{Command, Output};
 use tch::{Device, Kind, Tensor};
 
 const SPLIT: &str = "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l\n\
                      2011_09_26/2011_09_26_drive_0002_sync 5 l\n\
                      2011_10_03/2011_10_03_drive_0047_sync 0000000002 l\n";
 const FRAMES: [u32; 3] = [1, 5, 2];
-
-fn hnet(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
-}
 
 /// The fixture tree, its split file, and `.npy` disparities 5.4 / (factor · wall depth) at 64×200.
 fn setup(factor: f64) -> (tempfile::TempDir, String, String) {

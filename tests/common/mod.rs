@@ -1,0 +1,13 @@
+//! Helpers shared by the command-line tests (each test file includes this module).
+#![allow(dead_code)] // not every test file uses every helper
+use std::process::{Command, Output};
+
+/// Runs the `hnet` binary with `args`, logging only warnings and errors.
+pub fn hnet(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
+}
+
+/// stdout and stderr of a run, as text.
+pub fn text(o: &Output) -> String {
+    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
