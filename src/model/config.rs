@@ -196,7 +196,8 @@ impl ModelConfig {
             Variant::SeSdOtMnl => with(Matching::Ot, Scope::Mnl, &[2, 3, 4], &[]),
             Variant::Hnet => with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[4, 3, 2]),
             // SE-SD with band-limited OT-MEA blocks on the encoder (0.2 of the width) and an
-            // occlusion bin, on images padded by 32 px at the sides; the 1/8 block's plan gives a
+            // occlusion bin, on images padded by 32 px at the sides, edge pixels without a match
+            // filled from inside; the 1/8 block's plan gives a
             // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
             // each), and then by the decoder, which sees it, instead of decoder blocks
             // (docs/accuracy.md).
@@ -206,6 +207,7 @@ impl ModelConfig {
                 refine_radius: 2,
                 refine_image_patch: 5,
                 side_padding: 32,
+                border_fill: true,
                 occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },

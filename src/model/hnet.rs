@@ -179,8 +179,14 @@ impl HNet {
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
         // inside at each grid), then in network units.
+        // On a padded grid the fill acts at the real image's sides, inside the padding.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
-            (true, Some(d_max)) => fill_border_occlusions(&px, d_max),
+            (true, Some(d_max)) => {
+                let fw = px.size()[3];
+                let (first, n) = sides.real_columns(fw);
+                let inner = fill_border_occlusions(&px.narrow(3, first, n), d_max);
+                Tensor::cat(&[px.narrow(3, 0, first), inner, px.narrow(3, first + n, fw - first - n)], 3)
+            }
             _ => px,
         };
         let readout = readout.map(|px| time("read-out", || {
