@@ -120,10 +120,6 @@ pub struct ModelConfig {
     /// ±`refine_radius` pixels of that grid (0 = off).
     #[serde(default)]
     pub refine_radius: i64,
-    /// Refinement steps on each grid (each re-samples around the last estimate, so sub-pixel
-    /// offsets converge instead of being pulled towards the coarse estimate).
-    #[serde(default = "default_refine_iters")]
-    pub refine_iters: i64,
     /// After the 1/2 grid, refine once more at full resolution by matching the images' own
     /// patches of this side (zero-mean, normalised: ZNCC), which needs no training and gives the
     /// finest grid; 0 = no such step. Odd, 3..=9.
@@ -140,18 +136,14 @@ pub struct ModelConfig {
     /// Pixels (a multiple of 32) by which both images are padded left and right, edge columns
     /// repeated, before the network runs; outputs are cropped back. Near the sides, the zero
     /// padding of every convolution otherwise makes a pixel's features differ from its match's,
-    /// which sits at another distance from the side. The disparity band is a fraction of the
-    /// padded width.
+    /// which sits at another distance from the side. The disparity band stays a fraction of the
+    /// real width (`model/padding.rs`).
     #[serde(default)]
     pub side_padding: i64,
 }
 
 fn default_residual_range() -> f64 {
     0.05
-}
-
-fn default_refine_iters() -> i64 {
-    1
 }
 
 impl ModelConfig {
@@ -173,7 +165,6 @@ impl ModelConfig {
             plan_readout: None,
             residual_range: default_residual_range(),
             refine_radius: 0,
-            refine_iters: default_refine_iters(),
             refine_image_patch: 0,
             side_padding: 0,
             border_fill: false,
@@ -263,9 +254,6 @@ impl ModelConfig {
         }
         if self.side_padding > 0 && self.scope == Scope::Mnl && self.has_attention() {
             bail!("model.side_padding works with MEA attention (row matching), not MNL");
-        }
-        if !(1..=4).contains(&self.refine_iters) {
-            bail!("model.refine_iters must be in 1..=4, got {}", self.refine_iters);
         }
         let patch = self.refine_image_patch;
         if !(patch == 0 || (3..=9).contains(&patch) && patch % 2 == 1) {

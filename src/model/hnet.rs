@@ -178,15 +178,9 @@ impl HNet {
         }
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
-        // inside at each grid), then in network units.
-        // On a padded grid the fill acts at the real image's sides, inside the padding.
+        // inside at each grid, at the real image's sides), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
-            (true, Some(d_max)) => {
-                let fw = px.size()[3];
-                let (first, n) = sides.real_columns(fw);
-                let inner = fill_border_occlusions(&px.narrow(3, first, n), d_max);
-                Tensor::cat(&[px.narrow(3, 0, first), inner, px.narrow(3, first + n, fw - first - n)], 3)
-            }
+            (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
             _ => px,
         };
         let readout = readout.map(|px| time("read-out", || {
@@ -195,17 +189,11 @@ impl HNet {
             let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
             if radius > 0 {
                 for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
-                    px = upsample(&px, f.size()[2], f.size()[3]);
-                    for _ in 0..self.cfg.refine_iters {
-                        px = fill(refine(f, &px, radius));
-                    }
+                    px = fill(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius));
                 }
             }
             if patch > 0 {
-                px = upsample(&px, h, w);
-                for _ in 0..self.cfg.refine_iters {
-                    px = fill(refine_on_images(&x, &px, radius, patch));
-                }
+                px = fill(refine_on_images(&x, &upsample(&px, h, w), radius, patch));
             }
             let fw = px.size()[3];
             px * per_pixel(fw)

@@ -33,6 +33,17 @@ impl SidePadding {
         (self.pad >> k, (self.image_w as f64 / (1 << k) as f64).ceil() as i64)
     }
 
+    /// `f` applied to the image's columns of a grid `[…, fw]` over the padded input; the padded
+    /// columns pass through unchanged.
+    pub fn on_real_columns(&self, t: &Tensor, f: impl FnOnce(&Tensor) -> Tensor) -> Tensor {
+        let fw = t.size()[t.dim() - 1];
+        let (first, n) = self.real_columns(fw);
+        if self.pad == 0 {
+            return f(t);
+        }
+        Tensor::cat(&[t.narrow(-1, 0, first), f(&t.narrow(-1, first, n)), t.narrow(-1, first + n, fw - first - n)], -1)
+    }
+
     /// A grid `[…, fw]` over the padded input cropped back to the image's columns.
     pub fn crop(&self, t: Tensor) -> Tensor {
         if self.pad == 0 {
@@ -62,5 +73,10 @@ mod tests {
             assert_eq!(p.real_columns(fw), (32 >> k, (100f64 / (1 << k) as f64).ceil() as i64), "stride 2^{k}");
         }
         assert_eq!(padded.narrow(3, 0, 32).view([-1]), Tensor::zeros([32], (Kind::Float, Device::Cpu)), "edge column repeated");
+        // A map over the real columns leaves the padding alone.
+        let mapped = p.on_real_columns(&padded, |real| real + 1.0);
+        assert_eq!(p.crop(mapped.shallow_clone()).view([-1]), x.view([-1]) + 1.0);
+        assert_eq!(mapped.narrow(3, 0, 32), padded.narrow(3, 0, 32));
+        assert_eq!(mapped.narrow(3, 132, 32), padded.narrow(3, 132, 32));
     }
 }
