@@ -276,6 +276,8 @@ mod tests {
             (r#"{"variant":"hnet","model":{"encoder_attention":"all"}}"#, "encoder_attention"),
             (r#"{"variant":"se-sd","model":{"occlusion_bin":true}}"#, "model.occlusion_bin"),
             (r#"{"variant":"hnet","model":{"border_fill":true}}"#, "model.border_fill"),
+            (r#"{"variant":"hnet","model":{"median_filter":5}}"#, "model.median_filter"),
+            (r#"{"variant":"hnet-plan","model":{"median_filter":4}}"#, "model.median_filter"),
         ] {
             let e = err(json);
             assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");

@@ -140,6 +140,10 @@ pub struct ModelConfig {
     /// real width (`model/padding.rs`).
     #[serde(default)]
     pub side_padding: i64,
+    /// A `median_filter`×`median_filter` median of the read-out after each grid it is refined on
+    /// (`model/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
+    #[serde(default)]
+    pub median_filter: i64,
 }
 
 fn default_residual_range() -> f64 {
@@ -167,6 +171,7 @@ impl ModelConfig {
             refine_radius: 0,
             refine_image_patch: 0,
             side_padding: 0,
+            median_filter: 0,
             border_fill: false,
             occlusion_bin: false,
         };
@@ -190,14 +195,15 @@ impl ModelConfig {
             // occlusion bin, on images padded by 32 px at the sides, edge pixels without a match
             // filled from inside; the 1/8 block's plan gives a
             // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
-            // each), and then by the decoder, which sees it, instead of decoder blocks
-            // (docs/accuracy.md).
+            // each, a 5×5 median after each grid), and then by the decoder, which sees it, instead
+            // of decoder blocks (docs/accuracy.md).
             Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
                 refine_image_patch: 5,
                 side_padding: 32,
+                median_filter: 5,
                 border_fill: true,
                 occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
@@ -264,6 +270,13 @@ impl ModelConfig {
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
+        }
+        let k = self.median_filter;
+        if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {
+            bail!("model.median_filter must be 0 (off) or odd in 3..=9, got {k}");
+        }
+        if k > 0 && self.plan_readout.is_none() {
+            bail!("model.median_filter filters the plan's read-out: set model.plan_readout");
         }
         if self.occlusion_bin && self.matching != Matching::Ot {
             bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");

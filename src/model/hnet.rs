@@ -12,6 +12,7 @@ use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
 use super::band::band_pixels;
 use super::layers::split_views;
+use super::median::median_filter;
 use super::occlusion::fill_border_occlusions;
 use super::padding::SidePadding;
 use super::readout::plan_disparity;
@@ -178,22 +179,27 @@ impl HNet {
         }
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
-        // inside at each grid, at the real image's sides), then in network units.
+        // inside at each grid, at the real image's sides, and median-filtered), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
             (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
             _ => px,
         };
+        // After each grid: edge pixels filled, then isolated wrong matches removed by the median.
+        let clean = |px: Tensor| match self.cfg.median_filter {
+            0 => fill(px),
+            k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
+        };
         let readout = readout.map(|px| time("read-out", || {
-            let mut px = fill(px);
+            let mut px = clean(px);
             let (radius, patch) = (self.cfg.refine_radius, self.cfg.refine_image_patch);
             let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
             if radius > 0 {
                 for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
-                    px = fill(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius));
+                    px = clean(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius));
                 }
             }
             if patch > 0 {
-                px = fill(refine_on_images(&x, &upsample(&px, h, w), radius, patch));
+                px = clean(refine_on_images(&x, &upsample(&px, h, w), radius, patch));
             }
             let fw = px.size()[3];
             px * per_pixel(fw)

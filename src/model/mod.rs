@@ -8,6 +8,7 @@ pub mod encoder;
 pub mod fusion;
 pub mod hnet;
 pub mod layers;
+pub mod median;
 pub mod memory;
 pub mod occlusion;
 pub mod params;
