@@ -64,6 +64,15 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     assert!(text(&o).contains("median scaling ratio: mean 0.909"), "{}", text(&o));
     assert!(read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5);
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 4);
+    // monodepth2's names: --eval-mono scales as --median-scaling does, --eval-stereo does not scale,
+    // and asking for both is refused.
+    let base = ["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()];
+    let o = hnet(&[&base[..], &["--eval-mono"]].concat());
+    assert!(o.status.success() && read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5, "{}", text(&o));
+    let o = hnet(&[&base[..], &["--eval-stereo"]].concat());
+    assert!(o.status.success() && (read_json(&json)["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{}", text(&o));
+    let o = hnet(&[&base[..], &["--eval-stereo", "--eval-mono"]].concat());
+    assert!(!o.status.success() && text(&o).contains("--eval-stereo"), "{}", text(&o));
 }
 
 #[test]

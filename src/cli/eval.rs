@@ -61,9 +61,14 @@ pub struct EvalArgs {
     /// Ground-truth cache (default: <data-path>/gt_depths_<split>.safetensors if present).
     #[arg(long)]
     pub gt_cache: Option<PathBuf>,
-    /// Scale each prediction by median(gt)/median(pred) (off by default for stereo).
-    #[arg(long)]
+    /// Scale each prediction by median(gt)/median(pred) (off by default for stereo);
+    /// `--eval-mono` is monodepth2's name for it.
+    #[arg(long, visible_alias = "eval-mono")]
     pub median_scaling: bool,
+    /// monodepth2's `--eval_stereo`: metric depth from the known baseline, no median scaling (the
+    /// default; refused together with `--median-scaling`).
+    #[arg(long, conflicts_with = "median_scaling")]
+    pub eval_stereo: bool,
     /// Evaluate the frames whose files exist and report how many were skipped.
     #[arg(long)]
     pub skip_missing: bool,

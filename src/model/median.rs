@@ -28,7 +28,8 @@ mod tests {
 
     #[test]
     fn speckles_disappear_while_edges_and_borders_stay() {
-        // A vertical step edge (2 px | 9 px), a slanted bottom row, and two wrong pixels inside.
+        // A vertical step edge (2 px | 9 px), a wrong pixel on the border row (which the filter
+        // must leave alone: its window would be one-sided), and two wrong pixels inside.
         let (h, w) = (8, 12);
         let mut v = vec![2.0f32; h * w];
         for y in 0..h {
@@ -36,16 +37,14 @@ mod tests {
                 v[y * w + x] = 9.0;
             }
         }
-        for x in 0..w {
-            v[(h - 1) * w + x] = 20.0 + x as f32; // the border row: no one-sided median there
-        }
-        let clean = Tensor::from_slice(&v).view([1, 1, h as i64, w as i64]);
+        v[(h - 1) * w + 3] = 30.0;
+        let expected = Tensor::from_slice(&v).view([1, 1, h as i64, w as i64]);
         v[3 * w + 2] = 30.0;
         v[5 * w + 9] = 0.0;
         let noisy = Tensor::from_slice(&v).view([1, 1, h as i64, w as i64]);
         let out = median_filter(&noisy, 3);
         assert_eq!(out.size(), vec![1, 1, h as i64, w as i64]);
-        let diff = (out - clean).abs().max().double_value(&[]);
+        let diff = (out - expected).abs().max().double_value(&[]);
         assert!(diff < 1e-6, "speckles left, the edge moved or the border changed: max change {diff}");
     }
 
