@@ -125,6 +125,11 @@ pub struct ModelConfig {
     /// finest grid; 0 = no such step. Odd, 3..=9.
     #[serde(default)]
     pub refine_image_patch: i64,
+    /// Before that full-resolution step, this many rounds of propagation (`model/refine.rs`): each
+    /// pixel also tries the disparities found 4 px away and keeps the best-matching window's, so
+    /// pixels next to an object's edge stop reading a blend of both sides. 0 = off; 0..=8.
+    #[serde(default)]
+    pub propagation_rounds: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -170,6 +175,7 @@ impl ModelConfig {
             residual_range: default_residual_range(),
             refine_radius: 0,
             refine_image_patch: 0,
+            propagation_rounds: 0,
             side_padding: 0,
             median_filter: 0,
             border_fill: false,
@@ -195,13 +201,14 @@ impl ModelConfig {
             // occlusion bin, on images padded by 32 px at the sides, edge pixels without a match
             // filled from inside; the 1/8 block's plan gives a
             // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
-            // each, a 5×5 median after each grid), and then by the decoder, which sees it, instead
-            // of decoder blocks (docs/accuracy.md).
+            // each, a 5×5 median after each grid, 3 rounds of propagation before the image step),
+            // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
             Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
                 refine_image_patch: 5,
+                propagation_rounds: 3,
                 side_padding: 32,
                 median_filter: 5,
                 border_fill: true,
@@ -264,6 +271,12 @@ impl ModelConfig {
         let patch = self.refine_image_patch;
         if !(patch == 0 || (3..=9).contains(&patch) && patch % 2 == 1) {
             bail!("model.refine_image_patch must be 0 (off) or odd in 3..=9, got {patch}");
+        }
+        if !(0..=8).contains(&self.propagation_rounds) {
+            bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
+        }
+        if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
+            bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
         }
         if self.refine_image_patch > 0 && self.refine_radius == 0 {
             bail!("model.refine_image_patch refines the read-out at full resolution: set model.refine_radius");

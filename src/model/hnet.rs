@@ -16,7 +16,7 @@ use super::median::median_filter;
 use super::occlusion::fill_border_occlusions;
 use super::padding::SidePadding;
 use super::readout::plan_disparity;
-use super::refine::{refine, refine_on_images};
+use super::refine::{propagate_on_images, refine, refine_on_images, PROPAGATION_SPREAD};
 use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
@@ -178,7 +178,8 @@ impl HNet {
             feats.push(f);
         }
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
-        // with `refine_image_patch`, on the image's own grid (edge pixels without a match filled from
+        // with `refine_image_patch`, on the image's own grid after `propagation_rounds` of
+        // propagation (edge pixels without a match filled from
         // inside at each grid, at the real image's sides, and median-filtered), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
             (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
@@ -199,7 +200,11 @@ impl HNet {
                 }
             }
             if patch > 0 {
-                px = clean(refine_on_images(&x, &upsample(&px, h, w), radius, patch));
+                px = upsample(&px, h, w);
+                for _ in 0..self.cfg.propagation_rounds {
+                    px = propagate_on_images(&x, &px, patch, PROPAGATION_SPREAD);
+                }
+                px = clean(refine_on_images(&x, &px, radius, patch));
             }
             let fw = px.size()[3];
             px * per_pixel(fw)

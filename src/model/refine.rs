@@ -26,8 +26,14 @@ pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
 /// cross-correlation (ZNCC) of `patch`×`patch` windows, computed with box filters over the other
 /// view sampled at each shift (3 channels per shift instead of 3·patch² for patch vectors).
 pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i64) -> Tensor {
+    step_towards_best_match(disp_px, radius, window_zncc(images, patch))
+}
+
+/// The ZNCC of each pixel's `patch`×`patch` window with the other view's window at its match
+/// x ∓ d: `similarity(left_view, d [B, 1, H, W], target) → [B, 1, H, W]` in [−1, 1].
+fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = images.size()[0] / 2;
-    let window_mean = |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
+    let window_mean = move |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
     let sum_channels = |t: Tensor| t.sum_dim_intlist(1i64, true, Kind::Float);
     let (il, ir) = (images.narrow(0, 0, b), images.narrow(0, b, b));
     // Each view's own window statistics: mean and variance (summed over channels).
@@ -37,7 +43,7 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
         (mean, var)
     };
     let (own_l, own_r) = (stats(&il), stats(&ir));
-    step_towards_best_match(disp_px, radius, |left_view, d, target| {
+    move |left_view, d, target| {
         let (own, (own_mean, own_var), other) = if left_view { (&il, &own_l, &ir) } else { (&ir, &own_r, &il) };
         let j = reconstruct(other, d, target);
         let j_mean = window_mean(&j);
@@ -46,7 +52,33 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
         let j_var = sum_channels(window_mean(&j.square()) - j_mean.square()).clamp_min(0.0);
         let cov = sum_channels(window_mean(&(own * &j)) - own_mean * &j_mean);
         cov / (own_var * j_var).clamp_min(1e-6).sqrt()
-    })
+    }
+}
+
+/// Image pixels between the candidates that one round of [`propagate_on_images`] compares.
+pub const PROPAGATION_SPREAD: i64 = 4;
+
+/// Propagation, as PatchMatch stereo spreads good matches (Bleyer et al. 2011): each pixel also
+/// tries the disparities found `spread` pixels away (3×3 offsets) and keeps the one whose image
+/// window matches best (ZNCC), so a background pixel next to a near object takes the background's
+/// disparity instead of the blend of both that upsampling a coarse map gives. `images [2B, 3, H, W]`,
+/// `disp_px [2B, 1, H, W]` (left views first).
+pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, spread: i64) -> Tensor {
+    let b = disp_px.size()[0] / 2;
+    let similarity = window_zncc(images, patch);
+    let (h, w) = (disp_px.size()[2], disp_px.size()[3]);
+    let padded = disp_px.pad([spread, spread, spread, spread], "replicate", None);
+    let candidates: Vec<Tensor> = [-spread, 0, spread]
+        .iter()
+        .flat_map(|&dy| [-spread, 0, spread].map(|dx| padded.narrow(2, spread + dy, h).narrow(3, spread + dx, w)))
+        .collect();
+    let pick = |left_view: bool, target: Target, range: (i64, i64)| {
+        let cands: Vec<Tensor> = candidates.iter().map(|c| c.narrow(0, range.0, range.1)).collect();
+        let scores: Vec<Tensor> = cands.iter().map(|c| similarity(left_view, c, target)).collect();
+        let best = Tensor::cat(&scores, 1).argmax(1, true);
+        Tensor::cat(&cands, 1).gather(1, &best, false)
+    };
+    Tensor::cat(&[pick(true, Target::Left, (0, b)), pick(false, Target::Right, (b, b))], 0)
 }
 
 /// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
@@ -99,6 +131,36 @@ mod tests {
         }
         let err = (disp.get(0).narrow(2, 10, 50) - d as f64).abs().mean(Kind::Float).double_value(&[]);
         assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
+    }
+
+    #[test]
+    fn propagation_sharpens_a_blended_edge() {
+        // Background at 2 px left of x = 24, a near surface at 8 px from there on; the right view
+        // is rendered from both (the near surface hides the background's x 18..24 matches).
+        tch::manual_seed(4);
+        let (h, w) = (16i64, 64i64);
+        let bg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        let fg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
+        let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3); // x_r = x − d
+        let images = Tensor::cat(&[&left, &right], 0);
+        // The coarse start: a ramp 2 → 8 over x 18..30, as upsampling a coarse map blends an edge.
+        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
+        let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
+        let disp = ramp.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous(); // the right view's half is not checked
+        let truth = x.ge(24.0).to_kind(Kind::Float) * 6.0 + 2.0;
+        // Visible pixels near the edge, away from the image sides and the rows' ends.
+        let err = |d: &Tensor| {
+            let e = (d.get(0).get(0).narrow(0, 3, h - 6) - &truth).abs();
+            let near_edge = Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1);
+            near_edge.mean(Kind::Float).double_value(&[])
+        };
+        let mut out = disp.shallow_clone();
+        for _ in 0..3 {
+            out = propagate_on_images(&images, &out, 5, PROPAGATION_SPREAD);
+        }
+        let (before, after) = (err(&disp), err(&out));
+        assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
     }
 
     #[test]
