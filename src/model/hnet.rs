@@ -201,7 +201,10 @@ impl HNet {
             }
             if patch > 0 {
                 px = upsample(&px, h, w);
-                for _ in 0..self.cfg.propagation_rounds {
+                // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
+                // and its steps took 1.8× as long.
+                let rounds = if train { 0 } else { self.cfg.propagation_rounds };
+                for _ in 0..rounds {
                     px = propagate_on_images(&x, &px, patch, PROPAGATION_SPREAD);
                 }
                 px = clean(refine_on_images(&x, &px, radius, patch));

@@ -74,8 +74,12 @@ pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, spread
         .collect();
     let pick = |left_view: bool, target: Target, range: (i64, i64)| {
         let cands: Vec<Tensor> = candidates.iter().map(|c| c.narrow(0, range.0, range.1)).collect();
-        let scores: Vec<Tensor> = cands.iter().map(|c| similarity(left_view, c, target)).collect();
-        let best = Tensor::cat(&scores, 1).argmax(1, true);
+        // The choice has no gradient (an argmax), so its scores are computed without a graph; the
+        // chosen disparity keeps its own.
+        let best = tch::no_grad(|| {
+            let scores: Vec<Tensor> = cands.iter().map(|c| similarity(left_view, c, target)).collect();
+            Tensor::cat(&scores, 1).argmax(1, true)
+        });
         Tensor::cat(&cands, 1).gather(1, &best, false)
     };
     Tensor::cat(&[pick(true, Target::Left, (0, b)), pick(false, Target::Right, (b, b))], 0)
