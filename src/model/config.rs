@@ -126,7 +126,7 @@ pub struct ModelConfig {
     #[serde(default)]
     pub refine_image_patch: i64,
     /// Before that full-resolution step, this many rounds of propagation (`model/refine.rs`): each
-    /// pixel also tries its four neighbours' disparities 4 px away and keeps the best-matching
+    /// pixel also tries the disparities found 4 px away (3×3 offsets) and keeps the best-matching
     /// window's, so
     /// pixels next to an object's edge stop reading a blend of both sides. At inference only (not
     /// in training steps). 0 = off; 0..=8.
