@@ -127,9 +127,8 @@ pub struct ModelConfig {
     pub refine_image_patch: i64,
     /// Before that full-resolution step, this many rounds of propagation (`model/refine.rs`): each
     /// pixel also tries the disparities found 4 px away (3×3 offsets) and keeps the best-matching
-    /// window's, so
-    /// pixels next to an object's edge stop reading a blend of both sides. At inference only (not
-    /// in training steps). 0 = off; 0..=8.
+    /// window's, so pixels next to an object's edge stop reading a blend of both sides. At
+    /// inference only (not in training steps). 0 = off; 0..=8.
     #[serde(default)]
     pub propagation_rounds: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner

@@ -179,8 +179,8 @@ impl HNet {
         }
         // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
         // with `refine_image_patch`, on the image's own grid after `propagation_rounds` of
-        // propagation (edge pixels without a match filled from
-        // inside at each grid, at the real image's sides, and median-filtered), then in network units.
+        // propagation (edge pixels without a match filled from inside at each grid, at the real
+        // image's sides, and median-filtered), then in network units.
         let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
             (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
             _ => px,
@@ -204,9 +204,7 @@ impl HNet {
                 // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
                 // and its steps took 1.8× as long.
                 let rounds = if train { 0 } else { self.cfg.propagation_rounds };
-                for _ in 0..rounds {
-                    px = propagate_on_images(&x, &px, patch, PROPAGATION_SPREAD);
-                }
+                px = propagate_on_images(&x, &px, patch, PROPAGATION_SPREAD, rounds);
                 px = clean(refine_on_images(&x, &px, radius, patch));
             }
             let fw = px.size()[3];

@@ -63,11 +63,17 @@ pub const PROPAGATION_SPREAD: i64 = 4;
 /// tries the disparities found `spread` pixels away (3×3 offsets; the four neighbours alone cost
 /// 0.8× as much and measured 0.004 worse on two of three held-out sets) and keeps the one whose image
 /// window matches best (ZNCC), so a background pixel next to a near object takes the background's
-/// disparity instead of the blend of both that upsampling a coarse map gives. `images [2B, 3, H, W]`,
-/// `disp_px [2B, 1, H, W]` (left views first).
-pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, spread: i64) -> Tensor {
-    let b = disp_px.size()[0] / 2;
+/// disparity instead of the blend of both that upsampling a coarse map gives. `rounds` rounds, each
+/// on the last one's result; `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
+pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, spread: i64, rounds: i64) -> Tensor {
+    // The images' own window statistics are the same in every round: computed once.
     let similarity = window_zncc(images, patch);
+    (0..rounds).fold(disp_px.shallow_clone(), |d, _| propagation_round(&similarity, &d, spread))
+}
+
+/// One round of [`propagate_on_images`].
+fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, spread: i64) -> Tensor {
+    let b = disp_px.size()[0] / 2;
     let (h, w) = (disp_px.size()[2], disp_px.size()[3]);
     let padded = disp_px.pad([spread, spread, spread, spread], "replicate", None);
     let candidates: Vec<Tensor> = [-spread, 0, spread]
@@ -161,10 +167,7 @@ mod tests {
             let near_edge = Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1);
             near_edge.mean(Kind::Float).double_value(&[])
         };
-        let mut out = disp.shallow_clone();
-        for _ in 0..3 {
-            out = propagate_on_images(&images, &out, 5, PROPAGATION_SPREAD);
-        }
+        let out = propagate_on_images(&images, &disp, 5, PROPAGATION_SPREAD, 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
     }
