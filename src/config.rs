@@ -278,6 +278,10 @@ mod tests {
             (r#"{"variant":"hnet","model":{"border_fill":true}}"#, "model.border_fill"),
             (r#"{"variant":"hnet","model":{"median_filter":5}}"#, "model.median_filter"),
             (r#"{"variant":"hnet-plan","model":{"median_filter":4}}"#, "model.median_filter"),
+            (r#"{"variant":"hnet-plan","model":{"propagation_jumps":[32,0]}}"#, "model.propagation_jumps"),
+            (r#"{"variant":"hnet-plan","model":{"propagation_jumps":[]}}"#, "model.propagation_jumps"),
+            (r#"{"variant":"hnet-plan","model":{"lr_check":-1}}"#, "model.lr_check"),
+            (r#"{"variant":"hnet","model":{"lr_check":1}}"#, "model.lr_check"),
         ] {
             let e = err(json);
             assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");

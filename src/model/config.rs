@@ -125,12 +125,17 @@ pub struct ModelConfig {
     /// finest grid; 0 = no such step. Odd, 3..=9.
     #[serde(default)]
     pub refine_image_patch: i64,
-    /// Before that full-resolution step, this many rounds of propagation (`model/refine.rs`): each
-    /// pixel also tries the disparities found 4 px away (3×3 offsets) and keeps the best-matching
-    /// window's, so pixels next to an object's edge stop reading a blend of both sides. At
+    /// Before that full-resolution step, this many sweeps of propagation (`model/refine.rs`): in
+    /// each round of a sweep, each pixel also tries the disparities found `propagation_jumps[i]`
+    /// pixels away (left, right, up, down) and keeps the best-matching window's, so pixels beside
+    /// an object's edge stop reading a blend of both sides or the object's own disparity. At
     /// inference only (not in training steps). 0 = off; 0..=8.
     #[serde(default)]
     pub propagation_rounds: i64,
+    /// The distances in image pixels of one propagation sweep's rounds, in order (1..=64 each, at
+    /// most 8 rounds).
+    #[serde(default = "default_propagation_jumps")]
+    pub propagation_jumps: Vec<i64>,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -150,10 +155,21 @@ pub struct ModelConfig {
     /// (`model/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
     #[serde(default)]
     pub median_filter: i64,
+    /// Left-right consistency check of the finest read-out, in its pixels (`model/consistency.rs`):
+    /// a pixel whose match in the other view reads a disparity more than this far from its own,
+    /// or lies outside that view, takes the farther of its nearest consistent neighbours on the
+    /// row, and the median is applied once more. At inference only; 0 = off.
+    #[serde(default)]
+    pub lr_check: f64,
 }
 
 fn default_residual_range() -> f64 {
     0.05
+}
+
+/// One jump of 4 px per round, what checkpoints from before `propagation_jumps` used.
+fn default_propagation_jumps() -> Vec<i64> {
+    vec![4]
 }
 
 impl ModelConfig {
@@ -177,8 +193,10 @@ impl ModelConfig {
             refine_radius: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
+            propagation_jumps: default_propagation_jumps(),
             side_padding: 0,
             median_filter: 0,
+            lr_check: 0.0,
             border_fill: false,
             occlusion_bin: false,
         };
@@ -202,16 +220,19 @@ impl ModelConfig {
             // occlusion bin, on images padded by 32 px at the sides, edge pixels without a match
             // filled from inside; the 1/8 block's plan gives a
             // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
-            // each, a 5×5 median after each grid, 3 rounds of propagation before the image step),
-            // and then by the decoder, which sees it, instead of decoder blocks (docs/accuracy.md).
+            // each, a 5×5 median after each grid, two sweeps of propagation with jumps of 32 … 2 px
+            // before the image step, a left-right check after it), and then by the decoder, which
+            // sees it, instead of decoder blocks (docs/accuracy.md).
             Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
                 refine_image_patch: 5,
-                propagation_rounds: 3,
+                propagation_rounds: 2,
+                propagation_jumps: vec![32, 16, 8, 4, 2],
                 side_padding: 32,
                 median_filter: 5,
+                lr_check: 1.0,
                 border_fill: true,
                 occlusion_bin: true,
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
@@ -276,6 +297,9 @@ impl ModelConfig {
         if !(0..=8).contains(&self.propagation_rounds) {
             bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
         }
+        if self.propagation_jumps.is_empty() || self.propagation_jumps.len() > 8 || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j)) {
+            bail!("model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}", self.propagation_jumps);
+        }
         if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
             bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
         }
@@ -291,6 +315,12 @@ impl ModelConfig {
         }
         if k > 0 && self.plan_readout.is_none() {
             bail!("model.median_filter filters the plan's read-out: set model.plan_readout");
+        }
+        if !(self.lr_check >= 0.0 && self.lr_check.is_finite()) {
+            bail!("model.lr_check must be 0 (off) or a positive number of pixels, got {}", self.lr_check);
+        }
+        if self.lr_check > 0.0 && self.plan_readout.is_none() {
+            bail!("model.lr_check checks the plan's read-out: set model.plan_readout");
         }
         if self.occlusion_bin && self.matching != Matching::Ot {
             bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");

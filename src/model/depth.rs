@@ -32,9 +32,11 @@ pub fn pixels_to_disp(pixels: f64, width: i64) -> f64 {
     pixels / (FOCAL_NORM * STEREO_T * width as f64)
 }
 
-/// Network disparity → metric depth for a rig with focal `fx_px` (at `width`) and `baseline` metres.
-pub fn disp_to_metric_depth(disp: &Tensor, width: i64, fx_px: f64, baseline: f64) -> Tensor {
-    (disp_to_pixels(disp, width).clamp_min(1e-6)).reciprocal() * (fx_px * baseline)
+/// Network disparity → metric depth for a rig with focal `fx_px` (at `width`), `baseline` metres
+/// and Middlebury's `doffs` (the principal points' x offset in pixels, 0 for most rigs):
+/// fx·B/(d + doffs) with d in pixels.
+pub fn disp_to_metric_depth(disp: &Tensor, width: i64, fx_px: f64, baseline: f64, doffs: f64) -> Tensor {
+    ((disp_to_pixels(disp, width) + doffs).clamp_min(1e-6)).reciprocal() * (fx_px * baseline)
 }
 
 #[cfg(test)]
@@ -45,7 +47,7 @@ mod tests {
     fn kitti_convention_gives_5_4_over_disp() {
         let d = Tensor::from_slice(&[0.1f32, 1.0, 5.0]);
         let width = 1242;
-        let depth = disp_to_metric_depth(&d, width, FOCAL_NORM * width as f64, KITTI_BASELINE);
+        let depth = disp_to_metric_depth(&d, width, FOCAL_NORM * width as f64, KITTI_BASELINE, 0.0);
         let expect = Tensor::from_slice(&[54.0f32, 5.4, 1.08]);
         assert!((depth - expect).abs().max().double_value(&[]) < 1e-4);
         let s = Tensor::from_slice(&[0.0f32, 1.0]);

@@ -12,11 +12,12 @@ use super::fusion::StereoFusion;
 use super::decoder::DECODER_CHANNELS;
 use super::band::band_pixels;
 use super::layers::split_views;
+use super::consistency::fill_inconsistent;
 use super::median::median_filter;
 use super::occlusion::fill_border_occlusions;
 use super::padding::SidePadding;
 use super::readout::plan_disparity;
-use super::refine::{propagate_on_images, refine, refine_on_images, PROPAGATION_SPREAD};
+use super::refine::{propagate_on_images, refine, refine_on_images};
 use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
@@ -204,8 +205,13 @@ impl HNet {
                 // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
                 // and its steps took 1.8× as long.
                 let rounds = if train { 0 } else { self.cfg.propagation_rounds };
-                px = propagate_on_images(&x, &px, patch, PROPAGATION_SPREAD, rounds);
+                px = propagate_on_images(&x, &px, patch, &self.cfg.propagation_jumps, rounds);
                 px = clean(refine_on_images(&x, &px, radius, patch));
+            }
+            // At inference only, like propagation: the finest map checked against the other view's.
+            if !train && self.cfg.lr_check > 0.0 {
+                let checked = sides.on_real_columns(&px, |real| fill_inconsistent(real, self.cfg.lr_check));
+                px = clean(checked);
             }
             let fw = px.size()[3];
             px * per_pixel(fw)
@@ -426,7 +432,15 @@ mod tests {
     fn bf16_forward_matches_fp32() {
         use crate::model::precision::{with, Precision};
         for v in [Variant::Backbone, Variant::Hnet, Variant::HnetPlan] {
-            let (_vs, net) = perturbed_net(v, 8);
+            // `hnet-plan`'s inference-only choices (propagation's argmax, the left-right check's
+            // fill) are discrete: on random images, a rounding difference flips a few of them and
+            // carries a disparity from up to 32 px away. They are off here; the network's
+            // continuous path, which bf16 changes, is what this compares.
+            tch::manual_seed(8);
+            let vs = nn::VarStore::new(Device::Cpu);
+            let cfg = ModelConfig { propagation_rounds: 0, lr_check: 0.0, ..ModelConfig::preset(v) };
+            let net = HNet::new(&vs.root(), &cfg);
+            perturb_zero_init(&vs);
             let (l, r) = images(1, 64, 96);
             let (a, _) = net.predict_disp(&l, &r);
             let (b, _) = with(Precision::Bf16, || net.predict_disp(&l, &r));

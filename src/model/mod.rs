@@ -1,6 +1,7 @@
 //! The H-Net network (§3.1–3.3).
 pub mod attention;
 pub mod config;
+pub mod consistency;
 pub mod band;
 pub mod decoder;
 pub mod depth;

@@ -56,29 +56,30 @@ fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) ->
     }
 }
 
-/// Image pixels between the candidates that one round of [`propagate_on_images`] compares.
-pub const PROPAGATION_SPREAD: i64 = 4;
-
 /// Propagation, as PatchMatch stereo spreads good matches (Bleyer et al. 2011): each pixel also
-/// tries the disparities found `spread` pixels away (3×3 offsets; the four neighbours alone cost
-/// 0.8× as much and measured 0.004 worse on two of three held-out sets) and keeps the one whose image
-/// window matches best (ZNCC), so a background pixel next to a near object takes the background's
-/// disparity instead of the blend of both that upsampling a coarse map gives. `rounds` rounds, each
-/// on the last one's result; `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
-pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, spread: i64, rounds: i64) -> Tensor {
+/// tries the disparities found `jump` pixels away to its left, right, top and bottom and keeps the
+/// one whose image window matches best (ZNCC), so a background pixel next to a near object takes
+/// the background's disparity instead of the blend of both that upsampling a coarse map gives.
+/// One round per entry of `jumps`, in order, and `sweeps` passes over them: long jumps first reach
+/// across a wide halo (a wheel's spokes), short ones settle the edge, as jump flooding does.
+/// `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
+pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps: &[i64], sweeps: i64) -> Tensor {
     // The images' own window statistics are the same in every round: computed once.
     let similarity = window_zncc(images, patch);
-    (0..rounds).fold(disp_px.shallow_clone(), |d, _| propagation_round(&similarity, &d, spread))
+    let rounds = (0..sweeps).flat_map(|_| jumps.iter().copied());
+    rounds.fold(disp_px.shallow_clone(), |d, jump| propagation_round(&similarity, &d, jump))
 }
 
-/// One round of [`propagate_on_images`].
-fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, spread: i64) -> Tensor {
+/// One round of [`propagate_on_images`]: the pixel's own disparity and its four neighbours' at
+/// distance `jump` (the 3×3 offsets with diagonals cost 1.8× as much and measured 0.004 worse on
+/// held-out pairs with jumps; docs/accuracy.md §12).
+fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, jump: i64) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (h, w) = (disp_px.size()[2], disp_px.size()[3]);
-    let padded = disp_px.pad([spread, spread, spread, spread], "replicate", None);
-    let candidates: Vec<Tensor> = [-spread, 0, spread]
+    let padded = disp_px.pad([jump, jump, jump, jump], "replicate", None);
+    let candidates: Vec<Tensor> = [(0, 0), (0, -jump), (0, jump), (-jump, 0), (jump, 0)]
         .iter()
-        .flat_map(|&dy| [-spread, 0, spread].map(|dx| padded.narrow(2, spread + dy, h).narrow(3, spread + dx, w)))
+        .map(|&(dy, dx)| padded.narrow(2, jump + dy, h).narrow(3, jump + dx, w))
         .collect();
     let pick = |left_view: bool, target: Target, range: (i64, i64)| {
         let cands: Vec<Tensor> = candidates.iter().map(|c| c.narrow(0, range.0, range.1)).collect();
@@ -167,9 +168,31 @@ mod tests {
             let near_edge = Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1);
             near_edge.mean(Kind::Float).double_value(&[])
         };
-        let out = propagate_on_images(&images, &disp, 5, PROPAGATION_SPREAD, 3);
+        let out = propagate_on_images(&images, &disp, 5, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
+    }
+
+    #[test]
+    fn long_jumps_cross_a_halo_wider_than_short_rounds_reach() {
+        // The scene of the test above, started with the near surface's 8 px spread over the
+        // background from x = 2 on: a 22 px halo, as a coarse map leaves around a thin object.
+        tch::manual_seed(4);
+        let (h, w) = (16i64, 64i64);
+        let bg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        let fg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
+        let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3);
+        let images = Tensor::cat(&[&left, &right], 0);
+        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
+        let start = x.ge(2.0).to_kind(Kind::Float) * 6.0 + 2.0;
+        let disp = start.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();
+        // Mean error over the halo's visible background, x 4..16 (x 18..24 is hidden in the right
+        // view and has no match to find), away from the top and bottom rows.
+        let halo_err = |d: &Tensor| (d.get(0).get(0).narrow(0, 3, h - 6).narrow(1, 4, 12) - 2.0).abs().mean(Kind::Float).double_value(&[]);
+        let jumps = halo_err(&propagate_on_images(&images, &disp, 5, &[16, 8], 1));
+        let short = halo_err(&propagate_on_images(&images, &disp, 5, &[4], 2));
+        assert!(jumps < 0.2 && short > 1.0, "halo error after 2 rounds: {jumps:.2} px with jumps of 16 and 8 px, {short:.2} px with 4 px ones");
     }
 
     #[test]

@@ -1,0 +1,88 @@
+//! Beyond the paper (`hnet-plan`, `model.lr_check`): the left-right consistency check, as
+//! semi-global matching treats occlusions and mismatches (Hirschmüller 2008, §2.5–2.6). A left
+//! pixel's disparity d is kept when the right view's disparity at its match x − d agrees within a
+//! threshold; otherwise (a pixel the right camera does not see, the halo that a near object's
+//! disparity spreads onto the background beside it, a wrong match) it takes the smaller of the
+//! nearest kept disparities to its left and right on the row: the background's, since whatever one
+//! camera cannot see lies behind its neighbours. The right view is checked the same way.
+use crate::warp::{reconstruct, Target};
+use tch::{Kind, Tensor};
+
+/// `disp_px [2B, 1, H, W]` in pixels of this grid (left views first); pixels that fail the check
+/// by more than `threshold` pixels, or whose match lies outside the other image, are filled.
+pub fn fill_inconsistent(disp_px: &Tensor, threshold: f64) -> Tensor {
+    let b = disp_px.size()[0] / 2;
+    let (left, right) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
+    // Mirrored, a right view is a left view of the mirrored scene (its pixels at x match x + d).
+    let mirrored = |t: &Tensor| t.flip([3]);
+    let l = fill_left_view(&left, &right, threshold);
+    let r = mirrored(&fill_left_view(&mirrored(&right), &mirrored(&left), threshold));
+    Tensor::cat(&[l, r], 0)
+}
+
+/// The check and the fill for left views `own` against the right views' disparities `other`.
+fn fill_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
+    let w = own.size()[3];
+    let x = Tensor::arange(w, (Kind::Float, own.device())).view([1, 1, 1, w]);
+    let partner = reconstruct(other, own, Target::Left); // the right view's disparity at x − d
+    let kept = (own - partner).abs().le(threshold).logical_and(&(x - own).ge(0.0));
+    fill_row_gaps(own, &kept)
+}
+
+/// Each pixel not `kept` takes the smaller of the nearest kept values to its left and right on
+/// its row (the one that exists, at a row's ends); rows with nothing kept stay as they are.
+fn fill_row_gaps(disp: &Tensor, kept: &Tensor) -> Tensor {
+    // The nearest kept value at or before each column: a running maximum of kept column indices.
+    let nearest_before = |d: &Tensor, k: &Tensor| {
+        let w = d.size()[3];
+        let x = Tensor::arange(w, (Kind::Int64, d.device())).view([1, 1, 1, w]).expand_as(d);
+        let index = x.where_self(k, &x.full_like(-1)).cummax(3).0;
+        d.gather(3, &index.clamp_min(0), false).where_self(&index.ge(0), &d.full_like(f64::INFINITY))
+    };
+    let before = nearest_before(disp, kept);
+    let after = nearest_before(&disp.flip([3]), &kept.flip([3])).flip([3]);
+    let fill = before.minimum(&after);
+    let fill = fill.where_self(&fill.isfinite(), disp);
+    disp.where_self(kept, &fill)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn a_halo_and_the_unseen_edge_take_the_background_while_consistent_pixels_stay() {
+        // One row, 24 px: background at 2 px, a near box at 6 px over left x 12..18. In the right
+        // view the box sits 6 px further left (x 6..12), and the background it hides in the left
+        // view (right x 12..15, pixels only the right camera sees) reads 2 px.
+        let w = 24;
+        let row = |f: &dyn Fn(i64) -> f64| Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w]);
+        let true_left = row(&|x| if (12..18).contains(&x) { 6.0 } else { 2.0 });
+        let right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 });
+        // The network's left map: the box's disparity spread 3 px onto the background (x 9..12),
+        // and the left edge (x 0, 1), whose matches lie outside the right image, read too far.
+        let left = row(&|x| match x {
+            0 => 0.0,
+            1 => 0.5,
+            9..=17 => 6.0,
+            _ => 2.0,
+        });
+        let filled = fill_inconsistent(&Tensor::cat(&[left, right.shallow_clone()], 0), 1.0);
+        let err = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+        // Left view: the halo and the edge are fixed, nothing else moves.
+        assert!(err(&filled.get(0), &true_left.get(0)) < 1e-6, "left view after the check: {:?}", filled.get(0));
+        // Right view: right x 12..15 see background the left camera does not (their match lands
+        // on the box at 6 px): they are filled from both sides with the background's 2 px.
+        assert!(err(&filled.get(1), &right.get(0)) < 1e-6, "right view after the check: {:?}", filled.get(1));
+    }
+
+    #[test]
+    fn rows_where_nothing_is_kept_stay_as_they_were() {
+        // Disparities that point outside the other image everywhere: no pixel can be kept.
+        let w = 8;
+        let d = Tensor::full([2, 1, 1, w], 20.0, (Kind::Float, Device::Cpu));
+        let filled = fill_inconsistent(&d, 1.0);
+        assert!(filled.allclose(&d, 1e-6, 1e-6, false), "{:?}", filled);
+    }
+}
