@@ -49,6 +49,20 @@ fn train_predict_and_eval_end_to_end() {
     assert_eq!(depth.size(), vec![48, 80]);
     assert!(depth.min().double_value(&[]) > 0.0 && depth.isfinite().all().int64_value(&[]) == 1);
 
+    // A Middlebury-style calib.json: depth = fx·B/(d + doffs), --fx overriding the file's fx. The
+    // run above used KITTI's convention (fx = 0.58 · 80 px, B = 0.54 m), which gives d back.
+    let rig = dir.path().join("rig.json");
+    std::fs::write(&rig, r#"{"fx": 100.0, "baseline": 0.2, "doffs": 5.0}"#).unwrap();
+    let out_rig = dir.path().join("out_rig");
+    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out_rig.to_str().unwrap(), "--calib", rig.to_str().unwrap(), "--fx", "50"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let disp_px = depth.reciprocal() * (0.58 * 80.0 * 0.54);
+    let expected = (disp_px + 5.0).reciprocal() * (50.0 * 0.2);
+    let with_rig = Tensor::read_npy(out_rig.join("000000_depth.npy")).unwrap();
+    assert!(with_rig.allclose(&expected, 1e-4, 1e-6, false), "depth with doffs: max error {}", (&with_rig - &expected).abs().max().double_value(&[]));
+    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out_rig.to_str().unwrap(), "--baseline=-1"]);
+    assert!(!o.status.success() && text(&o).contains("--baseline"), "{}", text(&o));
+
     // Two folders of pairs.
     let out2 = dir.path().join("out2");
     let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", pairs.join("left").to_str().unwrap(), "--right", pairs.join("right").to_str().unwrap(), "--out", out2.to_str().unwrap()]);

@@ -7,7 +7,6 @@ use crate::data::calib::RigCalib;
 use crate::eval::disparity::{score_network_disparity, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
 use crate::image_io::{load_rgb, require_file, write_bytes_atomic};
-use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
 use crate::train::checkpoint::{self, load_model, CheckpointMeta};
@@ -103,10 +102,8 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let meta = CheckpointMeta::new(&cfg, 0, losses.len() as i64);
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
     let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
-    let fx = calib.as_ref().and_then(|c| c.fx).unwrap_or(FOCAL_NORM * w as f64);
-    let baseline = calib.as_ref().and_then(|c| c.baseline).unwrap_or(crate::data::calib::DEFAULT_BASELINE);
     let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
-    write_depth(&args.out, &stem, &disp_to_metric_depth(&after_disp, w, fx, baseline))?;
+    write_depth(&args.out, &stem, &calib.clone().unwrap_or_default().metric_depth(&after_disp, w))?;
     println!("photometric loss on the whole pair: {loss_before:.4} -> {loss_after:.4}");
     let mut report = json!({"steps": losses.len(), "photometric_before": loss_before, "photometric_after": loss_after});
     if let Some(g) = &gt {

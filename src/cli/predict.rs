@@ -3,7 +3,7 @@
 use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_bytes_atomic};
 use crate::viz::attention::{attention_picture, attention_rows};
 use crate::data::pairs::is_image;
-use crate::model::depth::{disp_to_metric_depth, FOCAL_NORM};
+use crate::data::calib::RigCalib;
 use crate::train::checkpoint::load_model;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -26,12 +26,20 @@ pub struct PredictArgs {
     /// Also write the right view's depth.
     #[arg(long)]
     pub both: bool,
-    /// Stereo baseline of your rig in metres (default KITTI's 0.54).
-    #[arg(long, default_value_t = crate::model::depth::KITTI_BASELINE)]
-    pub baseline: f64,
-    /// Focal length in pixels at the input size (default 0.58 × width, KITTI's ratio).
+    /// Your rig's calib.json (`fx`, `baseline`, Middlebury's `doffs`); --fx, --baseline and --doffs
+    /// override its values.
+    #[arg(long)]
+    pub calib: Option<PathBuf>,
+    /// Stereo baseline of your rig in metres (default: calib.json's, else KITTI's 0.54).
+    #[arg(long)]
+    pub baseline: Option<f64>,
+    /// Focal length in pixels at the input size (default: calib.json's, else 0.58 × width, KITTI's ratio).
     #[arg(long)]
     pub fx: Option<f64>,
+    /// Middlebury's doffs, the principal points' x offset in pixels: depth = fx·B/(d + doffs)
+    /// (default: calib.json's, else 0).
+    #[arg(long)]
+    pub doffs: Option<f64>,
     /// Also draw, for the left pixel X,Y (input pixels), the attention weights / OT transport
     /// plan over the matching row of the right image at every attention level
     /// (`<name>_attention.png`, with the numbers in `<name>_attention.json`).
@@ -90,31 +98,45 @@ pub fn write_depth(out: &Path, stem: &str, depth: &tch::Tensor) -> Result<()> {
     save_npy(&out.join(format!("{stem}_depth.npy")), depth)
 }
 
+/// The rig: `--calib`'s file if given, with `--fx`, `--baseline` and `--doffs` overriding it.
+fn rig_calib(args: &PredictArgs) -> Result<RigCalib> {
+    let mut calib = args.calib.as_deref().map(RigCalib::load).transpose()?.unwrap_or_default();
+    for (flag, value) in [("--fx", args.fx), ("--baseline", args.baseline)] {
+        if value.is_some_and(|v| !(v > 0.0 && v.is_finite())) {
+            bail!("{flag} must be a positive number, got {}", value.unwrap_or_default());
+        }
+    }
+    calib.fx = args.fx.or(calib.fx);
+    calib.baseline = args.baseline.or(calib.baseline);
+    calib.doffs = args.doffs.unwrap_or(calib.doffs);
+    Ok(calib)
+}
+
 pub fn run(args: PredictArgs) -> Result<()> {
     let pairs = collect_pairs(&args.left, &args.right)?;
+    let calib = rig_calib(&args)?;
     let model = load_model(&args.checkpoint, crate::device::selected())?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);
         let w = left.size()[2];
-        let fx = args.fx.unwrap_or(FOCAL_NORM * w as f64);
         let (dl, dr) = model.predict_pair(&left, &right)?;
         let stem = l.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
-        write_depth(&args.out, &stem, &disp_to_metric_depth(&dl, w, fx, args.baseline))?;
+        let depth = calib.metric_depth(&dl, w);
+        write_depth(&args.out, &stem, &depth)?;
         if let Some((x, y)) = args.attention {
             let h = left.size()[1];
             if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
                 bail!("--attention {x},{y} is outside {} ({w}x{h})", l.display());
             }
             let rows = attention_rows(&model.attention_for_pair(&left, &right)?, x, y, w, h);
-            let depth = disp_to_metric_depth(&dl, w, fx, args.baseline);
             let colour = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
             save_rgb(&args.out.join(format!("{stem}_attention.png")), &attention_picture(&left, &right, &colour, &rows, x, y))?;
             let text = serde_json::to_string_pretty(&serde_json::json!({"x": x, "y": y, "levels": rows}))?;
             write_bytes_atomic(&args.out.join(format!("{stem}_attention.json")), text)?;
         }
         if args.both {
-            write_depth(&args.out, &format!("{stem}_right"), &disp_to_metric_depth(&dr, w, fx, args.baseline))?;
+            write_depth(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
         }
         println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display());
     }

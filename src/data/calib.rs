@@ -79,6 +79,12 @@ impl RigCalib {
         self.baseline.unwrap_or(DEFAULT_BASELINE)
     }
 
+    /// The metric depth `[…]` of network disparities `disp` for an image `width` pixels wide:
+    /// fx·B/(d + doffs), with the defaults where fx or the baseline was not calibrated.
+    pub fn metric_depth(&self, disp: &tch::Tensor, width: i64) -> tch::Tensor {
+        crate::model::depth::disp_to_metric_depth(disp, width, self.fx_or_default(width), self.baseline_or_default(), self.doffs)
+    }
+
     /// `fx · baseline` when both were calibrated: what metric depth from disparity needs.
     pub fn focal_baseline(&self) -> Option<f64> {
         Some(self.fx? * self.baseline?)

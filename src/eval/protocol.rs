@@ -117,7 +117,7 @@ pub fn evaluate_frame(gt: &Tensor, disp: &Tensor, conv: DispToDepth, p: &Protoco
     let disp = crate::image_io::resize_bilinear(&disp, h, w);
     let depth = match conv {
         DispToDepth::StereoScale(s) => disp.reciprocal() * s,
-        DispToDepth::Rig { fx, baseline } => crate::model::depth::disp_to_metric_depth(&disp, w, fx, baseline),
+        DispToDepth::Rig { fx, baseline } => crate::model::depth::disp_to_metric_depth(&disp, w, fx, baseline, 0.0),
     };
     let (gt_v, pred_v) = (to_vec_f32(gt)?, to_vec_f32(&depth)?);
     let (rows, cols) = eval_window(p, h as usize, w as usize);

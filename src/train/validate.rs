@@ -15,7 +15,7 @@ pub use crate::eval::protocol::{MAX_DEPTH, MIN_DEPTH};
 pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64, size: (i64, i64)) -> Tensor {
     let w = left.size()[2];
     let (d, _) = net.predict_pair_at(left, right, size, device);
-    disp_to_metric_depth(&d, w, fx, baseline)
+    disp_to_metric_depth(&d, w, fx, baseline, 0.0)
 }
 
 /// Mean per-image metrics of `net` (input size `size`) on every pair of `data` that has `depth_left`.
