@@ -76,6 +76,33 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
 }
 
 #[test]
+fn ground_truth_made_elsewhere_is_imported_in_split_order() {
+    // Dense maps at twice the wall's depth: predictions at 1.1 × the wall then score
+    // |1.1 − 2| / 2 = 0.45, which only the imported maps give (the velodyne GT gives 0.1).
+    let (dir, split, root) = setup(1.1);
+    let maps = dir.path().join("gt_npy");
+    std::fs::create_dir_all(&maps).unwrap();
+    for (i, f) in FRAMES.iter().enumerate() {
+        Tensor::full([375, 1242], 2.0 * wall_depth(*f) as f64, (Kind::Float, Device::Cpu)).write_npy(maps.join(format!("{i:06}.npy"))).unwrap();
+    }
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let json = dir.path().join("m.json");
+    let npy = dir.path().join("disps.npy");
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!((read_json(&json)["abs_rel"].as_f64().unwrap() - 0.45).abs() < 1e-4, "{}", read_json(&json));
+    // One map too many, or a missing one, is refused with the folder or the file named.
+    Tensor::zeros([4, 4], (Kind::Float, Device::Cpu)).write_npy(maps.join("000003.npy")).unwrap();
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("holds 4 .npy maps but the split has 3"), "{}", text(&o));
+    std::fs::rename(maps.join("000001.npy"), maps.join("extra.npy")).unwrap();
+    std::fs::remove_file(maps.join("000003.npy")).unwrap();
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("000001.npy"), "{}", text(&o));
+}
+
+#[test]
 fn missing_frames_fail_with_a_list_or_are_skipped() {
     let (dir, split, root) = setup(1.0);
     std::fs::remove_file(Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000005.bin")).unwrap();

@@ -1,6 +1,7 @@
 //! `hnet export-gt`: computes a KITTI split's ground-truth depth once (velodyne projection, or
-//! the benchmark's annotated maps for `eigen_benchmark`) and caches it for `hnet eval`.
-use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GtKind};
+//! the benchmark's annotated maps for `eigen_benchmark`), or imports maps made elsewhere, and
+//! caches it for `hnet eval`.
+use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, import_npy_dir, GtKind};
 use crate::data::kitti::KittiRaw;
 use anyhow::Result;
 use clap::Args;
@@ -20,6 +21,11 @@ pub struct ExportGtArgs {
     /// Record frames with missing files as skipped instead of failing.
     #[arg(long)]
     pub skip_missing: bool,
+    /// Import the maps instead of computing them: DIR/000000.npy, 000001.npy, … one H×W depth in
+    /// metres per split line, in split order (monodepth2's gt_depths.npz unpacked by
+    /// scripts/import_monodepth2_gt.py).
+    #[arg(long, value_name = "DIR", conflicts_with = "skip_missing")]
+    pub from_npy: Option<PathBuf>,
 }
 
 /// The GT source a split uses.
@@ -33,7 +39,10 @@ pub fn gt_kind(split: &str) -> GtKind {
 
 pub fn run(args: ExportGtArgs) -> Result<()> {
     let ds = KittiRaw::open(&args.data_path, &args.split)?;
-    let (gt, skipped) = compute_ground_truth(&ds, gt_kind(&args.split), args.skip_missing)?;
+    let (gt, skipped) = match &args.from_npy {
+        Some(dir) => (import_npy_dir(dir, ds.entries())?, vec![]),
+        None => compute_ground_truth(&ds, gt_kind(&args.split), args.skip_missing)?,
+    };
     let out = args.out.unwrap_or_else(|| default_cache_path(&args.data_path, &args.split));
     gt.save(&out)?;
     println!("wrote ground truth for {} of {} frames of split {} to {}", gt.maps.len() - skipped.len(), gt.maps.len(), args.split, out.display());

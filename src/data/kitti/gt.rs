@@ -76,6 +76,32 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
     Ok((GroundTruth { maps, fingerprint: fingerprint(entries) }, skipped))
 }
 
+/// Ground truth made elsewhere: `dir/000000.npy`, `000001.npy`, … one `H×W` depth map in metres
+/// per split entry, in split order (0 = no depth), such as monodepth2's `gt_depths.npz` unpacked by
+/// `scripts/import_monodepth2_gt.py`. The folder must hold exactly one map per entry.
+pub fn import_npy_dir(dir: &Path, entries: &[SplitEntry]) -> Result<GroundTruth> {
+    let count = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read ground-truth folder {}", dir.display()))?
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "npy"))
+        .count();
+    if count != entries.len() {
+        bail!("ground-truth folder {} holds {count} .npy maps but the split has {} frames (000000.npy … in split order)", dir.display(), entries.len());
+    }
+    let maps = (0..entries.len())
+        .map(|i| {
+            let path = dir.join(format!("{i:06}.npy"));
+            crate::image_io::require_file(&path, &format!("ground truth of {}", entries[i].name()))?;
+            let t = Tensor::read_npy(&path).with_context(|| format!("cannot read {} as .npy", path.display()))?;
+            if t.dim() != 2 || !t.is_floating_point() {
+                bail!("{} is {:?} {:?}; expected an H×W float depth map", path.display(), t.kind(), t.size());
+            }
+            Ok(Some(t.to_kind(Kind::Float)))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    Ok(GroundTruth { maps, fingerprint: fingerprint(entries) })
+}
+
 impl GroundTruth {
     /// Writes the cache atomically.
     pub fn save(&self, path: &Path) -> Result<()> {
