@@ -103,6 +103,28 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
 }
 
 #[test]
+fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
+    let (dir, split, root) = setup(1.0);
+    let run = dir.path().join("run");
+    let o = hnet(&["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "1", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (saved, a, b) = (dir.path().join("pred.npy"), dir.path().join("a.json"), dir.path().join("b.json"));
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", run.to_str().unwrap(), "--save-pred-disps", saved.to_str().unwrap(), "--json", a.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    // monodepth2's layout: N×H×W at the network's input size, in split order.
+    assert_eq!(Tensor::read_npy(&saved).unwrap().size(), vec![3, 64, 96]);
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", saved.to_str().unwrap(), "--json", b.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    for k in ["abs_rel", "sq_rel", "rmse", "a1"] {
+        let (x, y) = (read_json(&a)[k].as_f64().unwrap(), read_json(&b)[k].as_f64().unwrap());
+        assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{k}: {x} from the checkpoint, {y} from its saved disparities");
+    }
+    // Saving needs a checkpoint to predict with.
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", saved.to_str().unwrap(), "--save-pred-disps", saved.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("--save-pred-disps"), "{}", text(&o));
+}
+
+#[test]
 fn missing_frames_fail_with_a_list_or_are_skipped() {
     let (dir, split, root) = setup(1.0);
     std::fs::remove_file(Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000005.bin")).unwrap();

@@ -6,6 +6,8 @@ use crate::data::kitti::KittiRaw;
 use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
 use crate::eval::DisparityPredictor;
 use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use tch::{Device, Kind, Tensor};
 use clap::{ArgGroup, Args};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -25,7 +27,44 @@ pub enum EvalSplit {
 /// Where the disparities come from.
 enum Source {
     Npy(PathBuf),
-    Predictor(Box<dyn DisparityPredictor>),
+    Predictor(Box<WithProgress>),
+}
+
+impl Source {
+    /// Sets the progress bar's length: the frames a predictor will be run on at most.
+    fn expect(&self, frames: usize) {
+        if let Source::Predictor(p) = self {
+            p.bar.set_length(frames as u64);
+        }
+    }
+}
+
+/// A predictor that ticks a progress bar (stderr; drawn only on a terminal) at every frame.
+struct WithProgress {
+    inner: Box<dyn DisparityPredictor>,
+    bar: ProgressBar,
+}
+
+impl WithProgress {
+    fn new(inner: Box<dyn DisparityPredictor>) -> Self {
+        let bar = ProgressBar::new(0);
+        bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} frames, {eta} left").expect("a valid template"));
+        WithProgress { inner, bar }
+    }
+}
+
+impl DisparityPredictor for WithProgress {
+    fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
+        let d = self.inner.predict_left(left, right);
+        self.bar.inc(1);
+        d
+    }
+}
+
+impl Drop for WithProgress {
+    fn drop(&mut self) {
+        self.bar.finish_and_clear();
+    }
 }
 
 fn parse_eval_split(s: &str) -> Result<EvalSplit, String> {
@@ -55,6 +94,10 @@ pub struct EvalArgs {
     /// An N×H×W float32 .npy of network disparities (d = 1/D) in split order.
     #[arg(long)]
     pub pred_disps: Option<PathBuf>,
+    /// Also write the checkpoint's disparities as an N×H×W float32 .npy in split order (the
+    /// network's input size; frames not evaluated hold zeros), as --pred-disps reads it.
+    #[arg(long, value_name = "FILE.npy", conflicts_with = "pred_disps")]
+    pub save_pred_disps: Option<PathBuf>,
     /// Folder of ground-truth disparities (the `pairs` protocol).
     #[arg(long)]
     pub gt_disp: Option<PathBuf>,
@@ -92,7 +135,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(crate::train::checkpoint::load_predictor(path)?),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::train::checkpoint::load_predictor(path)?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -102,15 +145,19 @@ pub fn run(args: EvalArgs) -> Result<()> {
         _ => Protocol::eigen(),
     };
     protocol.median_scaling = args.median_scaling;
-    let (label, report) = match &args.split {
+    // The label, the report and the split's frame count (the saved array's N).
+    let (label, report, frames) = match &args.split {
         EvalSplit::Cityscapes => {
             use crate::eval::cityscapes::{evaluate, Predictions};
             let ds = Cityscapes::open(&root, &args.cityscapes_subset)?;
+            source.expect(ds.frames().len());
             let preds = match &mut source {
                 Source::Npy(npy) => Predictions::Array(load_pred_disps(npy, ds.frames().len())?),
                 Source::Predictor(p) => Predictions::Predictor(p.as_mut()),
             };
-            (format!("cityscapes {}", args.cityscapes_subset), evaluate(&ds, preds, &protocol, args.skip_missing)?)
+            let keep = args.save_pred_disps.is_some();
+            let report = evaluate(&ds, preds, &protocol, args.skip_missing, keep)?;
+            (format!("cityscapes {}", args.cityscapes_subset), report, ds.frames().len())
         }
         split => {
             let name = match split {
@@ -121,15 +168,36 @@ pub fn run(args: EvalArgs) -> Result<()> {
                 EvalSplit::Cityscapes | EvalSplit::Pairs => unreachable!("handled above"),
             };
             let ds = KittiRaw::open(&root, &name)?;
+            source.expect(ds.entries().len());
             let gt = kitti_ground_truth(&ds, &name, args.gt_cache.as_deref(), args.skip_missing)?;
             let r = match &mut source {
                 Source::Npy(npy) => crate::eval::kitti::evaluate_npy(&ds, &gt, &load_pred_disps(npy, ds.entries().len())?, &protocol)?,
-                Source::Predictor(p) => crate::eval::kitti::evaluate_predictor(&ds, &gt, p.as_mut(), &protocol, args.skip_missing)?,
+                Source::Predictor(p) => {
+                    crate::eval::kitti::evaluate_predictor(&ds, &gt, p.as_mut(), &protocol, args.skip_missing, args.save_pred_disps.is_some())?
+                }
             };
-            (format!("kitti {name}"), r)
+            (format!("kitti {name}"), r, ds.entries().len())
         }
     };
+    drop(source); // clears the progress bar before the results are printed
+    if let Some(path) = &args.save_pred_disps {
+        save_pred_disps(path, &report, frames)?;
+    }
     report_results(&label, &report, args.json.as_deref(), args.per_image.as_deref())
+}
+
+/// The evaluated disparities as one `N×h×w` array in split order (zeros where a frame was not
+/// evaluated), written atomically.
+fn save_pred_disps(path: &Path, report: &EvalReport, n: usize) -> Result<()> {
+    let Some((_, first)) = report.disparities.first() else { bail!("no frame was predicted; nothing to write to {}", path.display()) };
+    let (h, w) = first.size2().context("predicted disparity must be [H, W]")?;
+    let all = Tensor::zeros([n as i64, h, w], (Kind::Float, Device::Cpu));
+    for (i, d) in &report.disparities {
+        all.get(*i as i64).copy_(&crate::image_io::resize_bilinear(&d.to_kind(Kind::Float), h, w));
+    }
+    crate::image_io::write_atomic(path, |tmp| Ok(all.write_npy(tmp)?))?;
+    println!("wrote {} predicted disparities ({n}×{h}×{w}) to {}", report.disparities.len(), path.display());
+    Ok(())
 }
 
 /// The cache if present (it must match the split), else GT computed now. Frames recorded as

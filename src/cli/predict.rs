@@ -7,6 +7,7 @@ use crate::data::calib::RigCalib;
 use crate::train::checkpoint::load_model;
 use anyhow::{bail, Context, Result};
 use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
@@ -81,6 +82,9 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
         require_file(right, "right image")?;
         vec![(left.to_path_buf(), right.to_path_buf())]
     };
+    // A bar for folders (stderr, drawn only on a terminal); each pair's line is printed above it.
+    let bar = if pairs.len() > 1 { ProgressBar::new(pairs.len() as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} pairs, {eta} left").expect("a valid template"));
     for (l, r) in &pairs {
         let dl = image::image_dimensions(l).with_context(|| format!("cannot read image {}", l.display()))?;
         let dr = image::image_dimensions(r).with_context(|| format!("cannot read image {}", r.display()))?;
@@ -117,6 +121,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let calib = rig_calib(&args)?;
     let model = load_model(&args.checkpoint, crate::device::selected())?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
+    // A bar for folders (stderr, drawn only on a terminal); each pair's line is printed above it.
+    let bar = if pairs.len() > 1 { ProgressBar::new(pairs.len() as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} pairs, {eta} left").expect("a valid template"));
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);
         let w = left.size()[2];
@@ -138,7 +145,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
         if args.both {
             write_depth(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
         }
-        println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display());
+        bar.suspend(|| println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display()));
+        bar.inc(1);
     }
+    bar.finish_and_clear();
     Ok(())
 }

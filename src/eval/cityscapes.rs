@@ -15,7 +15,8 @@ pub enum Predictions<'a> {
 
 /// Evaluates Cityscapes frames; frames with missing files are an error listing them, or
 /// skipped with `skip_missing`.
-pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_missing: bool) -> Result<EvalReport> {
+/// `keep` keeps the disparities in the report.
+pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_missing: bool, keep: bool) -> Result<EvalReport> {
     let frames = ds.frames();
     let need_images = matches!(preds, Predictions::Predictor(_));
     let missing: Vec<_> = frames.iter().map(|f| ds.missing_files(f, need_images)).collect();
@@ -48,7 +49,7 @@ pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_miss
             }
         }
     };
-    evaluate_frames(&gts, &names, &mut disp_for, &|i| rigs[i], p)
+    evaluate_frames(&gts, &names, &mut disp_for, &|i| rigs[i], p, keep)
 }
 
 #[cfg(test)]
@@ -71,20 +72,20 @@ mod tests {
             let _ = d.narrow(0, 24, 8).fill_(1e-4);
             maps.push(d);
         }
-        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::cityscapes(), false).unwrap();
+        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::cityscapes(), false, false).unwrap();
         assert!(r.mean.abs_rel < 1e-5 && r.mean.a1 == 1.0, "{:?}", r.mean);
         assert_eq!(r.frames[0].pixels, 24 * 64);
-        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::eigen_benchmark(), false).unwrap();
+        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::eigen_benchmark(), false, false).unwrap();
         assert!(r.mean.abs_rel > 0.1, "without the crop the bonnet rows count");
         // Missing files and a wrong count.
         std::fs::remove_file(dir.path().join("camera/test/bonn/bonn_000002_000019_camera.json")).unwrap();
         let ones = Tensor::ones([2, 8, 16], (Kind::Float, Device::Cpu));
-        let msg = format!("{:#}", evaluate(&ds, Predictions::Array(ones.shallow_clone()), &Protocol::cityscapes(), false).err().unwrap());
+        let msg = format!("{:#}", evaluate(&ds, Predictions::Array(ones.shallow_clone()), &Protocol::cityscapes(), false, false).err().unwrap());
         assert!(msg.contains("1 of 2") && msg.contains("bonn_000002_000019_camera.json"), "{msg}");
-        let r = evaluate(&ds, Predictions::Array(ones), &Protocol::cityscapes(), true).unwrap();
+        let r = evaluate(&ds, Predictions::Array(ones), &Protocol::cityscapes(), true, false).unwrap();
         assert_eq!((r.frames.len(), r.skipped.len()), (1, 1));
         let three = Tensor::ones([3, 8, 16], (Kind::Float, Device::Cpu));
-        assert!(evaluate(&ds, Predictions::Array(three), &Protocol::cityscapes(), true).is_err());
+        assert!(evaluate(&ds, Predictions::Array(three), &Protocol::cityscapes(), true, false).is_err());
     }
 
     #[test]
@@ -105,7 +106,7 @@ mod tests {
                 Ok(Tensor::full([h, w], best as f64 / (0.058 * w as f64), (Kind::Float, Device::Cpu)))
             }
         }
-        let r = evaluate(&ds, Predictions::Predictor(&mut Shift), &Protocol::cityscapes(), false).unwrap();
+        let r = evaluate(&ds, Predictions::Predictor(&mut Shift), &Protocol::cityscapes(), false, false).unwrap();
         // fx·B at 256 px is 59.2 px·m: 12 m → 4.93 px, 30 m → 1.97 px; integer matching finds 5 and 2.
         let fxb = 2262.52 * 256.0 / 2048.0 * 0.209313;
         let err = |d: f64| (fxb / (fxb / d).round() - d).abs() / d;

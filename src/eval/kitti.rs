@@ -16,12 +16,12 @@ pub fn evaluate_npy(ds: &KittiRaw, gt: &GroundTruth, disps: &Tensor, p: &Protoco
         bail!("predicted disparities have shape {:?}; expected {n}×H×W (one per split frame)", disps.size());
     }
     let names: Vec<String> = ds.entries().iter().map(|e| e.name()).collect();
-    evaluate_frames(&gt.maps, &names, &mut |i| Ok(disps.get(i as i64)), &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE), p)
+    evaluate_frames(&gt.maps, &names, &mut |i| Ok(disps.get(i as i64)), &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE), p, false)
 }
 
 /// Runs `predictor` on every frame that has GT and evaluates it. Frames whose images are missing
-/// are an error listing them, or skipped with `skip_missing`.
-pub fn evaluate_predictor(ds: &KittiRaw, gt: &GroundTruth, predictor: &mut dyn DisparityPredictor, p: &Protocol, skip_missing: bool) -> Result<EvalReport> {
+/// are an error listing them, or skipped with `skip_missing`. `keep` keeps the disparities.
+pub fn evaluate_predictor(ds: &KittiRaw, gt: &GroundTruth, predictor: &mut dyn DisparityPredictor, p: &Protocol, skip_missing: bool, keep: bool) -> Result<EvalReport> {
     let entries = ds.entries();
     let missing: Vec<_> = entries.iter().enumerate().map(|(i, e)| if gt.maps[i].is_some() { ds.missing_files(e, true, false) } else { vec![] }).collect();
     let skipped = check_missing("test frames", &missing, skip_missing)?;
@@ -34,7 +34,7 @@ pub fn evaluate_predictor(ds: &KittiRaw, gt: &GroundTruth, predictor: &mut dyn D
         // `r` targets are mirrored for the network; mirror the answer back to camera 3's view.
         Ok(if entries[i].side == crate::data::kitti::split::Side::Right { d.flip([-1]) } else { d })
     };
-    evaluate_frames(&maps, &names, &mut disp_for, &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE), p)
+    evaluate_frames(&maps, &names, &mut disp_for, &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE), p, keep)
 }
 
 #[cfg(test)]
@@ -148,7 +148,7 @@ mod tests {
             }
         }
         let mut pred = Replay(disps, 0);
-        let r = evaluate_predictor(&ds, &gt, &mut pred, &Protocol::eigen(), false).unwrap();
+        let r = evaluate_predictor(&ds, &gt, &mut pred, &Protocol::eigen(), false, false).unwrap();
         assert_eq!(pred.1, 3);
         for (got, want) in r.mean.values().iter().zip(expected) {
             assert!((got - want).abs() < 1e-4 * want.abs().max(1.0), "{got} vs {want}");
@@ -179,13 +179,13 @@ mod tests {
     #[test]
     fn predictor_sees_the_pair_and_missing_images_are_listed_or_skipped() {
         let (dir, ds, gt) = setup();
-        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false).unwrap();
+        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).unwrap();
         // Integer-pixel matching of a 0.27 m-offset wall: within a few percent.
         assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
         std::fs::remove_file(dir.path().join("2011_10_03/2011_10_03_drive_0047_sync/image_03/data/0000000007.png")).unwrap();
-        let msg = format!("{:#}", evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false).err().unwrap());
+        let msg = format!("{:#}", evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).err().unwrap());
         assert!(msg.contains("1 of 3") && msg.contains("image_03/data/0000000007.png"), "{msg}");
-        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), true).unwrap();
+        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), true, false).unwrap();
         assert_eq!((r.frames.len(), r.skipped.len()), (2, 1));
     }
 
@@ -229,7 +229,7 @@ mod tests {
         assert!((shift - 721.5377 * 0.54 / (20.0 - 0.27)).abs() < 1.5, "{shift}");
         assert!(gt.maps[0].as_ref().unwrap().max().double_value(&[]) > 0.0);
         // Block matching finds the true disparity only if the mirrored pair is a real left/right pair.
-        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false).unwrap();
+        let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).unwrap();
         assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
     }
 }

@@ -66,7 +66,7 @@ pub struct FrameResult {
 }
 
 /// Averages over images plus what was skipped.
-#[derive(Clone, Debug)]
+#[derive(Debug)]
 pub struct EvalReport {
     pub mean: DepthMetrics,
     pub frames: Vec<FrameResult>,
@@ -74,6 +74,9 @@ pub struct EvalReport {
     pub skipped: Vec<String>,
     /// Mean and standard deviation of the median-scaling ratios.
     pub ratio_mean_std: Option<(f64, f64)>,
+    /// With `keep`, every frame's predicted disparity as evaluated (its index, the map), for
+    /// `eval --save-pred-disps`; empty otherwise.
+    pub disparities: Vec<(usize, Tensor)>,
 }
 
 /// numpy-style median (mean of the two middle values for an even count).
@@ -146,23 +149,30 @@ pub fn evaluate_frame(gt: &Tensor, disp: &Tensor, conv: DispToDepth, p: &Protoco
 }
 
 /// Evaluates every frame that has GT: `disp_for(i)` supplies frame i's disparity, `conv_for(i)`
-/// its depth conversion. Frames with `gts[i] == None` are reported as skipped.
+/// its depth conversion. Frames with `gts[i] == None` are reported as skipped. `keep` keeps the
+/// disparities in the report.
 pub fn evaluate_frames(
     gts: &[Option<Tensor>],
     names: &[String],
     disp_for: &mut dyn FnMut(usize) -> Result<Tensor>,
     conv_for: &dyn Fn(usize) -> DispToDepth,
     p: &Protocol,
+    keep: bool,
 ) -> Result<EvalReport> {
     let mut frames = Vec::new();
     let mut skipped = Vec::new();
+    let mut disparities = Vec::new();
     for (i, gt) in gts.iter().enumerate() {
         let Some(gt) = gt else {
             skipped.push(names[i].clone());
             continue;
         };
         let disp = disp_for(i).with_context(|| format!("prediction for {}", names[i]))?;
-        match evaluate_frame(gt, &disp, conv_for(i), p).with_context(|| format!("evaluating {}", names[i]))? {
+        let result = evaluate_frame(gt, &disp, conv_for(i), p).with_context(|| format!("evaluating {}", names[i]))?;
+        if keep {
+            disparities.push((i, disp));
+        }
+        match result {
             Some((metrics, ratio, pixels)) => frames.push(FrameResult { index: i, name: names[i].clone(), metrics, ratio, pixels }),
             None => tracing::warn!("{}: no valid ground-truth pixel in the evaluation window; left out", names[i]),
         }
@@ -175,7 +185,7 @@ pub fn evaluate_frames(
         let var = ratios.iter().map(|r| (r - m) * (r - m)).sum::<f64>() / ratios.len() as f64;
         (m, var.sqrt())
     });
-    Ok(EvalReport { mean, frames, skipped, ratio_mean_std })
+    Ok(EvalReport { mean, frames, skipped, ratio_mean_std, disparities })
 }
 
 /// Reads an `N×H×W` float `.npy` of disparities and checks N.

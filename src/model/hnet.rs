@@ -256,10 +256,16 @@ impl HNet {
     /// images are resized to the network input `size` (h, w) on `device`, and the disparities back.
     pub fn predict_pair_at(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
         let (h, w) = (left.size()[1], left.size()[2]);
+        let (dl, dr) = self.predict_pair_at_input_size(left, right, size, device);
+        (resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w))
+    }
+
+    /// [`HNet::predict_pair_at`] without the resize back: both views' disparities at `size`, on the CPU.
+    pub fn predict_pair_at_input_size(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
         let prep = |t: &Tensor| resize_bilinear(&t.to_device(device), size.0, size.1).unsqueeze(0);
         let (dl, dr) = self.predict_disp(&prep(left), &prep(right));
-        let back = |d: Tensor| resize_bilinear(&d.squeeze_dim(0).squeeze_dim(0), h, w).to_device(tch::Device::Cpu);
-        (back(dl), back(dr))
+        let cpu = |d: Tensor| d.squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
+        (cpu(dl), cpu(dr))
     }
 
 }

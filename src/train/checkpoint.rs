@@ -265,8 +265,13 @@ impl LoadedModel {
 }
 
 impl DisparityPredictor for LoadedModel {
+    /// At the network's input size: the evaluation resizes it to the ground truth's, and
+    /// `eval --save-pred-disps` stores it as monodepth2 stores its predictions.
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-        Ok(self.predict_pair(left, right)?.0)
+        if left.size() != right.size() {
+            bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
+        }
+        Ok(self.net.predict_pair_at_input_size(left, right, (self.meta.height, self.meta.width), self.vs.device()).0)
     }
 }
 
