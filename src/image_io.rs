@@ -125,25 +125,10 @@ pub fn save_npy(path: &Path, t: &Tensor) -> Result<()> {
     write_atomic(path, |tmp| Ok(t.write_npy(tmp)?))
 }
 
-/// Magma-like colour map (piecewise linear through 6 anchors of matplotlib's magma), x in [0, 1].
+/// matplotlib's magma colour map (its 256-entry table, via `colorous`), x in [0, 1]; NaN → 0.
 pub fn magma(x: f32) -> [u8; 3] {
-    const ANCHORS: [[f32; 3]; 6] = [
-        [0.001, 0.000, 0.014],
-        [0.232, 0.060, 0.437],
-        [0.550, 0.161, 0.506],
-        [0.868, 0.288, 0.409],
-        [0.994, 0.624, 0.427],
-        [0.987, 0.991, 0.750],
-    ];
     let x = if x.is_finite() { x.clamp(0.0, 1.0) } else { 0.0 };
-    let pos = x * (ANCHORS.len() - 1) as f32;
-    let i = (pos.floor() as usize).min(ANCHORS.len() - 2);
-    let f = pos - i as f32;
-    let mut out = [0u8; 3];
-    for c in 0..3 {
-        out[c] = ((ANCHORS[i][c] * (1.0 - f) + ANCHORS[i + 1][c] * f) * 255.0).round() as u8;
-    }
-    out
+    colorous::MAGMA.eval_continuous(x as f64).as_array()
 }
 
 /// Colour-maps an inverse-depth-like map `[H, W]` (near = large = bright), normalised by its
@@ -199,10 +184,14 @@ mod tests {
     }
 
     #[test]
-    fn magma_is_dark_to_bright() {
-        let a = magma(0.0);
-        let b = magma(1.0);
-        assert!(a.iter().map(|&x| x as u32).sum::<u32>() < 20);
-        assert!(b.iter().map(|&x| x as u32).sum::<u32>() > 600);
+    fn magma_is_matplotlibs_table() {
+        // matplotlib 3.11's _magma_data rows 0, 64, 128, 191 and 255, × 255 and rounded (the old
+        // 6-anchor approximation was 18 units off at some of them).
+        for (k, rgb) in [(0, [0, 0, 4]), (64, [81, 18, 124]), (128, [183, 55, 121]), (191, [251, 135, 97]), (255, [252, 253, 191])] {
+            let got = magma(k as f32 / 255.0);
+            let off = got.iter().zip(rgb).map(|(&a, b)| (a as i32 - b).abs()).max().unwrap();
+            assert!(off <= 1, "row {k}: {got:?}, matplotlib {rgb:?}");
+        }
+        assert_eq!(magma(f32::NAN), magma(0.0));
     }
 }

@@ -119,6 +119,16 @@ fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
         let (x, y) = (read_json(&a)[k].as_f64().unwrap(), read_json(&b)[k].as_f64().unwrap());
         assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{k}: {x} from the checkpoint, {y} from its saved disparities");
     }
+    // --post-process: the last 5 % of the columns keep the direct estimate, the first ones take
+    // the mirrored pair's, which differs.
+    let pp = dir.path().join("pp.npy");
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", run.to_str().unwrap(), "--post-process", "--save-pred-disps", pp.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let (plain, pp) = (Tensor::read_npy(&saved).unwrap(), Tensor::read_npy(&pp).unwrap());
+    let cols = |t: &Tensor, from: i64, n: i64| t.narrow(2, from, n);
+    let right_side = (cols(&plain, 91, 5) - cols(&pp, 91, 5)).abs().max().double_value(&[]);
+    let left_side = (cols(&plain, 0, 5) - cols(&pp, 0, 5)).abs().max().double_value(&[]);
+    assert!(right_side < 1e-6 && left_side > 1e-6, "post-processing changed the right side by {right_side}, the left by {left_side}");
     // Saving needs a checkpoint to predict with.
     let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", saved.to_str().unwrap(), "--save-pred-disps", saved.to_str().unwrap()]);
     assert!(!o.status.success() && text(&o).contains("--save-pred-disps"), "{}", text(&o));

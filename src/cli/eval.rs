@@ -94,6 +94,11 @@ pub struct EvalArgs {
     /// An N×H×W float32 .npy of network disparities (d = 1/D) in split order.
     #[arg(long)]
     pub pred_disps: Option<PathBuf>,
+    /// monodepth2's --post_process: also predict the mirrored pair (the mirrored right image as the
+    /// left view) and blend the two left-view estimates, each kept at the side it saw whole.
+    /// Twice the inference time.
+    #[arg(long, conflicts_with = "pred_disps")]
+    pub post_process: bool,
     /// Also write the checkpoint's disparities as an N×H×W float32 .npy in split order (the
     /// network's input size; frames not evaluated hold zeros), as --pred-disps reads it.
     #[arg(long, value_name = "FILE.npy", conflicts_with = "pred_disps")]
@@ -135,7 +140,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::train::checkpoint::load_predictor(path)?))),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::train::checkpoint::load_predictor(path, args.post_process)?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -232,7 +237,7 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     if data.skipped() > 0 {
         println!("skipped {} bad pairs (--skip-missing)", data.skipped());
     }
-    let mut predictor = crate::train::checkpoint::load_predictor(ckpt)?;
+    let mut predictor = crate::train::checkpoint::load_predictor(ckpt, args.post_process)?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
     println!("pairs {}: {} images evaluated", dir.display(), report.n);
     println!("{}", report.table());

@@ -8,6 +8,7 @@ pub mod disparity_gt;
 pub mod kitti;
 pub mod matching;
 pub mod metrics;
+pub mod post_process;
 pub mod protocol;
 
 /// Anything that turns a rectified pair into the network's disparity (1/D in the 0.1-baseline

@@ -275,7 +275,25 @@ impl DisparityPredictor for LoadedModel {
     }
 }
 
-/// A boxed predictor for `hnet eval`.
-pub fn load_predictor(path: &Path) -> Result<Box<dyn DisparityPredictor>> {
-    Ok(Box::new(load_model(path, crate::device::selected())?))
+/// A checkpoint's predictor with monodepth2's post-processing (`eval --post-process`): each pair
+/// is predicted as it is and mirrored, and the two left-view estimates blended
+/// (`crate::eval::post_process`). Twice the inference time.
+pub struct PostProcessed(pub LoadedModel);
+
+impl DisparityPredictor for PostProcessed {
+    fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
+        if left.size() != right.size() {
+            bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
+        }
+        let m = &self.0;
+        let size = (m.meta.height, m.meta.width);
+        let predict = |l: &Tensor, r: &Tensor| m.net.predict_pair_at_input_size(l, r, size, m.vs.device());
+        Ok(crate::eval::post_process::post_processed_left(left, right, predict))
+    }
+}
+
+/// A boxed predictor for `hnet eval`, post-processed with `post_process`.
+pub fn load_predictor(path: &Path, post_process: bool) -> Result<Box<dyn DisparityPredictor>> {
+    let model = load_model(path, crate::device::selected())?;
+    Ok(if post_process { Box::new(PostProcessed(model)) } else { Box::new(model) })
 }
