@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Middlebury 2014 "Motorcycle" (shipped in the scikit-image wheel): the SGBM reference and
-`hnet adapt` on the same pair, scored as `hnet adapt --gt-disp` scores (EPE, bad-1/2/3 over pixels
+`hnet adapt` on the same pair, scored as `hnet adapt --gt-disp-file` scores (EPE, bad-1/2/3 over pixels
 with known disparity).
 
     scripts/motorcycle.sh [--steps 200] [--variant hnet-plan] [--checkpoint RUN] [--out DIR] [--sgbm-only]
@@ -48,7 +48,7 @@ def main():
     gt_path = os.path.join(a.out, "motorcycle_disp.npy")
     np.save(gt_path, gt)
     start = ["--checkpoint", a.checkpoint] if a.checkpoint else ["--from-scratch", "--variant", a.variant]
-    subprocess.run([a.hnet, "adapt", *start, "--left", left, "--right", right, "--gt-disp", gt_path,
+    subprocess.run([a.hnet, "adapt", *start, "--left", left, "--right", right, "--gt-disp-file", gt_path,
                     "--calib", calib, "--steps", str(a.steps), "--out", os.path.join(a.out, "adapted"), *a.extra], check=True)
     print(open(os.path.join(a.out, "adapted", "adapt_metrics.json")).read())
 

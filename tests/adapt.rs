@@ -26,7 +26,7 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
     let run = dir.path().join("adapted");
     let o = hnet(&[
         "adapt", "--from-scratch", "--variant", "hnet", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--steps", "30",
-        "--crop-height", "64", "--crop-width", "96", "--gt-disp", gt_path.to_str().unwrap(), "--out", run.to_str().unwrap(),
+        "--crop-height", "64", "--crop-width", "96", "--gt-disp-file", gt_path.to_str().unwrap(), "--out", run.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let m = json(&run.join("adapt_metrics.json"));

@@ -80,7 +80,7 @@ fn train_predict_and_eval_end_to_end() {
         disp.to_kind(Kind::Float).write_npy(gt.join(format!("{i:06}.npy"))).unwrap();
     }
     let json = dir.path().join("pairs.json");
-    let o = hnet(&["eval", "--split", "pairs", "--data-path", pairs.to_str().unwrap(), "--gt-disp", gt.to_str().unwrap(), "--checkpoint", run.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let o = hnet(&["eval", "--split", "pairs", "--data-path", pairs.to_str().unwrap(), "--gt-disp-dir", gt.to_str().unwrap(), "--checkpoint", run.to_str().unwrap(), "--json", json.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["n"], 2);

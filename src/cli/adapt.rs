@@ -43,7 +43,7 @@ pub struct AdaptArgs {
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Ground-truth disparity of the left image (PFM, PNG, .npy, .npz) to score before and after.
-    #[arg(long)]
+    #[arg(long = "gt-disp-file", visible_alias = "gt-disp", value_name = "FILE")]
     pub gt_disp: Option<PathBuf>,
     /// calib.json with fx, baseline (and Middlebury's doffs) for depth outputs and depth metrics.
     #[arg(long)]

@@ -103,8 +103,8 @@ pub struct EvalArgs {
     /// network's input size; frames not evaluated hold zeros), as --pred-disps reads it.
     #[arg(long, value_name = "FILE.npy", conflicts_with = "pred_disps")]
     pub save_pred_disps: Option<PathBuf>,
-    /// Folder of ground-truth disparities (the `pairs` protocol).
-    #[arg(long)]
+    /// Folder of ground-truth disparities, one per left image (the `pairs` protocol).
+    #[arg(long = "gt-disp-dir", visible_alias = "gt-disp", value_name = "DIR")]
     pub gt_disp: Option<PathBuf>,
     /// Ground-truth cache (default: <data-path>/gt_depths_<split>.safetensors if present).
     #[arg(long)]
@@ -136,7 +136,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
         return run_pairs(&args);
     }
     if args.gt_disp.is_some() {
-        bail!("--gt-disp is only used with --split pairs");
+        bail!("--gt-disp-dir is only used with --split pairs");
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
@@ -229,7 +229,7 @@ fn kitti_ground_truth(ds: &KittiRaw, split: &str, cache: Option<&Path>, skip_mis
 fn run_pairs(args: &EvalArgs) -> Result<()> {
     use crate::data::pairs::{PairsDataset, PairsOptions};
     let dir = args.data_path.as_deref().context("--split pairs needs --data-path DIR (with left/ and right/)")?;
-    let gt = args.gt_disp.as_deref().context("--split pairs needs --gt-disp DIR (ground-truth disparities)")?;
+    let gt = args.gt_disp.as_deref().context("--split pairs needs --gt-disp-dir DIR (ground-truth disparities)")?;
     let Some(ckpt) = &args.checkpoint else {
         bail!("--split pairs evaluates a --checkpoint (--pred-disps is for the KITTI and Cityscapes splits)");
     };
