@@ -71,6 +71,10 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     assert!(o.status.success() && read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5, "{}", text(&o));
     let o = hnet(&[&base[..], &["--eval-stereo"]].concat());
     assert!(o.status.success() && (read_json(&json)["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{}", text(&o));
+    // `--json` alone: the same JSON on standard output, instead of the table.
+    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json"]);
+    let stdout: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&o)));
+    assert!(o.status.success() && (stdout["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{}", text(&o));
     let o = hnet(&[&base[..], &["--eval-stereo", "--eval-mono"]].concat());
     assert!(!o.status.success() && text(&o).contains("--eval-stereo"), "{}", text(&o));
 }

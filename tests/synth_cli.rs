@@ -111,3 +111,18 @@ fn quiet_hides_info_and_device_cuda_without_one_is_refused() {
     }
     assert!(run(&["--device", "cpu", "params"]).status.success());
 }
+
+#[test]
+fn json_means_the_same_in_every_subcommand() {
+    // `--json FILE`: the text on standard output and the JSON in FILE; `--json` alone: the JSON
+    // on standard output instead of the text.
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).output().expect("hnet runs");
+    let file = dir.path().join("params.json");
+    let o = run(&["params", "--json", file.to_str().unwrap()]);
+    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("Tab. 3"), "{}", String::from_utf8_lossy(&o.stdout));
+    let in_file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
+    let o = run(&["params", "--json"]);
+    let on_stdout: serde_json::Value = serde_json::from_slice(&o.stdout).expect("only JSON on standard output");
+    assert!(o.status.success() && in_file == on_stdout && on_stdout.as_array().is_some_and(|a| !a.is_empty()), "{on_stdout}");
+}

@@ -27,9 +27,8 @@ pub struct BenchArgs {
     /// Untimed warm-up repetitions.
     #[arg(long, default_value_t = 2)]
     pub warmup: usize,
-    /// Print one JSON object instead of text.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: super::JsonArg,
     /// Also time each component of the training step (encoder, attention, read-out, fusion,
     /// decoder, loss, backward, optimiser), averaged over the timed repetitions.
     #[arg(long)]
@@ -89,10 +88,11 @@ pub fn run(args: BenchArgs) -> Result<()> {
     })?;
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
-    if args.json {
+    if let Some(out) = &args.json.json {
         let sections: serde_json::Map<String, serde_json::Value> = profile.iter().map(|(n, s)| (n.to_string(), json!(s))).collect();
-        println!("{}", json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections}));
-    } else {
+        out.write(&json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections}))?;
+    }
+    if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
         println!("{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, crate::model::precision::current(), args.reps);
         println!("  train step (forward + backward + Adam): {train_s:.3} s");
         println!("  inference (both views):                 {infer_s:.3} s");

@@ -3,7 +3,6 @@
 use crate::config::RunConfig;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::eval::matching::{diagnose, table};
-use crate::image_io::write_bytes_atomic;
 use crate::model::HNet;
 use crate::train::checkpoint::{load_model, CheckpointMeta, LoadedModel};
 use anyhow::{bail, Result};
@@ -25,9 +24,8 @@ pub struct DiagnoseArgs {
     /// Seed of the held-out pairs (training uses the run's seed and seed + 1000003).
     #[arg(long, default_value_t = 424242)]
     pub seed: u64,
-    /// Also write the numbers as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 pub fn run(args: DiagnoseArgs) -> Result<()> {
@@ -53,10 +51,12 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     if blocks.is_empty() {
         bail!("{} (variant `{}`) has no MEA attention block to diagnose", model.dir.display(), model.meta.variant);
     }
-    println!("{} at step {}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
-    print!("{}", table(&blocks));
-    if let Some(p) = &args.json {
-        write_bytes_atomic(p, serde_json::to_string_pretty(&blocks)?)?;
+    if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
+        println!("{} at step {}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
+        print!("{}", table(&blocks));
+    }
+    if let Some(out) = &args.json.json {
+        out.write(&blocks)?;
     }
     Ok(())
 }

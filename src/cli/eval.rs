@@ -123,9 +123,9 @@ pub struct EvalArgs {
     /// Cityscapes subset to evaluate.
     #[arg(long, default_value = "test")]
     pub cityscapes_subset: String,
-    /// Write the mean metrics as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    /// The mean metrics as JSON.
+    #[command(flatten)]
+    pub json: super::JsonArg,
     /// Write per-image metrics here (CSV if the name ends in .csv, else JSON lines).
     #[arg(long)]
     pub per_image: Option<PathBuf>,
@@ -188,7 +188,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     if let Some(path) = &args.save_pred_disps {
         save_pred_disps(path, &report, frames)?;
     }
-    report_results(&label, &report, args.json.as_deref(), args.per_image.as_deref())
+    report_results(&label, &report, args.json.json.as_ref(), args.per_image.as_deref())
 }
 
 /// The evaluated disparities as one `N×h×w` array in split order (zeros where a frame was not
@@ -239,26 +239,30 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     }
     let mut predictor = crate::train::checkpoint::load_predictor(ckpt, args.post_process)?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
-    println!("pairs {}: {} images evaluated", dir.display(), report.n);
-    println!("{}", report.table());
-    if let Some(path) = &args.json {
-        let text = serde_json::to_string_pretty(&report)?;
-        crate::image_io::write_bytes_atomic(path, &text)?;
+    let json = args.json.json.as_ref();
+    if !json.is_some_and(|o| o.replaces_text()) {
+        println!("pairs {}: {} images evaluated", dir.display(), report.n);
+        println!("{}", report.table());
+    }
+    if let Some(out) = json {
+        out.write(&report)?;
     }
     Ok(())
 }
 
 /// Prints the table and writes the optional JSON and per-image files.
-pub fn report_results(label: &str, r: &EvalReport, json: Option<&Path>, per_image: Option<&Path>) -> Result<()> {
-    println!("{label}: {} images evaluated", r.frames.len());
-    if !r.skipped.is_empty() {
-        println!("skipped {} frames with missing files", r.skipped.len());
+pub fn report_results(label: &str, r: &EvalReport, json: Option<&super::JsonOut>, per_image: Option<&Path>) -> Result<()> {
+    if !json.is_some_and(|o| o.replaces_text()) {
+        println!("{label}: {} images evaluated", r.frames.len());
+        if !r.skipped.is_empty() {
+            println!("skipped {} frames with missing files", r.skipped.len());
+        }
+        if let Some((m, s)) = r.ratio_mean_std {
+            println!("median scaling ratio: mean {m:.3}, std {s:.3}");
+        }
+        println!("{}", r.mean.table());
     }
-    if let Some((m, s)) = r.ratio_mean_std {
-        println!("median scaling ratio: mean {m:.3}, std {s:.3}");
-    }
-    println!("{}", r.mean.table());
-    if let Some(path) = json {
+    if let Some(out) = json {
         let mut v = serde_json::to_value(r.mean)?;
         v["n"] = r.frames.len().into();
         v["skipped"] = r.skipped.len().into();
@@ -266,8 +270,7 @@ pub fn report_results(label: &str, r: &EvalReport, json: Option<&Path>, per_imag
             v["ratio_mean"] = m.into();
             v["ratio_std"] = s.into();
         }
-        let text = serde_json::to_string_pretty(&v)?;
-        crate::image_io::write_bytes_atomic(path, &text)?;
+        out.write(&v)?;
     }
     if let Some(path) = per_image {
         let csv = path.extension().is_some_and(|e| e == "csv");

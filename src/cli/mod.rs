@@ -15,6 +15,44 @@ pub mod train;
 mod eval;
 mod export_gt;
 
+/// Where `--json [FILE]` sends its JSON, the same in every subcommand: to FILE (the text report
+/// still goes to standard output), or, given alone or as `-`, to standard output instead of the text.
+#[derive(Clone, Debug, PartialEq)]
+pub enum JsonOut {
+    Stdout,
+    File(std::path::PathBuf),
+}
+
+impl JsonOut {
+    fn parse(s: &str) -> Result<JsonOut, String> {
+        Ok(if s == "-" { JsonOut::Stdout } else { JsonOut::File(s.into()) })
+    }
+
+    /// True when the JSON replaces the text on standard output.
+    pub fn replaces_text(&self) -> bool {
+        *self == JsonOut::Stdout
+    }
+
+    /// Writes `value` pretty-printed (a file atomically).
+    pub fn write(&self, value: &impl serde::Serialize) -> Result<()> {
+        let text = serde_json::to_string_pretty(value)?;
+        match self {
+            JsonOut::Stdout => println!("{text}"),
+            JsonOut::File(path) => crate::image_io::write_bytes_atomic(path, &text)?,
+        }
+        Ok(())
+    }
+}
+
+/// `--json [FILE]` as every subcommand declares it.
+#[derive(clap::Args, Debug, Clone)]
+pub struct JsonArg {
+    /// Write the results as JSON to FILE; `--json` alone (or `--json -`) prints the JSON to
+    /// standard output instead of the text.
+    #[arg(long, value_name = "FILE", num_args = 0..=1, default_missing_value = "-", value_parser = JsonOut::parse)]
+    pub json: Option<JsonOut>,
+}
+
 #[derive(Parser, Debug)]
 #[command(
     name = "hnet",

@@ -4,16 +4,16 @@ use clap::Args;
 
 #[derive(Args, Debug)]
 pub struct ParamsArgs {
-    /// Print JSON (one object per variant) instead of the table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: super::JsonArg,
 }
 
 pub fn run(args: ParamsArgs) -> Result<()> {
     let rows = crate::model::params::all_variants()?;
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
-    } else {
+    if let Some(out) = &args.json.json {
+        out.write(&rows)?; // one object per variant
+    }
+    if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
         print!("{}", crate::model::params::table(&rows));
         println!("\nCounts are trainable parameters (BatchNorm running statistics excluded); see docs/architecture.md");
         println!("for how they are made up and why SE-SD differs from the paper's 30.7M.");
