@@ -3,15 +3,16 @@
 //! mirrored scene, so the second pass's right-view disparity, mirrored back, is another estimate
 //! of the left view's. Near the image sides each estimate has the artefacts of the side where its
 //! input lacked context; the blend takes the other one there and their mean elsewhere.
+use anyhow::Result;
 use tch::{Kind, Tensor};
 
 /// The post-processed left-view disparity of a pair `[3, H, W]`, from `predict_pair(left, right)
 /// → (left view's, right view's disparity)`, run on the pair and on its mirror image.
-pub fn post_processed_left(left: &Tensor, right: &Tensor, predict_pair: impl Fn(&Tensor, &Tensor) -> (Tensor, Tensor)) -> Tensor {
-    let (d, _) = predict_pair(left, right);
-    let (_, mirrored) = predict_pair(&right.flip([2]), &left.flip([2]));
+pub fn post_processed_left(left: &Tensor, right: &Tensor, predict_pair: impl Fn(&Tensor, &Tensor) -> Result<(Tensor, Tensor)>) -> Result<Tensor> {
+    let (d, _) = predict_pair(left, right)?;
+    let (_, mirrored) = predict_pair(&right.flip([2]), &left.flip([2]))?;
     let w = mirrored.dim() as i64 - 1;
-    blend_with_mirrored(&d, &mirrored.flip([w]))
+    Ok(blend_with_mirrored(&d, &mirrored.flip([w])))
 }
 
 /// Blends the left view's disparity `d [H, W]` with `d_mirrored [H, W]` (the second estimate,
@@ -40,8 +41,8 @@ mod tests {
         let (h, w) = (3, 40);
         let ramp = Tensor::arange(w, (Kind::Float, Device::Cpu)).square().view([1, 1, w]).expand([3, h, w], false).contiguous();
         let other = Tensor::full([3, h, w], 7.0, (Kind::Float, Device::Cpu));
-        let read = |l: &Tensor, r: &Tensor| (l.get(0), r.get(0));
-        let d = post_processed_left(&ramp, &other, read);
+        let read = |l: &Tensor, r: &Tensor| Ok((l.get(0), r.get(0)));
+        let d = post_processed_left(&ramp, &other, read).unwrap();
         let err = (d - ramp.get(0)).abs().max().double_value(&[]);
         assert!(err < 1e-4, "post-processing moved the left view's disparity by up to {err}");
     }

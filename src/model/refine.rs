@@ -146,17 +146,22 @@ mod tests {
         assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
     }
 
-    #[test]
-    fn propagation_sharpens_a_blended_edge() {
-        // Background at 2 px left of x = 24, a near surface at 8 px from there on; the right view
-        // is rendered from both (the near surface hides the background's x 18..24 matches).
+    /// A `[2, 3, h, w]` pair: background at 2 px left of x = 24, a near surface at 8 px from there
+    /// on; the right view is rendered from both (the near surface hides the background's x 18..24
+    /// matches).
+    fn edge_scene(h: i64, w: i64) -> Tensor {
         tch::manual_seed(4);
-        let (h, w) = (16i64, 64i64);
         let bg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
         let fg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
         let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
         let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3); // x_r = x − d
-        let images = Tensor::cat(&[&left, &right], 0);
+        Tensor::cat(&[&left, &right], 0)
+    }
+
+    #[test]
+    fn propagation_sharpens_a_blended_edge() {
+        let (h, w) = (16i64, 64i64);
+        let images = edge_scene(h, w);
         // The coarse start: a ramp 2 → 8 over x 18..30, as upsampling a coarse map blends an edge.
         let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
         let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
@@ -175,15 +180,10 @@ mod tests {
 
     #[test]
     fn long_jumps_cross_a_halo_wider_than_short_rounds_reach() {
-        // The scene of the test above, started with the near surface's 8 px spread over the
-        // background from x = 2 on: a 22 px halo, as a coarse map leaves around a thin object.
-        tch::manual_seed(4);
+        // The edge scene started with the near surface's 8 px spread over the background from
+        // x = 2 on: a 22 px halo, as a coarse map leaves around a thin object.
         let (h, w) = (16i64, 64i64);
-        let bg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
-        let fg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
-        let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
-        let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3);
-        let images = Tensor::cat(&[&left, &right], 0);
+        let images = edge_scene(h, w);
         let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
         let start = x.ge(2.0).to_kind(Kind::Float) * 6.0 + 2.0;
         let disp = start.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();

@@ -246,10 +246,18 @@ impl LoadedModel {
     /// Network disparity of both views for one pair `[3, H, W]` at any size: resized to the
     /// model's size, predicted, and resized back (bilinear).
     pub fn predict_pair(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (h, w) = (left.size()[1], left.size()[2]);
+        let (dl, dr) = self.predict_pair_at_model_size(left, right)?;
+        Ok((resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w)))
+    }
+
+    /// [`LoadedModel::predict_pair`] without the resize back: both views' disparities at the
+    /// model's input size, on the CPU.
+    pub fn predict_pair_at_model_size(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
         if left.size() != right.size() {
             bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
         }
-        Ok(self.net.predict_pair_at(left, right, (self.meta.height, self.meta.width), self.vs.device()))
+        Ok(self.net.predict_pair_at_input_size(left, right, (self.meta.height, self.meta.width), self.vs.device()))
     }
 }
 
@@ -268,10 +276,7 @@ impl DisparityPredictor for LoadedModel {
     /// At the network's input size: the evaluation resizes it to the ground truth's, and
     /// `eval --save-pred-disps` stores it as monodepth2 stores its predictions.
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-        if left.size() != right.size() {
-            bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
-        }
-        Ok(self.net.predict_pair_at_input_size(left, right, (self.meta.height, self.meta.width), self.vs.device()).0)
+        Ok(self.predict_pair_at_model_size(left, right)?.0)
     }
 }
 
@@ -282,13 +287,7 @@ pub struct PostProcessed(pub LoadedModel);
 
 impl DisparityPredictor for PostProcessed {
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-        if left.size() != right.size() {
-            bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
-        }
-        let m = &self.0;
-        let size = (m.meta.height, m.meta.width);
-        let predict = |l: &Tensor, r: &Tensor| m.net.predict_pair_at_input_size(l, r, size, m.vs.device());
-        Ok(crate::eval::post_process::post_processed_left(left, right, predict))
+        crate::eval::post_process::post_processed_left(left, right, |l, r| self.0.predict_pair_at_model_size(l, r))
     }
 }
 
