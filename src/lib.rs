@@ -4,14 +4,17 @@
 //! - [`warp`] and [`loss`]: view synthesis and the self-supervised loss (§3.4)
 //! - [`data`]: the synthetic stereo world, KITTI, Cityscapes, folders of pairs
 //! - [`eval`]: depth and disparity metrics and the community's evaluation protocols
-//! - [`train`]: the training loop, checkpoints, resume
+//! - [`checkpoint`] and [`inference`]: checkpoint folders, and the network restored from one
+//! - [`train`]: the training loop, writing checkpoints, resume
 //! - [`cli`]: the `hnet` subcommands
+pub mod checkpoint;
 pub mod cli;
 pub mod config;
 pub mod data;
 pub mod device;
 pub mod eval;
 pub mod image_io;
+pub mod inference;
 pub mod loss;
 pub mod model;
 pub mod profile;

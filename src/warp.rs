@@ -75,13 +75,24 @@ mod tests {
     }
 
     #[test]
-    fn gradient_flows_to_disparity() {
+    fn the_disparity_gradient_is_the_image_slope_at_the_sample() {
+        // Each output pixel depends on its own disparity only, and linearly between two columns,
+        // so a central difference of ±0.1 px around 2.3 px is the exact derivative: for the left
+        // view, −(I[x₀+1] − I[x₀]) summed over channels, with x₀ = ⌊x − d⌋.
         let img = ramp_image(4, 10);
-        let d = Tensor::full([1, 1, 4, 10], 2.3, (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        let out = reconstruct(&img, &d, Target::Left);
-        out.sum(Kind::Float).backward();
-        let g = d.grad();
-        assert!(g.abs().sum(Kind::Float).double_value(&[]) > 1e-3);
-        assert_eq!(g.isfinite().all().int64_value(&[]), 1);
+        for target in [Target::Left, Target::Right] {
+            let d = Tensor::full([1, 1, 4, 10], 2.3, (Kind::Float, Device::Cpu)).set_requires_grad(true);
+            reconstruct(&img, &d, target).sum(Kind::Float).backward();
+            let per_pixel = |t: &Tensor| reconstruct(&img, t, target).sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+            let numeric = tch::no_grad(|| (per_pixel(&(&d + 0.1)) - per_pixel(&(&d - 0.1))) / 0.2);
+            // Columns whose samples stay inside the image (border padding is flat outside).
+            let inside = match target {
+                Target::Left => (3, 7),
+                Target::Right => (0, 7),
+            };
+            let (g, n) = (d.grad().narrow(3, inside.0, inside.1), numeric.narrow(3, inside.0, inside.1));
+            assert!(n.abs().min().double_value(&[]) > 1e-3, "a flat spot would make the check vacuous");
+            assert!((&g - &n).abs().max().double_value(&[]) < 1e-3, "{target:?}: autograd {g} vs central difference {n}");
+        }
     }
 }

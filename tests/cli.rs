@@ -31,7 +31,7 @@ fn train_predict_and_eval_end_to_end() {
     let (run, pairs) = trained_run(dir.path());
     assert!(run.join("checkpoints/latest").is_file() && run.join("metrics.jsonl").is_file());
     let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(
-        hnet::train::checkpoint::resolve(&run).unwrap().join("checkpoint.json")).unwrap()).unwrap();
+        hnet::checkpoint::resolve(&run).unwrap().join("checkpoint.json")).unwrap()).unwrap();
     assert_eq!(meta["step"], 1);
     assert_eq!(meta["variant"], "backbone");
 
@@ -48,6 +48,14 @@ fn train_predict_and_eval_end_to_end() {
     let depth = Tensor::read_npy(out.join("000000_depth.npy")).unwrap();
     assert_eq!(depth.size(), vec![48, 80]);
     assert!(depth.min().double_value(&[]) > 0.0 && depth.isfinite().all().int64_value(&[]) == 1);
+    // depth16 is KITTI's format: round(256 · depth) in 16 bits.
+    let depth16 = hnet::image_io::load_png16(&out.join("000000_depth16.png")).unwrap();
+    let expected16 = (&depth * 256.0).round().clamp(0.0, 65535.0);
+    assert!((depth16 - expected16).abs().max().double_value(&[]) <= 1.0, "depth16 is not round(256·depth)");
+    // --both: the right view's depth, from the network's right disparity, is a map of its own.
+    let right_depth = Tensor::read_npy(out.join("000000_right_depth.npy")).unwrap();
+    assert_eq!(right_depth.size(), vec![48, 80]);
+    assert!(right_depth.min().double_value(&[]) > 0.0 && !right_depth.equal(&depth));
 
     // A Middlebury-style calib.json: depth = fx·B/(d + doffs), --fx overriding the file's fx. The
     // run above used KITTI's convention (fx = 0.58 · 80 px, B = 0.54 m), which gives d back.
@@ -84,7 +92,19 @@ fn train_predict_and_eval_end_to_end() {
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["n"], 2);
-    assert!(report["epe"].as_f64().unwrap() > 0.0 && report["depth"]["abs_rel"].as_f64().is_some(), "{report}");
+    // The same EPE by hand from predict's depth maps of the same pairs: d = fx·B/depth with
+    // predict's default rig (fx = 0.58·W, B = 0.54 m), averaged over valid pixels, then images.
+    let mut by_hand = 0.0;
+    for i in 0..2 {
+        let depth = Tensor::read_npy(out2.join(format!("{i:06}_depth.npy"))).unwrap();
+        let d = depth.reciprocal() * (0.58 * 80.0 * 0.54);
+        let g = Tensor::read_npy(gt.join(format!("{i:06}.npy"))).unwrap();
+        let valid = g.gt(0.0);
+        by_hand += (d - &g).abs().masked_select(&valid).mean(Kind::Double).double_value(&[]) / 2.0;
+    }
+    let epe = report["epe"].as_f64().unwrap();
+    assert!(epe > 0.0 && (epe - by_hand).abs() < 1e-3 * by_hand, "eval EPE {epe}, by hand {by_hand}");
+    assert!(report["depth"]["abs_rel"].as_f64().is_some(), "{report}");
     let _ = Device::Cpu;
 }
 
@@ -159,9 +179,10 @@ fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
     assert!(o.status.success(), "{}", text(&o));
     std::fs::copy(pairs.join("left/000000.png"), pairs.join("left/lonely.png")).unwrap();
     let o = train(&[]);
-    assert!(!o.status.success() && text(&o).contains("lonely"), "{}", text(&o));
+    assert!(!o.status.success() && text(&o).contains("1 bad pair(s)") && text(&o).contains("lonely"), "{}", text(&o));
     let o = train(&["--skip-bad"]);
-    assert!(o.status.success(), "{}", text(&o));
+    // The good pairs train; the one without a partner is counted and named, not used.
+    assert!(o.status.success() && text(&o).contains("skipping 1 bad pair(s)") && text(&o).contains("lonely.png has no partner"), "{}", text(&o));
 }
 
 #[test]
@@ -190,10 +211,10 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
     assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap().success());
     let status = child.wait().unwrap();
     assert_eq!(status.code(), Some(130));
-    let ckpt = hnet::train::checkpoint::resolve(&run).unwrap();
-    let meta = hnet::train::checkpoint::load_meta(&ckpt).unwrap();
+    let ckpt = hnet::checkpoint::resolve(&run).unwrap();
+    let meta = hnet::checkpoint::load_meta(&ckpt).unwrap();
     assert!(meta.step >= 3, "the interrupt checkpoint holds the steps taken: {}", meta.step);
-    assert!(hnet::train::checkpoint::load_model(&run, tch::Device::Cpu).is_ok());
+    assert!(hnet::inference::load_model(&run, tch::Device::Cpu).is_ok());
 }
 
 #[test]

@@ -7,7 +7,7 @@ use hnet::data::kitti::velodyne::{read_velodyne, write_velodyne};
 use hnet::eval::disparity_gt::{load_gt_disparity, write_pfm};
 use hnet::eval::protocol::load_pred_disps;
 use hnet::image_io::{load_rgb, save_rgb};
-use hnet::train::checkpoint::{load_meta, CheckpointMeta};
+use hnet::checkpoint::{load_meta, CheckpointMeta};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::Duration;

@@ -122,7 +122,8 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
 #[test]
 fn a_failed_write_keeps_the_previous_checkpoint_and_latest() {
     use hnet::config::{RunConfig, Variant};
-    use hnet::train::checkpoint::{is_complete, resolve, save, CheckpointMeta};
+    use hnet::checkpoint::{is_complete, resolve, CheckpointMeta};
+    use hnet::train::checkpoint::save;
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path();
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
@@ -159,7 +160,9 @@ fn an_unwritable_run_folder_is_a_clear_error() {
 #[test]
 fn a_checkpoint_whose_weights_or_sidecar_disagree_with_its_variant_is_refused() {
     use hnet::config::{RunConfig, Variant};
-    use hnet::train::checkpoint::{load_model, save, CheckpointMeta};
+    use hnet::checkpoint::CheckpointMeta;
+    use hnet::inference::load_model;
+    use hnet::train::checkpoint::save;
     let dir = tempfile::tempdir().unwrap();
     // backbone weights under a sidecar that says hnet.
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);

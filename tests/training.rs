@@ -7,9 +7,11 @@ use hnet::data::{source, StereoDataset, StereoPair};
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
-use hnet::train::checkpoint::load_model;
+use hnet::checkpoint::CheckpointMeta;
+use hnet::inference::load_model;
+use hnet::train::checkpoint::resume_point;
 use hnet::train::trainer::{loss_config, train_step};
-use hnet::train::{train, TrainOptions};
+use hnet::train::{train, Batch, TrainOptions, Trainer};
 use tch::{nn, Device, Tensor};
 
 fn tiny(variant: Variant) -> RunConfig {
@@ -38,11 +40,11 @@ fn first_and_third_loss(variant: Variant, precision: Precision) -> (f64, f64) {
     let pairs: Vec<StereoPair> = (0..2).map(|i| render_pair(&sc, i)).collect();
     let l = Tensor::stack(&pairs.iter().map(|p| p.left.shallow_clone()).collect::<Vec<_>>(), 0);
     let r = Tensor::stack(&pairs.iter().map(|p| p.right.shallow_clone()).collect::<Vec<_>>(), 0);
-    let lc = loss_config(&cfg);
+    let (lc, batch) = (loss_config(&cfg), Batch::plain(&l, &r));
     precision::with(precision, || {
-        let first = train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0;
-        train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap();
-        (first, train_step(&net, &mut opt, &lc, &l, &r, &l, &r).unwrap().0)
+        let first = train_step(&net, &mut opt, &lc, &batch).unwrap().total;
+        train_step(&net, &mut opt, &lc, &batch).unwrap();
+        (first, train_step(&net, &mut opt, &lc, &batch).unwrap().total)
     })
 }
 
@@ -77,19 +79,15 @@ fn resume_continues_exactly_and_checkpoints_reload_identically() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny(Variant::Hnet);
     let (train_set, _) = source::synthetic(&cfg.train);
-    let opts = |run: &str, resume: Option<std::path::PathBuf>, max: i64| TrainOptions {
-        config: cfg.clone(),
-        run_dir: dir.path().join(run),
-        resume,
-        max_steps: Some(max),
-        max_minutes: None,
-        progress: false,
-        device: Device::Cpu,
-    };
-    let straight = train(&opts("straight", None, 4), train_set.as_ref(), None).unwrap();
+    let opts = |run: &str, max: i64| TrainOptions { run_dir: dir.path().join(run), max_steps: Some(max), max_minutes: None, progress: false };
+    let fresh = || Trainer::new(&cfg, Device::Cpu).unwrap();
+    let straight = train(&opts("straight", 4), &mut fresh(), train_set.as_ref(), None).unwrap();
     assert_eq!(straight.steps, 4);
-    train(&opts("split", None, 2), train_set.as_ref(), None).unwrap();
-    let resumed = train(&opts("split", Some(dir.path().join("split")), 4), train_set.as_ref(), None).unwrap();
+    train(&opts("split", 2), &mut fresh(), train_set.as_ref(), None).unwrap();
+    let (ckpt, meta) = resume_point(&dir.path().join("split")).unwrap();
+    assert_eq!(meta.step, 2);
+    let mut again = Trainer::resume(&cfg, &ckpt, &meta, Device::Cpu).unwrap();
+    let resumed = train(&opts("split", 4), &mut again, train_set.as_ref(), None).unwrap();
     assert_eq!(resumed.steps, 4);
     let (a, b) = (weights(&dir.path().join("straight")), weights(&dir.path().join("split")));
     assert_eq!(a.len(), b.len());
@@ -118,10 +116,10 @@ fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
     let p = train_set.get(0).unwrap();
     let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
     for _ in 0..2 {
-        train_step(&net, &mut opt, &loss_config(&cfg), &l, &r, &l, &r).unwrap();
+        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap();
     }
     let dir = tempfile::tempdir().unwrap();
-    let saved = hnet::train::checkpoint::save(dir.path(), &vs, Some(&opt), &hnet::train::checkpoint::CheckpointMeta::new(&cfg, 0, 2)).unwrap();
+    let saved = hnet::train::checkpoint::save(dir.path(), &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 2)).unwrap();
     let loaded = load_model(&saved, Device::Cpu).unwrap();
     let (before, _) = net.predict_disp(&l, &r);
     let (after, _) = loaded.net.predict_disp(&l, &r);
@@ -130,6 +128,31 @@ fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
     let other = nn::VarStore::new(Device::Cpu);
     let fresh = HNet::new(&other.root(), &cfg.model);
     assert!(!fresh.predict_disp(&l, &r).0.equal(&before));
+}
+
+#[test]
+fn the_loop_decays_the_rate_validates_each_epoch_and_keeps_the_newest_checkpoints() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(Variant::Backbone);
+    cfg.train.epochs = 3;
+    cfg.train.lr_decay_epoch = 2;
+    cfg.train.lr_decay = 0.1;
+    cfg.train.checkpoint_every = 1;
+    let (train_set, val_set) = source::synthetic(&cfg.train);
+    let opts = TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: None, max_minutes: None, progress: false };
+    let summary = train(&opts, &mut Trainer::new(&cfg, Device::Cpu).unwrap(), train_set.as_ref(), val_set.as_deref()).unwrap();
+    assert_eq!((summary.steps, summary.epochs), (6, 3));
+    let log: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lrs: Vec<f64> = log.iter().filter_map(|v| v["lr"].as_f64()).collect();
+    assert_eq!(lrs.len(), 6);
+    assert!(lrs[..4].iter().all(|&lr| lr == 1e-3) && lrs[4..].iter().all(|&lr| (lr - 1e-4).abs() < 1e-12), "{lrs:?}");
+    let val_steps: Vec<i64> = log.iter().filter(|v| v["val"].is_object()).map(|v| v["step"].as_i64().unwrap()).collect();
+    assert_eq!(val_steps, [2, 4, 6], "one validation per epoch end");
+    // A checkpoint every step, of which the two newest stay; `latest` names the last.
+    let mut kept: Vec<String> = std::fs::read_dir(dir.path().join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    kept.sort();
+    assert_eq!(kept, ["latest", "step-00000005", "step-00000006"]);
+    assert_eq!(std::fs::read_to_string(dir.path().join("checkpoints/latest")).unwrap().trim(), "step-00000006");
 }
 
 /// A dataset whose images are NaN.
@@ -150,8 +173,9 @@ impl StereoDataset for Poisoned {
 #[test]
 fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = TrainOptions { config: tiny(Variant::Backbone), run_dir: dir.path().to_path_buf(), resume: None, max_steps: Some(2), max_minutes: None, progress: false, device: Device::Cpu };
-    let err = format!("{:#}", train(&opts, &Poisoned, None).err().expect("training on NaN must fail"));
+    let opts = TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: Some(2), max_minutes: None, progress: false };
+    let mut trainer = Trainer::new(&tiny(Variant::Backbone), Device::Cpu).unwrap();
+    let err = format!("{:#}", train(&opts, &mut trainer, &Poisoned, None).err().expect("training on NaN must fail"));
     assert!(err.contains("non-finite loss") && err.contains("step 0"), "{err}");
     assert!(err.contains("step-00000000"), "names the last good checkpoint: {err}");
     let m = load_model(dir.path(), Device::Cpu).unwrap();

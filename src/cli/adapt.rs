@@ -9,7 +9,9 @@ use crate::eval::disparity_gt::load_gt_disparity;
 use crate::image_io::{load_rgb, require_file, write_bytes_atomic};
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
-use crate::train::checkpoint::{self, load_model, CheckpointMeta};
+use crate::checkpoint::CheckpointMeta;
+use crate::inference::load_model;
+use crate::train::checkpoint;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use serde_json::json;
@@ -76,7 +78,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let (_, h, w) = left.size3()?;
     let device = crate::device::selected();
     // Start: a checkpoint (scored as it would normally predict) or a fresh network.
-    let (vs, net, mut cfg, before_disp) = match &args.start.checkpoint {
+    let (vs, net, cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
             let m = load_model(p, device)?;
             let before = m.predict_pair(&left, &right)?.0;
@@ -91,15 +93,13 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             (vs, net, cfg, before)
         }
     };
-    cfg.train.height = h;
-    cfg.train.width = w;
     let (l, r) = (left.to_device(device), right.to_device(device));
     let loss_before = pair_photometric_loss(&net, &cfg, &l, &r);
     let opts = AdaptOptions { steps: args.steps, lr: args.lr, crop: (args.crop_height, args.crop_width), batch: args.batch, seed: args.seed, progress: true };
     let losses = adapt(&vs, &net, &cfg, &l, &r, &opts)?;
     let loss_after = pair_photometric_loss(&net, &cfg, &l, &r);
-    // cfg.train's size is the pair's native size, so predict runs the adapted model at it.
-    let meta = CheckpointMeta::new(&cfg, 0, losses.len() as i64);
+    // The adapted network predicts at the pair's native size.
+    let meta = CheckpointMeta::new(&cfg, 0, losses.len() as i64).with_input_size(h, w);
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
     let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
     let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());

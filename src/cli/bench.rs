@@ -3,7 +3,7 @@
 use crate::config::{RunConfig, Variant};
 use crate::model::HNet;
 use crate::train::adam::Adam;
-use crate::train::trainer::{loss_config, train_step};
+use crate::train::trainer::{loss_config, train_step, Batch};
 use anyhow::{bail, Result};
 use clap::Args;
 use serde_json::json;
@@ -72,11 +72,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
     tch::manual_seed(0);
     let img = |_: u8| Tensor::rand([args.batch, 3, args.height, args.width], (Kind::Float, device));
     let (l, r) = (img(0), img(1));
-    let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &l, &r, &l, &r).map(|_| ()))?;
+    let batch = Batch::plain(&l, &r);
+    let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &batch).map(|_| ()))?;
     let profile = if args.profile {
         crate::profile::start();
         for _ in 0..args.reps {
-            train_step(&net, &mut opt, &loss_cfg, &l, &r, &l, &r)?;
+            train_step(&net, &mut opt, &loss_cfg, &batch)?;
         }
         crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect()
     } else {

@@ -6,9 +6,8 @@ use crate::data::source;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};
-use crate::train::checkpoint::load_model;
-use crate::train::validate::{constant_median_baseline, predict_metric_depth, validate};
-use crate::train::{install_interrupt_handler, train, TrainOptions};
+use crate::train::validate::{constant_median_baseline, predict_metric_depth};
+use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -32,13 +31,12 @@ fn write_metrics(path: &Path, m: &DepthMetrics) -> Result<()> {
 }
 
 /// A picture per example: left image, ground-truth depth and predicted depth, stacked.
-fn write_examples(dir: &Path, run: &Path, val: &dyn StereoDataset, count: usize) -> Result<Vec<PathBuf>> {
-    let model = load_model(run, crate::device::selected())?;
+fn write_examples(dir: &Path, trainer: &Trainer, val: &dyn StereoDataset, count: usize) -> Result<Vec<PathBuf>> {
+    let size = (trainer.cfg.train.height, trainer.cfg.train.width);
     let mut written = Vec::new();
     for i in 0..count.min(val.len()) {
         let pair = val.get(i)?;
-        let size = (model.meta.height, model.meta.width);
-        let depth = predict_metric_depth(&model.net, model.vs.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
+        let depth = predict_metric_depth(&trainer.net, trainer.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let pred = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
         let mut rows = vec![pair.left.shallow_clone()];
         if let Some(gt) = &pair.depth_left {
@@ -67,11 +65,9 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let val_set = val_set.expect("synthetic data has a validation set");
     println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());
     println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
-    let device = crate::device::selected();
-    let mut opts = TrainOptions { config: cfg.clone(), run_dir: run_dir.clone(), resume: None, max_steps: Some(0), max_minutes: None, progress: false, device };
-    train(&opts, train_set.as_ref(), None)?;
-    let size = (cfg.train.height, cfg.train.width);
-    let before = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;
+    // One network in memory from start to end: measured untrained, trained, measured again.
+    let mut trainer = Trainer::new(&cfg, crate::device::selected())?;
+    let before = trainer.validate(val_set.as_ref())?;
     let constant = constant_median_baseline(val_set.as_ref())?;
     println!("untrained network:\n{}\n", before.table());
     println!("best constant prediction (median ground-truth depth everywhere):\n{}\n", constant.table());
@@ -79,13 +75,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
     write_metrics(&run_dir.join("metrics_constant.json"), &constant)?;
 
     install_interrupt_handler();
-    opts.resume = Some(run_dir.clone());
-    opts.max_steps = Some(steps);
-    opts.progress = true;
-    let summary = train(&opts, train_set.as_ref(), Some(val_set.as_ref()))?;
-    let after = validate(&load_model(&run_dir, device)?.net, device, val_set.as_ref(), size)?;
+    let opts = TrainOptions { run_dir: run_dir.clone(), max_steps: Some(steps), max_minutes: None, progress: true };
+    let summary = train(&opts, &mut trainer, train_set.as_ref(), Some(val_set.as_ref()))?;
+    // The loop validates at its last step; an interrupted run is measured where it stopped.
+    let after = match summary.val {
+        Some(m) if !summary.interrupted => m,
+        _ => trainer.validate(val_set.as_ref())?,
+    };
     write_metrics(&run_dir.join("metrics_after.json"), &after)?;
-    let examples = write_examples(&run_dir.join("examples"), &run_dir, val_set.as_ref(), 4)?;
+    let examples = write_examples(&run_dir.join("examples"), &trainer, val_set.as_ref(), 4)?;
     let curves = run_dir.join("metrics.png");
     save_rgb(&curves, &crate::viz::plot::plot(&crate::viz::plot::read_log(&run_dir.join("metrics.jsonl"))?).to_tensor())?;
     println!("after {} training steps:\n{}\n", summary.steps, after.table());

@@ -140,7 +140,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::train::checkpoint::load_predictor(path, args.post_process)?))),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.post_process)?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -237,7 +237,7 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     if data.skipped() > 0 {
         println!("skipped {} bad pairs (--skip-missing)", data.skipped());
     }
-    let mut predictor = crate::train::checkpoint::load_predictor(ckpt, args.post_process)?;
+    let mut predictor = crate::inference::load_predictor(ckpt, args.post_process)?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
     let json = args.json.json.as_ref();
     if !json.is_some_and(|o| o.replaces_text()) {

@@ -4,7 +4,7 @@ use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_p
 use crate::viz::attention::{attention_picture, attention_rows};
 use crate::data::pairs::is_image;
 use crate::data::calib::RigCalib;
-use crate::train::checkpoint::load_model;
+use crate::inference::load_model;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};

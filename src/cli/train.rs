@@ -2,7 +2,8 @@
 use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
 use crate::data::source::{self, DataSource};
-use crate::train::{install_interrupt_handler, train, TrainOptions};
+use crate::train::checkpoint::resume_point;
+use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -110,16 +111,21 @@ pub fn default_run_dir(variant: &str) -> PathBuf {
 pub fn run(args: TrainArgs) -> Result<()> {
     // A resumed run keeps its checkpoint's settings, with this command's flags applied (the
     // trainer logs each change and refuses those that cannot change mid-run).
-    let (cfg, resume) = match &args.resume {
-        None => (args.run_config()?, None),
+    let device = crate::device::selected();
+    let (cfg, mut trainer) = match &args.resume {
+        None => {
+            let cfg = args.run_config()?;
+            let trainer = Trainer::new(&cfg, device)?;
+            (cfg, trainer)
+        }
         Some(r) => {
-            let dir = crate::train::checkpoint::resolve_resume(r)?;
-            let meta = crate::train::checkpoint::load_meta(&dir)?;
+            let (dir, meta) = resume_point(r)?;
             if let Some(v) = args.variant.filter(|v| *v != meta.variant) {
                 bail!("--resume {}: the run trains `{}`; --variant {v} cannot change mid-run", dir.display(), meta.variant);
             }
-            let cfg = if args.config.is_some() { args.run_config()? } else { args.overridden(meta.config)? };
-            (cfg, Some(dir))
+            let cfg = if args.config.is_some() { args.run_config()? } else { args.overridden(meta.config.clone())? };
+            let trainer = Trainer::resume(&cfg, &dir, &meta, device)?;
+            (cfg, trainer)
         }
     };
     let pairs = PairsOptions { skip_bad: args.skip_bad, left_glob: args.left_glob.clone(), right_glob: args.right_glob.clone() };
@@ -130,8 +136,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (None, None) => default_run_dir(cfg.variant.name()),
     };
     install_interrupt_handler();
-    let opts = TrainOptions { config: cfg, run_dir: run_dir.clone(), resume, max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress, device: crate::device::selected() };
-    let summary = train(&opts, train_set.as_ref(), val_set.as_deref())?;
+    let opts = TrainOptions { run_dir: run_dir.clone(), max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress };
+    let summary = train(&opts, &mut trainer, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);
     if let Some(m) = summary.val {

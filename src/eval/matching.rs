@@ -8,7 +8,7 @@ use crate::config::Scope;
 use crate::data::StereoDataset;
 use crate::image_io::to_vec_f32;
 use crate::model::depth::disp_to_pixels;
-use crate::train::checkpoint::LoadedModel;
+use crate::inference::LoadedModel;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use tch::Kind;

@@ -155,6 +155,28 @@ mod tests {
     }
 
     #[test]
+    fn two_steps_match_the_update_of_kingma_and_ba_computed_by_hand() {
+        // Gradients 0.5 then −2 for w₀ = 1: m₁ = 0.05, v₁ = 2.5e-4 → w₁ = 1 − lr;
+        // m₂ = 0.9·0.05 − 0.2 = −0.155, v₂ = 0.999·2.5e-4 + 0.004 = 0.00424975,
+        // w₂ = w₁ − lr · (m₂ / 0.19) / (√(v₂ / 0.001999) + 1e-8).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[1], nn::Init::Const(1.0));
+        let lr = 0.1;
+        let mut opt = Adam::new(&vs, lr);
+        for g in [0.5, -2.0] {
+            opt.zero_grad();
+            (&w * g).sum(Kind::Float).backward();
+            opt.step().unwrap();
+        }
+        let (m2, v2) = (0.9 * 0.05 - 0.1 * 2.0, 0.999 * 0.25 * 0.001 + 0.001 * 4.0);
+        let (bc1, bc2) = (1.0 - 0.9f64 * 0.9, 1.0 - 0.999f64 * 0.999);
+        let expected = 1.0 - lr - lr * (m2 / bc1) / ((v2 / bc2).sqrt() + 1e-8);
+        let got = w.double_value(&[0]);
+        assert!((got - expected).abs() < 1e-6, "w after two steps: {got}, by hand {expected}");
+        assert!((opt.m[0].double_value(&[0]) - m2).abs() < 1e-7 && (opt.v[0].double_value(&[0]) - v2).abs() < 1e-9);
+    }
+
+    #[test]
     fn a_non_finite_gradient_names_the_variable_and_changes_nothing() {
         let vs = nn::VarStore::new(Device::Cpu);
         let x = vs.root().var("x", &[2], nn::Init::Const(1.0));

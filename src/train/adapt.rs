@@ -3,7 +3,7 @@
 //! Crops keep the full image's disparity units (`disparity_width` = the full width), so the
 //! adapted network predicts the whole image at its native size.
 use super::adam::Adam;
-use super::trainer::{loss_config, train_step};
+use super::trainer::{loss_config, train_step, Batch};
 use crate::config::RunConfig;
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::hnet::MIN_INPUT_SIDE;
@@ -71,7 +71,7 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
             rs.push(r);
         }
         let (l, r) = (Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev), Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev));
-        let (loss, _, _) = train_step(net, &mut opt, &lc, &l, &r, &l, &r).map_err(|e| e.context(format!("adaptation step {step}")))?;
+        let loss = train_step(net, &mut opt, &lc, &Batch::plain(&l, &r)).map_err(|e| e.context(format!("adaptation step {step}")))?.total;
         losses.push(loss);
         bar.inc(1);
         bar.set_message(format!("loss {loss:.4}"));

@@ -2,7 +2,9 @@
 pub mod adam;
 pub mod adapt;
 pub mod checkpoint;
+pub mod fit;
 pub mod trainer;
 pub mod validate;
 
-pub use trainer::{install_interrupt_handler, train, TrainOptions, TrainSummary};
+pub use fit::{install_interrupt_handler, train, TrainOptions, TrainSummary};
+pub use trainer::{Batch, StepLoss, Trainer};

@@ -1,7 +1,7 @@
 //! What the mutual attention sees: for one left pixel, the weights its attention blocks give to
 //! the pixels of the same row of the right image (MEA weights or the OT transport plan), at every
 //! attention level, drawn over the right image next to the depth map.
-use super::draw::Canvas;
+use super::draw::{Canvas, TextSize};
 use crate::config::Scope;
 use crate::image_io::{magma, to_vec_f32};
 use crate::model::hnet::AttentionRecord;
@@ -55,20 +55,20 @@ pub fn attention_picture(left: &Tensor, right: &Tensor, depth_colour: &Tensor, r
     let green = [0.2, 1.0, 0.3];
     let mut top = 0;
     let mut panel = |c: &mut Canvas, img: &Tensor, label: &str| {
-        c.text(2, top + 2, label, 1, white);
+        c.text(2, top + 1, label, TextSize::Label, white);
         c.blit(img, 0, top + label_h);
         let y0 = top + label_h;
         top += h + label_h;
         y0
     };
-    let y0 = panel(&mut c, left, &format!("LEFT PIXEL ({x:.0},{y:.0})"));
+    let y0 = panel(&mut c, left, &format!("left pixel ({x:.0}, {y:.0})"));
     let (px, py) = (x.round() as i64, y0 + y.round() as i64);
     c.line((px - 6) as f64, py as f64, (px + 6) as f64, py as f64, green, 2);
     c.line(px as f64, (py - 6) as f64, px as f64, (py + 6) as f64, green, 2);
-    panel(&mut c, depth_colour, "DEPTH");
+    panel(&mut c, depth_colour, "depth");
     let dimmed = right * 0.55;
     for r in rows {
-        let label = format!("{} PEAK X={:.0}", r.place, r.peak_x);
+        let label = format!("{}: peak at x = {:.0}", r.place, r.peak_x);
         let y0 = panel(&mut c, &dimmed, &label);
         let max = r.weights.iter().cloned().fold(0.0f32, f32::max).max(1e-30);
         let band = (h / 16).max(3);

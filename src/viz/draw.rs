@@ -1,6 +1,29 @@
-//! Minimal raster drawing on `[3, H, W]` float images: filled rectangles, lines, and a 5×7 bitmap
-//! font for labels (digits, capitals and a few signs), so pictures need no system fonts.
+//! Minimal raster drawing on `[3, H, W]` float images: filled rectangles, lines, and text in
+//! embedded-graphics' bitmap fonts (compiled into the binary, so pictures need no system fonts).
+use embedded_graphics::mono_font::{ascii, MonoFont, MonoTextStyle};
+use embedded_graphics::pixelcolor::Rgb888;
+use embedded_graphics::prelude::{DrawTarget, OriginDimensions, Point, RgbColor, Size};
+use embedded_graphics::text::{Baseline, Text};
+use embedded_graphics::{Drawable, Pixel};
 use tch::Tensor;
+
+/// The two text sizes pictures use.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TextSize {
+    /// Axis labels and panel captions (6×10 pixels per character).
+    Label,
+    /// Plot titles (10×20).
+    Title,
+}
+
+impl TextSize {
+    fn font(self) -> &'static MonoFont<'static> {
+        match self {
+            TextSize::Label => &ascii::FONT_6X10,
+            TextSize::Title => &ascii::FONT_10X20,
+        }
+    }
+}
 
 /// An RGB canvas in row-major `Vec<f32>` (values in [0, 1]).
 pub struct Canvas {
@@ -43,20 +66,13 @@ impl Canvas {
         }
     }
 
-    /// Text in the 5×7 font at `scale` pixels per dot; unknown characters draw as blanks.
-    pub fn text(&mut self, x: i64, y: i64, s: &str, scale: i64, c: [f32; 3]) {
-        for (k, ch) in s.chars().enumerate() {
-            let glyph = glyph(ch.to_ascii_uppercase());
-            for (row, bits) in glyph.iter().enumerate() {
-                for col in 0..5 {
-                    if bits & (0b10000 >> col) != 0 {
-                        let px = x + (k as i64 * 6 + col) * scale;
-                        let py = y + row as i64 * scale;
-                        self.rect(px, py, px + scale - 1, py + scale - 1, c);
-                    }
-                }
-            }
-        }
+    /// `s` with its top-left corner at (x, y); characters outside ASCII draw as `?`.
+    pub fn text(&mut self, x: i64, y: i64, s: &str, size: TextSize, c: [f32; 3]) {
+        let [r, g, b] = c.map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8);
+        let style = MonoTextStyle::new(size.font(), Rgb888::new(r, g, b));
+        let at = Point::new(x as i32, y as i32);
+        // Drawing on a canvas cannot fail (pixels outside it are dropped).
+        let _ = Text::with_baseline(s, at, style, Baseline::Top).draw(self);
     }
 
     /// Copies a `[3, h, w]` image into the canvas at (x, y).
@@ -76,63 +92,27 @@ impl Canvas {
     }
 }
 
-/// Width in pixels of `s` drawn at `scale`.
-pub fn text_width(s: &str, scale: i64) -> i64 {
-    s.chars().count() as i64 * 6 * scale
+/// Width in pixels of `s` drawn at `size`.
+pub fn text_width(s: &str, size: TextSize) -> i64 {
+    let f = size.font();
+    let n = s.chars().count() as i64;
+    n * (f.character_size.width + f.character_spacing) as i64 - (n > 0) as i64 * f.character_spacing as i64
 }
 
-fn glyph(c: char) -> [u8; 7] {
-    match c {
-        '0' => [14, 17, 19, 21, 25, 17, 14],
-        '1' => [4, 12, 4, 4, 4, 4, 14],
-        '2' => [14, 17, 1, 2, 4, 8, 31],
-        '3' => [31, 2, 4, 2, 1, 17, 14],
-        '4' => [2, 6, 10, 18, 31, 2, 2],
-        '5' => [31, 16, 30, 1, 1, 17, 14],
-        '6' => [6, 8, 16, 30, 17, 17, 14],
-        '7' => [31, 1, 2, 4, 8, 8, 8],
-        '8' => [14, 17, 17, 14, 17, 17, 14],
-        '9' => [14, 17, 17, 15, 1, 2, 12],
-        'A' => [14, 17, 17, 31, 17, 17, 17],
-        'B' => [30, 17, 17, 30, 17, 17, 30],
-        'C' => [14, 17, 16, 16, 16, 17, 14],
-        'D' => [28, 18, 17, 17, 17, 18, 28],
-        'E' => [31, 16, 16, 30, 16, 16, 31],
-        'F' => [31, 16, 16, 30, 16, 16, 16],
-        'G' => [14, 17, 16, 23, 17, 17, 15],
-        'H' => [17, 17, 17, 31, 17, 17, 17],
-        'I' => [14, 4, 4, 4, 4, 4, 14],
-        'J' => [7, 2, 2, 2, 2, 18, 12],
-        'K' => [17, 18, 20, 24, 20, 18, 17],
-        'L' => [16, 16, 16, 16, 16, 16, 31],
-        'M' => [17, 27, 21, 21, 17, 17, 17],
-        'N' => [17, 17, 25, 21, 19, 17, 17],
-        'O' => [14, 17, 17, 17, 17, 17, 14],
-        'P' => [30, 17, 17, 30, 16, 16, 16],
-        'Q' => [14, 17, 17, 17, 21, 18, 13],
-        'R' => [30, 17, 17, 30, 20, 18, 17],
-        'S' => [15, 16, 16, 14, 1, 1, 30],
-        'T' => [31, 4, 4, 4, 4, 4, 4],
-        'U' => [17, 17, 17, 17, 17, 17, 14],
-        'V' => [17, 17, 17, 17, 17, 10, 4],
-        'W' => [17, 17, 17, 21, 21, 21, 10],
-        'X' => [17, 17, 10, 4, 10, 17, 17],
-        'Y' => [17, 17, 10, 4, 4, 4, 4],
-        'Z' => [31, 1, 2, 4, 8, 16, 31],
-        '.' => [0, 0, 0, 0, 0, 12, 12],
-        ',' => [0, 0, 0, 0, 12, 4, 8],
-        '-' => [0, 0, 0, 31, 0, 0, 0],
-        '+' => [0, 4, 4, 31, 4, 4, 0],
-        '/' => [1, 1, 2, 4, 8, 16, 16],
-        ':' => [0, 12, 12, 0, 12, 12, 0],
-        '(' => [2, 4, 8, 8, 8, 4, 2],
-        ')' => [8, 4, 2, 2, 2, 4, 8],
-        '=' => [0, 0, 31, 0, 31, 0, 0],
-        '<' => [2, 4, 8, 16, 8, 4, 2],
-        '>' => [8, 4, 2, 1, 2, 4, 8],
-        '_' => [0, 0, 0, 0, 0, 0, 31],
-        '%' => [24, 25, 2, 4, 8, 19, 3],
-        _ => [0; 7],
+impl OriginDimensions for Canvas {
+    fn size(&self) -> Size {
+        Size::new(self.width as u32, self.height as u32)
+    }
+}
+
+impl DrawTarget for Canvas {
+    type Color = Rgb888;
+    type Error = std::convert::Infallible;
+    fn draw_iter<I: IntoIterator<Item = Pixel<Rgb888>>>(&mut self, pixels: I) -> Result<(), Self::Error> {
+        for Pixel(p, c) in pixels {
+            self.set(p.x as i64, p.y as i64, [c.r(), c.g(), c.b()].map(|v| v as f32 / 255.0));
+        }
+        Ok(())
     }
 }
 
@@ -142,16 +122,26 @@ mod tests {
 
     #[test]
     fn text_and_shapes_land_where_asked() {
-        let mut c = Canvas::new(40, 20, [0.0; 3]);
-        c.text(1, 1, "1", 1, [1.0; 3]);
-        // '1' has its stem in column 2 for all rows 1..6.
+        let mut c = Canvas::new(40, 24, [0.0; 3]);
         let at = |c: &Canvas, x: usize, y: usize| c.data[(y * c.width + x) * 3];
-        assert_eq!(at(&c, 3, 3), 1.0);
-        assert_eq!(at(&c, 1, 3), 0.0);
+        let lit = |c: &Canvas, x0: usize, x1: usize| (0..c.height).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| at(c, x, y) > 0.5).count();
+        c.text(2, 1, "l", TextSize::Label, [1.0; 3]);
+        // 'l' is a vertical stroke: lit pixels inside its 6-pixel cell, none outside it.
+        assert!(lit(&c, 2, 8) >= 6, "{} pixels of 'l'", lit(&c, 2, 8));
+        assert_eq!(lit(&c, 8, 40), 0);
+        assert_eq!(lit(&c, 0, 2), 0);
+        // Lower and upper case differ (the old font had capitals only).
+        let mut a = Canvas::new(12, 12, [0.0; 3]);
+        let mut b = Canvas::new(12, 12, [0.0; 3]);
+        a.text(0, 0, "a", TextSize::Label, [1.0; 3]);
+        b.text(0, 0, "A", TextSize::Label, [1.0; 3]);
+        assert_ne!(a.data, b.data);
         c.rect(30, 10, 32, 12, [0.5; 3]);
         assert_eq!(at(&c, 31, 11), 0.5);
         c.set(-1, 100, [1.0; 3]); // outside: ignored
-        assert_eq!(c.to_tensor().size(), vec![3, 20, 40]);
-        assert_eq!(text_width("abc", 2), 36);
+        c.text(35, 20, "far off the edge", TextSize::Title, [1.0; 3]);
+        assert_eq!(c.to_tensor().size(), vec![3, 24, 40]);
+        assert_eq!(text_width("abc", TextSize::Label), 18);
+        assert_eq!(text_width("abc", TextSize::Title), 30);
     }
 }

@@ -1,6 +1,6 @@
 //! `hnet plot`: a run's JSON-lines log as a PNG of the training loss and the validation metrics
-//! over steps, drawn with the built-in canvas (no Python, no system fonts).
-use super::draw::{text_width, Canvas};
+//! over steps, drawn with the built-in canvas and fonts (no Python, no system fonts).
+use super::draw::{text_width, Canvas, TextSize};
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 
@@ -64,18 +64,18 @@ impl Panel {
         let grey = [0.6, 0.6, 0.6];
         c.line(self.x0 as f64, self.y0 as f64, self.x0 as f64, (self.y0 + self.h) as f64, grey, 1);
         c.line(self.x0 as f64, (self.y0 + self.h) as f64, (self.x0 + self.w) as f64, (self.y0 + self.h) as f64, grey, 1);
-        c.text(self.x0, self.y0 - 18, title, 2, [0.1, 0.1, 0.1]);
+        c.text(self.x0, self.y0 - 24, title, TextSize::Title, [0.1, 0.1, 0.1]);
         for t in 0..=4 {
             let f = t as f64 / 4.0;
             let yv = self.yr.0 + f * (self.yr.1 - self.yr.0);
             let (_, py) = self.map(self.xr.0, yv);
             let label = format!("{yv:.3}");
-            c.text(self.x0 - text_width(&label, 1) - 4, py as i64 - 3, &label, 1, [0.2, 0.2, 0.2]);
+            c.text(self.x0 - text_width(&label, TextSize::Label) - 4, py as i64 - 5, &label, TextSize::Label, [0.2, 0.2, 0.2]);
             c.line(self.x0 as f64 - 3.0, py, self.x0 as f64, py, grey, 1);
             let xv = self.xr.0 + f * (self.xr.1 - self.xr.0);
             let (px, _) = self.map(xv, self.yr.0);
             let label = format!("{xv:.0}");
-            c.text(px as i64 - text_width(&label, 1) / 2, self.y0 + self.h + 6, &label, 1, [0.2, 0.2, 0.2]);
+            c.text(px as i64 - text_width(&label, TextSize::Label) / 2, self.y0 + self.h + 6, &label, TextSize::Label, [0.2, 0.2, 0.2]);
         }
     }
 
@@ -104,18 +104,18 @@ pub fn plot(log: &RunLog) -> Canvas {
     let mut c = Canvas::new(960, height, [1.0, 1.0, 1.0]);
     let steps = (log.loss.first().map_or(0.0, |p| p.0 - 1.0), log.loss.last().map_or(1.0, |p| p.0));
     let p = Panel { x0: 80, y0: 40, w: 840, h: 240, xr: steps, yr: range(&log.loss) };
-    p.axes(&mut c, "TRAINING LOSS (LIGHT: PER STEP, DARK: MOVING AVERAGE)");
+    p.axes(&mut c, "Training loss (light: per step, dark: moving average)");
     p.curve(&mut c, &log.loss, [0.75, 0.8, 0.95], 1);
     p.curve(&mut c, &smooth(&log.loss, 15), [0.1, 0.2, 0.7], 2);
     if has_val {
         let both: Vec<(f64, f64)> = log.abs_rel.iter().chain(&log.a1).copied().collect();
         let (lo, hi) = range(&both);
         let v = Panel { x0: 80, y0: 340, w: 840, h: 240, xr: steps, yr: (lo.min(0.0), hi.max(1.0)) };
-        v.axes(&mut c, "VALIDATION: ABS_REL (RED), A1 (GREEN)");
+        v.axes(&mut c, "Validation: abs_rel (red), a1 = share within 1.25x (green)");
         v.curve(&mut c, &log.abs_rel, [0.85, 0.15, 0.1], 2);
         v.curve(&mut c, &log.a1, [0.1, 0.6, 0.2], 2);
     }
-    c.text(880, height as i64 - 14, "STEP", 1, [0.2, 0.2, 0.2]);
+    c.text(900, height as i64 - 16, "step", TextSize::Label, [0.2, 0.2, 0.2]);
     c
 }
 

@@ -1,0 +1,235 @@
+//! The training loop of §4.1: epochs of shuffled, augmented batches, the step learning-rate
+//! schedule, validation at each epoch end, JSON-lines metrics, checkpoints, time limits and Ctrl-C.
+use super::trainer::{Batch, Trainer};
+use crate::config::RunConfig;
+use crate::data::augmentation::Augmentation;
+use crate::data::StereoDataset;
+use crate::eval::metrics::DepthMetrics;
+use crate::image_io::{resize_bilinear, write_bytes_atomic};
+use crate::rng::Rng;
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde_json::json;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Instant;
+use tch::{Device, Tensor};
+
+static INTERRUPTED: AtomicBool = AtomicBool::new(false);
+
+/// Makes Ctrl-C request a checkpoint and a clean stop instead of killing the process.
+pub fn install_interrupt_handler() {
+    let _ = ctrlc::set_handler(|| {
+        if INTERRUPTED.swap(true, Ordering::SeqCst) {
+            std::process::exit(130); // a second Ctrl-C exits at once
+        }
+        eprintln!("\ninterrupt: saving a checkpoint, then stopping (Ctrl-C again to quit now)");
+    });
+}
+
+/// How long [`train`] runs and what it shows; the run itself is a [`Trainer`].
+pub struct TrainOptions {
+    /// Where checkpoints, `config.json` and `metrics.jsonl` go.
+    pub run_dir: PathBuf,
+    /// Stop after this many optimiser steps in total (None = all epochs).
+    pub max_steps: Option<i64>,
+    /// Stop (with a checkpoint and a validation) once training has run this long, for
+    /// equal-time comparisons and CPU budgets.
+    pub max_minutes: Option<f64>,
+    pub progress: bool,
+}
+
+pub struct TrainSummary {
+    pub steps: i64,
+    pub epochs: usize,
+    pub checkpoint: PathBuf,
+    /// The last validation, if the run reached one.
+    pub val: Option<DepthMetrics>,
+    pub interrupted: bool,
+}
+
+/// Learning rate at `epoch`: `lr`, multiplied by `lr_decay` from `lr_decay_epoch` on.
+pub fn learning_rate(cfg: &crate::config::TrainConfig, epoch: usize) -> f64 {
+    if epoch >= cfg.lr_decay_epoch { cfg.lr * cfg.lr_decay } else { cfg.lr }
+}
+
+/// Deterministic order of training pairs in `epoch` (Fisher–Yates from the run's seed).
+fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
+    let mut order: Vec<usize> = (0..n).collect();
+    let mut rng = Rng::for_item(seed, epoch as u64);
+    for i in (1..n).rev() {
+        order.swap(i, rng.below(i + 1));
+    }
+    order
+}
+
+fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunConfig, device: Device) -> Result<Batch> {
+    let t = &cfg.train;
+    let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter };
+    let mut rng = Rng::for_item(t.seed ^ 0x5EED_A06E, step as u64);
+    let spe = steps_per_epoch(t, data.pairs_per_epoch());
+    let within = (step as usize) % spe;
+    let (mut l, mut r, mut li, mut ri) = (vec![], vec![], vec![], vec![]);
+    for k in 0..t.batch_size as usize {
+        let idx = order[(within * t.batch_size as usize + k) % order.len()];
+        let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
+        let a = aug.apply(&resize_bilinear(&pair.left, t.height, t.width), &resize_bilinear(&pair.right, t.height, t.width), &mut rng);
+        l.push(a.left);
+        r.push(a.right);
+        li.push(a.left_in);
+        ri.push(a.right_in);
+    }
+    let st = |v: Vec<Tensor>| Tensor::stack(&v, 0).to_device(device);
+    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri) })
+}
+
+/// Steps of one epoch: the config's, or one pass over `n` distinct pairs.
+pub fn steps_per_epoch(t: &crate::config::TrainConfig, n: usize) -> usize {
+    if t.steps_per_epoch > 0 { t.steps_per_epoch } else { (n / t.batch_size as usize).max(1) }
+}
+
+/// Drops the metrics a crashed run logged after the checkpoint it resumes from (and a line torn
+/// by the crash), so the log reads as one unbroken run.
+fn truncate_metrics(path: &Path, step: i64) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
+    let kept: String = text
+        .lines()
+        .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_i64()).is_some_and(|s| s <= step))
+        .map(|l| format!("{l}\n"))
+        .collect();
+    write_bytes_atomic(path, kept)
+}
+
+fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)
+        .with_context(|| format!("cannot open metrics log {}", path.display()))?;
+    writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", path.display()))
+}
+
+/// Prints above the progress bar, or plainly when the bar is hidden (not a terminal, or off).
+fn say(bar: &ProgressBar, msg: String) {
+    if bar.is_hidden() {
+        println!("{msg}");
+    } else {
+        bar.println(msg);
+    }
+}
+
+/// Trains `trainer` on `train_set` until its epochs (or `opts`' limits) are done, validating on
+/// `val_set` at each epoch end and at the last step, logging each step to `metrics.jsonl` and
+/// saving checkpoints at epoch ends, every `checkpoint_every` steps, at the end and on Ctrl-C.
+pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoDataset, val_set: Option<&dyn StereoDataset>) -> Result<TrainSummary> {
+    if train_set.is_empty() {
+        bail!("training set `{}` is empty", train_set.describe());
+    }
+    std::fs::create_dir_all(&opts.run_dir).with_context(|| format!("cannot create run folder {}", opts.run_dir.display()))?;
+    let t = trainer.cfg.train.clone();
+    let spe = steps_per_epoch(&t, train_set.pairs_per_epoch());
+    let total_steps = (spe * t.epochs) as i64;
+    let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
+    let start_step = trainer.step;
+    let log = opts.run_dir.join("metrics.jsonl");
+    write_bytes_atomic(&opts.run_dir.join("config.json"), serde_json::to_string_pretty(&trainer.cfg)?)?;
+    if trainer.resumed_from.is_some() {
+        truncate_metrics(&log, start_step)?;
+    }
+    tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", trainer.cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
+
+    let save = |tr: &Trainer| tr.save(&opts.run_dir, tr.step as usize / spe);
+    let validate_now = |tr: &Trainer, v: &dyn StereoDataset, epoch: usize, bar: &ProgressBar, what: String| -> Result<DepthMetrics> {
+        let m = tr.validate(v)?;
+        say(bar, format!("{what} validation:\n{}", m.table()));
+        append_jsonl(&log, &json!({"step": tr.step, "epoch": epoch, "val": m}))?;
+        Ok(m)
+    };
+    let bar = if opts.progress { ProgressBar::new((end_step - start_step).max(0) as u64) } else { ProgressBar::hidden() };
+    bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").unwrap());
+    // A fresh run saves its start, so that a crash before the first checkpoint can resume; a
+    // resumed run already has that checkpoint (saving it again would only risk it).
+    let mut last_ckpt = match &trainer.resumed_from {
+        Some(dir) => dir.clone(),
+        None => save(trainer)?,
+    };
+    let mut val = None;
+    let mut order_epoch = usize::MAX;
+    let mut order = Vec::new();
+    let started = Instant::now();
+    let mut interrupted = false;
+    while trainer.step < end_step {
+        let step = trainer.step;
+        if INTERRUPTED.load(Ordering::SeqCst) {
+            interrupted = true;
+            break;
+        }
+        if opts.max_minutes.is_some_and(|m| started.elapsed().as_secs_f64() >= 60.0 * m) {
+            if step > start_step {
+                last_ckpt = save(trainer)?;
+                if let Some(v) = val_set {
+                    val = Some(validate_now(trainer, v, step as usize / spe, &bar, format!("time limit at step {step}:"))?);
+                }
+            }
+            break;
+        }
+        let epoch = step as usize / spe;
+        if epoch != order_epoch {
+            order = epoch_order(train_set.len(), t.seed, epoch);
+            order_epoch = epoch;
+        }
+        // libtorch's own generator, seeded per step, so a resumed run draws what an unbroken one does.
+        tch::manual_seed((t.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step as u64) >> 1) as i64);
+        let b = load_batch(train_set, &order, step, &trainer.cfg, trainer.device())?;
+        let lr = learning_rate(&t, epoch);
+        let loss = trainer.step(&b, lr)
+            .map_err(|e| e.context(format!("training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}", last_ckpt.display())))?;
+        let step = trainer.step;
+        let rate = ((step - start_step) * t.batch_size) as f64 / started.elapsed().as_secs_f64();
+        bar.inc(1);
+        bar.set_message(format!("epoch {epoch} loss {:.4} {rate:.1} pairs/s", loss.total));
+        if bar.is_hidden() && opts.progress && step % 20 == 0 {
+            // No terminal (a log file, CI): a line now and then instead of the bar.
+            tracing::info!("step {step}/{end_step} epoch {epoch} loss {:.4} {rate:.2} pairs/s", loss.total);
+        }
+        append_jsonl(&log, &json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate}))?;
+        let epoch_done = (step as usize).is_multiple_of(spe);
+        if epoch_done || step == end_step || (t.checkpoint_every > 0 && (step as usize).is_multiple_of(t.checkpoint_every)) {
+            last_ckpt = save(trainer)?;
+        }
+        if epoch_done || step == end_step {
+            if let Some(v) = val_set {
+                val = Some(validate_now(trainer, v, epoch, &bar, format!("step {step} epoch {epoch}"))?);
+            }
+        }
+    }
+    if interrupted {
+        last_ckpt = save(trainer)?;
+        say(&bar, format!("interrupted at step {}: checkpoint {}", trainer.step, last_ckpt.display()));
+    }
+    bar.finish_and_clear();
+    Ok(TrainSummary { steps: trainer.step, epochs: trainer.step as usize / spe, checkpoint: last_ckpt, val, interrupted })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn each_epoch_is_a_fresh_permutation_that_a_resumed_run_draws_again() {
+        let order = |seed, epoch| epoch_order(50, seed, epoch);
+        let mut sorted = order(7, 0);
+        sorted.sort();
+        assert_eq!(sorted, (0..50).collect::<Vec<_>>(), "a permutation of every pair");
+        assert_ne!(order(7, 0), (0..50).collect::<Vec<_>>(), "shuffled");
+        assert_eq!(order(7, 3), order(7, 3), "the same for the same seed and epoch");
+        assert_ne!(order(7, 0), order(7, 1), "another order each epoch");
+        assert_ne!(order(7, 0), order(8, 0), "another order for another seed");
+    }
+
+    #[test]
+    fn the_learning_rate_drops_by_lr_decay_from_lr_decay_epoch_on() {
+        let t = crate::config::TrainConfig { lr: 1e-4, lr_decay: 0.1, lr_decay_epoch: 15, ..Default::default() };
+        assert_eq!(learning_rate(&t, 0), 1e-4);
+        assert_eq!(learning_rate(&t, 14), 1e-4);
+        assert!((learning_rate(&t, 15) - 1e-5).abs() < 1e-12 && (learning_rate(&t, 19) - 1e-5).abs() < 1e-12);
+    }
+}
