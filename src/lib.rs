@@ -18,6 +18,7 @@ pub mod inference;
 pub mod loss;
 pub mod model;
 pub mod profile;
+pub mod progress;
 pub mod rng;
 pub mod train;
 pub mod viz;

@@ -1,12 +1,11 @@
 //! `hnet adapt`: fine-tunes a model on one rectified pair without labels (test-time adaptation),
 //! saves the adapted checkpoint, writes its depth maps, and scores before/after against a
 //! ground-truth disparity when one is given.
-use super::predict::write_depth;
 use crate::config::RunConfig;
 use crate::data::calib::RigCalib;
 use crate::eval::disparity::{score_network_disparity, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
-use crate::image_io::{load_rgb, require_file, write_bytes_atomic};
+use crate::image_io::{load_rgb, require_file, write_bytes_atomic, write_depth_maps};
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
 use crate::checkpoint::CheckpointMeta;
@@ -103,7 +102,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let ckpt = checkpoint::save(&args.out, &vs, None, &meta)?;
     let (after_disp, _) = net.predict_pair_at(&left, &right, (h, w), device);
     let stem = args.left.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
-    write_depth(&args.out, &stem, &calib.clone().unwrap_or_default().metric_depth(&after_disp, w))?;
+    write_depth_maps(&args.out, &stem, &calib.clone().unwrap_or_default().metric_depth(&after_disp, w))?;
     println!("photometric loss on the whole pair: {loss_before:.4} -> {loss_after:.4}");
     let mut report = json!({"steps": losses.len(), "photometric_before": loss_before, "photometric_after": loss_after});
     if let Some(g) = &gt {

@@ -60,7 +60,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
         cfg.train.steps_per_epoch = s / cfg.train.epochs;
     }
     let steps = (cfg.train.epochs * cfg.train.steps_per_epoch.max(1)) as i64;
-    let run_dir = args.run_dir.clone().unwrap_or_else(|| super::train::default_run_dir("demo"));
+    let run_dir = args.run_dir.clone().unwrap_or_else(|| crate::train::default_run_dir("demo"));
     let (train_set, val_set) = source::synthetic(&cfg.train);
     let val_set = val_set.expect("synthetic data has a validation set");
     println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());

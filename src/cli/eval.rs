@@ -1,12 +1,12 @@
 //! `hnet eval`: depth evaluation on KITTI (Eigen split, improved benchmark GT, or a split file)
 //! and Cityscapes, from a checkpoint or a `.npy` of predicted disparities (see docs/kitti.md).
 use crate::data::cityscapes::Cityscapes;
-use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth};
+use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth, GtKind};
 use crate::data::kitti::KittiRaw;
 use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
 use crate::eval::DisparityPredictor;
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use tch::{Device, Kind, Tensor};
 use clap::{ArgGroup, Args};
 use std::io::Write;
@@ -47,8 +47,8 @@ struct WithProgress {
 
 impl WithProgress {
     fn new(inner: Box<dyn DisparityPredictor>) -> Self {
-        let bar = ProgressBar::new(0);
-        bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} frames, {eta} left").expect("a valid template"));
+        // Its length is set once the protocol knows how many frames it scores.
+        let bar = crate::progress::counting_bar("predicting", 0, "frames");
         WithProgress { inner, bar }
     }
 }
@@ -216,7 +216,7 @@ fn kitti_ground_truth(ds: &KittiRaw, split: &str, cache: Option<&Path>, skip_mis
         bail!("ground-truth cache {} does not exist", path.display());
     } else {
         tracing::info!("no ground-truth cache at {}; computing (run `hnet export-gt` to cache it)", path.display());
-        compute_ground_truth(ds, super::export_gt::gt_kind(split), skip_missing)?.0
+        compute_ground_truth(ds, GtKind::for_split(split), skip_missing)?.0
     };
     let missing = gt.maps.iter().filter(|m| m.is_none()).count();
     if missing > 0 && !skip_missing {

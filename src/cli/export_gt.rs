@@ -28,20 +28,11 @@ pub struct ExportGtArgs {
     pub from_npy: Option<PathBuf>,
 }
 
-/// The GT source a split uses.
-pub fn gt_kind(split: &str) -> GtKind {
-    if split == "eigen_benchmark" {
-        GtKind::Benchmark
-    } else {
-        GtKind::Velodyne
-    }
-}
-
 pub fn run(args: ExportGtArgs) -> Result<()> {
     let ds = KittiRaw::open(&args.data_path, &args.split)?;
     let (gt, skipped) = match &args.from_npy {
         Some(dir) => (import_npy_dir(dir, ds.entries())?, vec![]),
-        None => compute_ground_truth(&ds, gt_kind(&args.split), args.skip_missing)?,
+        None => compute_ground_truth(&ds, GtKind::for_split(&args.split), args.skip_missing)?,
     };
     let out = args.out.unwrap_or_else(|| default_cache_path(&args.data_path, &args.split));
     gt.save(&out)?;

@@ -1,13 +1,12 @@
 //! `hnet predict`: depth maps for one pair or two folders of pairs, as a colour-mapped PNG
 //! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
-use crate::image_io::{colorize_inverse, load_rgb, require_file, save_npy, save_png16, save_rgb, write_bytes_atomic};
+use crate::image_io::{colorize_inverse, load_rgb, require_file, save_rgb, write_bytes_atomic, write_depth_maps};
 use crate::viz::attention::{attention_picture, attention_rows};
 use crate::data::pairs::is_image;
 use crate::data::calib::RigCalib;
 use crate::inference::load_model;
 use anyhow::{bail, Context, Result};
 use clap::Args;
-use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
@@ -82,9 +81,6 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
         require_file(right, "right image")?;
         vec![(left.to_path_buf(), right.to_path_buf())]
     };
-    // A bar for folders (stderr, drawn only on a terminal); each pair's line is printed above it.
-    let bar = if pairs.len() > 1 { ProgressBar::new(pairs.len() as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} pairs, {eta} left").expect("a valid template"));
     for (l, r) in &pairs {
         let dl = image::image_dimensions(l).with_context(|| format!("cannot read image {}", l.display()))?;
         let dr = image::image_dimensions(r).with_context(|| format!("cannot read image {}", r.display()))?;
@@ -93,13 +89,6 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
         }
     }
     Ok(pairs)
-}
-
-/// Writes `<stem>_depth.png`, `<stem>_depth16.png` and `<stem>_depth.npy` for a depth map.
-pub fn write_depth(out: &Path, stem: &str, depth: &tch::Tensor) -> Result<()> {
-    save_rgb(&out.join(format!("{stem}_depth.png")), &colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?)?;
-    save_png16(&out.join(format!("{stem}_depth16.png")), depth, 256.0)?;
-    save_npy(&out.join(format!("{stem}_depth.npy")), depth)
 }
 
 /// The rig: `--calib`'s file if given, with `--fx`, `--baseline` and `--doffs` overriding it.
@@ -121,16 +110,15 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let calib = rig_calib(&args)?;
     let model = load_model(&args.checkpoint, crate::device::selected())?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
-    // A bar for folders (stderr, drawn only on a terminal); each pair's line is printed above it.
-    let bar = if pairs.len() > 1 { ProgressBar::new(pairs.len() as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("predicting [{elapsed_precise}] {bar:30} {pos}/{len} pairs, {eta} left").expect("a valid template"));
+    // A bar for folders; each pair's line is printed above it.
+    let bar = if pairs.len() > 1 { crate::progress::counting_bar("predicting", pairs.len(), "pairs") } else { indicatif::ProgressBar::hidden() };
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);
         let w = left.size()[2];
         let (dl, dr) = model.predict_pair(&left, &right)?;
         let stem = l.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
         let depth = calib.metric_depth(&dl, w);
-        write_depth(&args.out, &stem, &depth)?;
+        write_depth_maps(&args.out, &stem, &depth)?;
         if let Some((x, y)) = args.attention {
             let h = left.size()[1];
             if x < 0.0 || y < 0.0 || x >= w as f64 || y >= h as f64 {
@@ -143,7 +131,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
             write_bytes_atomic(&args.out.join(format!("{stem}_attention.json")), text)?;
         }
         if args.both {
-            write_depth(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
+            write_depth_maps(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
         }
         bar.suspend(|| println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display()));
         bar.inc(1);

@@ -3,7 +3,7 @@ use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
 use crate::data::source::{self, DataSource};
 use crate::train::checkpoint::resume_point;
-use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer};
+use crate::train::{default_run_dir, install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -101,11 +101,6 @@ impl TrainArgs {
         cfg.validate().context("invalid settings")?;
         Ok(cfg)
     }
-}
-
-pub fn default_run_dir(variant: &str) -> PathBuf {
-    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
-    PathBuf::from("runs").join(format!("{variant}-{secs}"))
 }
 
 pub fn run(args: TrainArgs) -> Result<()> {

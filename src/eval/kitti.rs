@@ -97,6 +97,39 @@ mod tests {
     }
 
     #[test]
+    fn a_coarse_ramp_is_resized_bilinearly_with_half_pixel_centres() {
+        // Bilinear interpolation reproduces a linear ramp exactly, so the full-size prediction is
+        // d(x) = d₀ · (0.8 + 0.4 · s(x) / (w_s − 1)) with s(x) = clamp((x + ½) · w_s / W − ½, 0, w_s − 1)
+        // (align_corners = false). A nearest or corner-aligned resize moves s by up to half a
+        // coarse pixel, which this 40-column map turns into a visible error.
+        let (_d, ds, gt) = setup();
+        let (hs, ws) = (12i64, 40i64);
+        let ramp = |d0: f64, s: &Tensor| (s * (0.4 / (ws - 1) as f64) + 0.8) * d0;
+        let mut coarse = Vec::new();
+        let mut expected = 0.0;
+        for m in &gt.maps {
+            let g = m.as_ref().unwrap();
+            let (h, w) = g.size2().unwrap();
+            let d0 = 5.4 / g.max().double_value(&[]);
+            let s = Tensor::arange(ws, (Kind::Float, Device::Cpu));
+            coarse.push(ramp(d0, &s).view([1, ws]).expand([hs, ws], false).contiguous());
+            let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
+            let s = ((x + 0.5) * (ws as f64 / w as f64) - 0.5).clamp(0.0, (ws - 1) as f64);
+            let pred = (ramp(d0, &s).reciprocal() * 5.4).clamp(1e-3, 80.0).view([1, w]).expand([h, w], false);
+            // Eigen crop and valid ground truth, as the protocol defines them.
+            let (r0, r1) = ((0.40810811 * h as f64) as i64, (0.99189189 * h as f64) as i64);
+            let (c0, c1) = ((0.03594771 * w as f64) as i64, (0.96405229 * w as f64) as i64);
+            let (g, p) = (g.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0), pred.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0));
+            let valid = g.gt(1e-3).logical_and(&g.lt(80.0));
+            let rel = (&p - &g).abs() / g.clamp_min(1e-3);
+            expected += rel.masked_select(&valid).mean(Kind::Double).double_value(&[]) / 3.0;
+        }
+        let r = evaluate_npy(&ds, &gt, &Tensor::stack(&coarse, 0), &Protocol::eigen()).unwrap();
+        assert!(expected > 0.01, "the ramp must matter: {expected}");
+        assert!((r.mean.abs_rel - expected).abs() < 1e-5 * expected, "eval {} vs bilinear by hand {expected}", r.mean.abs_rel);
+    }
+
+    #[test]
     fn metrics_agree_with_a_direct_computation() {
         let (_d, ds, gt) = setup();
         // A noisy prediction at GT size, some pixels pushed past the clamp range.
@@ -231,5 +264,25 @@ mod tests {
         // Block matching finds the true disparity only if the mirrored pair is a real left/right pair.
         let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).unwrap();
         assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
+
+        // The answer is mirrored back: a predictor right on the first half of the (mirrored) image
+        // it was given and 3× too far on the rest is right on camera 3's second half, which is
+        // all the ground truth keeps here. Without the flip-back its wrong half would be scored.
+        struct Lopsided;
+        impl DisparityPredictor for Lopsided {
+            fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
+                let d = BlockMatch.predict_left(left, right)?;
+                let w = d.size()[1];
+                let _ = d.narrow(1, w / 2, w - w / 2).g_div_scalar_(3.0);
+                Ok(d)
+            }
+        }
+        let mut gt = gt;
+        let map = gt.maps[0].as_mut().unwrap();
+        let w = map.size()[1];
+        let _ = map.narrow(1, 0, w / 2 + 20).fill_(0.0);
+        assert!(map.max().double_value(&[]) > 0.0, "ground truth left on camera 3's second half");
+        let r = evaluate_predictor(&ds, &gt, &mut Lopsided, &Protocol::eigen(), false, false).unwrap();
+        assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "scored the wrong half: {:?}", r.mean);
     }
 }

@@ -40,6 +40,12 @@ pub struct TrainOptions {
     pub progress: bool,
 }
 
+/// A new run's folder when none is named: `runs/<name>-<unix time>`.
+pub fn default_run_dir(name: &str) -> PathBuf {
+    let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
+    PathBuf::from("runs").join(format!("{name}-{secs}"))
+}
+
 pub struct TrainSummary {
     pub steps: i64,
     pub epochs: usize,

@@ -6,5 +6,5 @@ pub mod fit;
 pub mod trainer;
 pub mod validate;
 
-pub use fit::{install_interrupt_handler, train, TrainOptions, TrainSummary};
+pub use fit::{default_run_dir, install_interrupt_handler, train, TrainOptions, TrainSummary};
 pub use trainer::{Batch, StepLoss, Trainer};

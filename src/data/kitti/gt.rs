@@ -16,6 +16,14 @@ pub enum GtKind {
     Benchmark,
 }
 
+impl GtKind {
+    /// The ground truth a split is scored against: `eigen_benchmark` the annotated maps, every
+    /// other split the projected scans.
+    pub fn for_split(split: &str) -> GtKind {
+        if split == "eigen_benchmark" { GtKind::Benchmark } else { GtKind::Velodyne }
+    }
+}
+
 /// One map per split entry; None for frames skipped as missing.
 pub struct GroundTruth {
     pub maps: Vec<Option<Tensor>>,
@@ -56,7 +64,13 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
         .collect();
     let skipped = check_missing("test frames", &missing, skip_missing)?;
     let mut maps = Vec::with_capacity(entries.len());
+    let what = match kind {
+        GtKind::Velodyne => "projecting scans",
+        GtKind::Benchmark => "reading maps",
+    };
+    let bar = crate::progress::counting_bar(what, entries.len(), "frames");
     for (i, e) in entries.iter().enumerate() {
+        bar.inc(1);
         if !missing[i].is_empty() {
             maps.push(None);
             continue;
@@ -73,6 +87,7 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
         };
         maps.push(Some(map));
     }
+    bar.finish_and_clear();
     Ok((GroundTruth { maps, fingerprint: fingerprint(entries) }, skipped))
 }
 

@@ -13,6 +13,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
 pub mod calib;
+#[cfg(any(test, feature = "fixtures"))]
 pub mod fixture;
 pub mod gt;
 pub mod split;
@@ -21,8 +22,7 @@ pub mod velodyne;
 use calib::CameraCalib;
 use split::{Side, SplitEntry};
 
-/// KITTI's stereo baseline in metres.
-pub const KITTI_BASELINE: f64 = 0.54;
+pub use crate::model::depth::KITTI_BASELINE;
 
 /// A split of KITTI raw frames under `root`.
 pub struct KittiRaw {

@@ -42,11 +42,7 @@ pub fn write_dataset(dir: &Path, cfg: &SyntheticConfig) -> Result<()> {
     let json = serde_json::to_string_pretty(&calib).context("cannot encode calib.json")?;
     write_bytes_atomic(&calib_path, &json)?;
 
-    let bar = indicatif::ProgressBar::new(cfg.count as u64);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template("rendering {bar:40} {pos}/{len} pairs [{elapsed_precise}<{eta_precise}]")
-            .context("progress bar template")?,
-    );
+    let bar = crate::progress::counting_bar("rendering", cfg.count, "pairs");
     let (h, w) = (cfg.height, cfg.width);
     for i in 0..cfg.count {
         let raw = render_raw(cfg, i);
