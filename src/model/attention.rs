@@ -12,7 +12,7 @@
 //! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
 use super::band::{band_pixels, mask_outside, outside_band};
-use super::layers::{conv1x1, conv1x1_const, swap_views, Conv2d};
+use super::layers::{conv1x1, conv1x1_const, fused_1x1, swap_views, Conv2d};
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
 use super::config::{Matching, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -35,6 +35,15 @@ pub struct AttentionConfig {
 
 /// Initial similarity that a match must beat to be preferred to the occlusion bin (cost e^{1−s}).
 pub const BIN_SIMILARITY_INIT: f64 = 0.5;
+
+/// The 1×1 projections of one batch of feature maps.
+struct Projections {
+    query: Tensor,
+    key: Tensor,
+    value: Tensor,
+    /// Θ's pre-activation (OT only).
+    mass: Option<Tensor>,
+}
 
 /// One mutual attention block applied to both directions l→r and r→l.
 #[derive(Debug)]
@@ -100,14 +109,29 @@ impl MutualAttention {
         }
     }
 
+    /// C₁(x), C₂(x), Ψ(x) and, for OT, Θ's pre-activation, from one fused 1×1 convolution.
+    fn project(&self, x: &Tensor) -> Projections {
+        let mut convs = vec![&self.query, &self.key, &self.value];
+        convs.extend(self.mass.as_ref());
+        let mut y = fused_1x1(&convs, x).into_iter();
+        let mut next = || y.next().expect("one output per projection");
+        Projections { query: next(), key: next(), value: next(), mass: self.mass.as_ref().map(|_| next()) }
+    }
+
     /// Φ(X¹, X²): the matching matrix `[G, P, P]` (rows: view-1 positions j, columns: view-2 k).
     /// `outside` (from [`outside_band`], for a pair batch) removes matches outside the band.
     pub fn matching(&self, x1: &Tensor, x2: &Tensor, outside: Option<&Tensor>) -> Tensor {
+        let (p1, p2) = (self.project(x1), self.project(x2));
+        self.plan(&p1.query, &p2.key, p1.mass.as_ref(), p2.mass.as_ref(), outside)
+    }
+
+    /// Φ from view 1's C₁ and view 2's C₂ (and, for OT, both views' Θ pre-activations).
+    fn plan(&self, query1: &Tensor, key2: &Tensor, mass1: Option<&Tensor>, mass2: Option<&Tensor>, outside: Option<&Tensor>) -> Tensor {
         let scope = self.cfg.scope;
         match self.cfg.matching {
             Matching::Eg => {
-                let q = to_groups(&x1.apply(&self.query), scope);
-                let k = to_groups(&x2.apply(&self.key), scope);
+                let q = to_groups(query1, scope);
+                let k = to_groups(key2, scope);
                 // Scaled by 1/√d (Vaswani et al.): with C₂ = C₁ at init, raw dot products of d-wide
                 // embeddings put all of a column's weight on one position.
                 let scores = q.matmul(&k.transpose(1, 2)) / (q.size()[2] as f64).sqrt();
@@ -118,19 +142,20 @@ impl MutualAttention {
                 scores.softmax(1, Kind::Float)
             }
             Matching::Ot => {
-                let unit = |t: Tensor| {
+                let unit = |t: &Tensor| {
                     let norm = t.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
                     t / norm
                 };
-                let q = to_groups(&unit(x1.apply(&self.query)), scope);
-                let k = to_groups(&unit(x2.apply(&self.key)), scope);
-                let cost = (q.matmul(&k.transpose(1, 2)).neg() + 1.0).exp();
+                let q = to_groups(&unit(query1), scope);
+                let k = to_groups(&unit(key2), scope);
+                let cost = q.matmul(&k.transpose(1, 2)).rsub_scalar(1.0).exp();
                 // Outside the band the cost is so high that exp(−C/ε) is exactly zero.
                 let cost = match outside {
                     Some(o) => mask_outside(&cost, o, 1e4),
                     None => cost,
                 };
-                let (mu, nu) = (self.masses(x1), self.masses(x2));
+                let theta = |m: Option<&Tensor>| self.masses(m.expect("OT projections have Θ"));
+                let (mu, nu) = (theta(mass1), theta(mass2));
                 match &self.bin_similarity {
                     Some(s) => sinkhorn_with_bin(&cost, &mu, &nu, &(s.neg() + 1.0).exp(), self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
                     None => sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
@@ -140,22 +165,11 @@ impl MutualAttention {
         }
     }
 
-    /// Θ(X): transported mass per position `[G, P]`, summing to 1 over each group.
-    fn masses(&self, x: &Tensor) -> Tensor {
-        let theta = self.mass.as_ref().expect("OT block has Θ");
-        let m = to_groups(&x.apply(theta).relu(), self.cfg.scope).squeeze_dim(2) + 1e-6;
+    /// Θ(X) from its pre-activation: transported mass per position `[G, P]`, summing to 1 over
+    /// each group.
+    fn masses(&self, theta: &Tensor) -> Tensor {
+        let m = to_groups(&theta.relu(), self.cfg.scope).squeeze_dim(2) + 1e-6;
         &m / m.sum_dim_intlist(1i64, true, Kind::Float)
-    }
-
-    /// Y¹→² of Eq. 1 on view 2's grid, before the output projection: `[N, C', H, W]`, and the
-    /// matching matrix Φ(X¹, X²) it was made with.
-    pub fn aggregate(&self, x1: &Tensor, x2: &Tensor, outside: Option<&Tensor>) -> (Tensor, Tensor) {
-        let (n, _, h, w) = x1.size4().expect("4-d feature map");
-        let m = self.matching(x1, x2, outside);
-        let weights = if self.cfg.matching == Matching::Ot { &m * (m.size()[1] as f64) } else { m.shallow_clone() };
-        let v = to_groups(&x1.apply(&self.value), self.cfg.scope); // [G, P, C']
-        let y = weights.transpose(1, 2).matmul(&v); // [G, Q, C']: Y[k] = Σ_j M[j,k] V[j]
-        (from_groups(&y, self.cfg.scope, n, h, w), m)
     }
 
     /// Both directions on a `[2B, C, H, W]` batch holding (left, right): returns the updated
@@ -166,15 +180,26 @@ impl MutualAttention {
 
     /// [`Self::forward_pair`] and the matching matrices `[G, P, P]`; the groups of the first B
     /// images hold M^{l→r} (rows: left positions, columns: right positions).
+    ///
+    /// Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}. Every
+    /// projection is per image, so view 2's are view 1's with the halves swapped: one fused
+    /// convolution of `x` serves both directions.
     pub fn forward_pair_with_matching(&self, x: &Tensor) -> (Tensor, Tensor) {
-        // Rows 0..B of (x1, x2) = (left, right) give Y^{l→r}; rows B..2B give Y^{r→l}.
-        let x2 = swap_views(x);
+        let (n, _, h, w) = x.size4().expect("4-d feature map");
         let outside = match self.cfg.scope {
-            Scope::Mea => band_pixels(self.cfg.disparity_band, x.size()[3] - 2 * self.cfg.side_cells).map(|d| outside_band(x.size()[3], d, x.device())),
+            Scope::Mea => band_pixels(self.cfg.disparity_band, w - 2 * self.cfg.side_cells).map(|d| outside_band(w, d, x.device())),
             Scope::Mnl => None,
         };
-        let (y, m) = self.aggregate(x, &x2, outside.as_ref());
-        (swap_views(&(x2 + self.out.forward(&y))), m)
+        let p = self.project(x);
+        let (key2, mass2) = (swap_views(&p.key), p.mass.as_ref().map(swap_views));
+        let m = self.plan(&p.query, &key2, p.mass.as_ref(), mass2.as_ref(), outside.as_ref());
+        // Y¹→² of Eq. 1 on view 2's grid: Y[k] = Σ_j M[j,k] Ψ(X¹)[j]. OT's plan is scaled by the
+        // number of positions so that uniform masses give columns summing to 1.
+        let weights = if self.cfg.matching == Matching::Ot { &m * (m.size()[1] as f64) } else { m.shallow_clone() };
+        let v = to_groups(&p.value, self.cfg.scope); // [G, P, C']
+        let y = from_groups(&weights.transpose(1, 2).matmul(&v), self.cfg.scope, n, h, w);
+        // X² ← X² + W(Y¹→²) on every image: W(Y) is on view 2's grid, so its halves are swapped back.
+        (x + swap_views(&self.out.forward(&y)), m)
     }
 
     pub fn scope(&self) -> Scope {
@@ -267,6 +292,23 @@ mod tests {
             }
             assert_eq!(outside, 0.0, "{matching:?}: weight outside the band");
             assert!(inside > 1.0, "{matching:?}: no weight inside the band");
+        }
+    }
+
+    #[test]
+    fn the_pair_path_reuses_one_projection_for_both_directions_exactly() {
+        // forward_pair projects x once and swaps the halves for view 2; projecting each view on
+        // its own must give the same plan, and the update must be x + swap(W(Y)).
+        tch::manual_seed(12);
+        for matching in [Matching::Eg, Matching::Ot] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let b = block(&vs, matching, Scope::Mea, 8);
+            randomise_out(&vs);
+            let x = Tensor::randn([4, 8, 3, 6], (Kind::Float, Device::Cpu));
+            let (y, m) = b.forward_pair_with_matching(&x);
+            let separate = b.matching(&x, &swap_views(&x), None);
+            assert!((&m - &separate).abs().max().double_value(&[]) < 1e-6, "{matching:?}: plans differ");
+            assert!((&y - &x).abs().max().double_value(&[]) > 1e-3, "{matching:?}: the block changed nothing");
         }
     }
 

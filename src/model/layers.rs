@@ -25,18 +25,36 @@ impl Conv2d {
     }
 }
 
-impl Module for Conv2d {
-    fn forward(&self, x: &Tensor) -> Tensor {
+impl Conv2d {
+    /// This convolution's stride and padding with weights `ws` and bias `bs`, in the thread's
+    /// precision.
+    fn forward_with(&self, x: &Tensor, ws: &Tensor, bs: Option<&Tensor>) -> Tensor {
         match current() {
-            Precision::Fp32 => x.apply(&self.conv),
+            Precision::Fp32 => x.conv2d(ws, bs, [self.stride], [self.padding], [1], 1),
             Precision::Bf16 => {
                 let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
-                let (xb, wb) = (channels_last(&bf(x)), channels_last(&bf(&self.conv.ws)));
-                let bias = self.conv.bs.as_ref().map(bf);
+                let (xb, wb) = (channels_last(&bf(x)), channels_last(&bf(ws)));
+                let bias = bs.map(bf);
                 xb.conv2d(&wb, bias.as_ref(), [self.stride], [self.padding], [1], 1).to_kind(Kind::Float)
             }
         }
     }
+}
+
+impl Module for Conv2d {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        self.forward_with(x, &self.conv.ws, self.conv.bs.as_ref())
+    }
+}
+
+/// Several 1×1 convolutions (with biases) of the same input as one: their weights stacked, the
+/// output split back in order. One pass over `x`, forward and backward, serves them all.
+pub fn fused_1x1(convs: &[&Conv2d], x: &Tensor) -> Vec<Tensor> {
+    let ws: Vec<&Tensor> = convs.iter().map(|c| &c.conv.ws).collect();
+    let bs: Vec<&Tensor> = convs.iter().map(|c| c.conv.bs.as_ref().expect("a 1×1 projection with bias")).collect();
+    let sizes: Vec<i64> = ws.iter().map(|w| w.size()[0]).collect();
+    let y = convs[0].forward_with(x, &Tensor::cat(&ws, 0), Some(&Tensor::cat(&bs, 0)));
+    y.split_with_sizes(&sizes, 1)
 }
 
 /// 3×3 convolution on a reflection-padded input (monodepth2's `Conv3x3`), keeps the size.
@@ -114,4 +132,25 @@ pub fn split_views(x: &Tensor) -> (Tensor, Tensor) {
 pub fn swap_views(x: &Tensor) -> Tensor {
     let (l, r) = split_views(x);
     Tensor::cat(&[r, l], 0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn fused_projections_equal_each_convolution_alone() {
+        tch::manual_seed(2);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let (a, b) = (conv1x1(vs.root() / "a", 6, 3), conv1x1(vs.root() / "b", 6, 5));
+        let c = conv1x1_const(vs.root() / "c", 6, 1, 1.0);
+        let x = Tensor::randn([2, 6, 4, 7], (Kind::Float, Device::Cpu));
+        let fused = fused_1x1(&[&a, &b, &c], &x);
+        for (got, conv) in fused.iter().zip([&a, &b, &c]) {
+            let alone = conv.forward(&x);
+            assert_eq!(got.size(), alone.size());
+            assert!((got - alone).abs().max().double_value(&[]) < 1e-5);
+        }
+    }
 }
