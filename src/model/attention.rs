@@ -14,7 +14,7 @@
 use super::band::{band_pixels, mask_outside, outside_band};
 use super::layers::{conv1x1, conv1x1_const, fused_1x1, swap_views, Conv2d};
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
-use super::config::{Matching, Scope};
+use super::config::{Matching, ModelConfig, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
@@ -31,6 +31,23 @@ pub struct AttentionConfig {
     pub side_cells: i64,
     /// OT only: an occlusion bin that positions without a match send their mass to.
     pub occlusion_bin: bool,
+}
+
+impl AttentionConfig {
+    /// The network's attention settings for a block whose grid has `side_cells` padded columns
+    /// on each side.
+    pub fn for_model(cfg: &ModelConfig, side_cells: i64) -> Self {
+        AttentionConfig {
+            matching: cfg.matching,
+            scope: cfg.scope,
+            reduction: cfg.attention_reduction,
+            sinkhorn_iters: cfg.sinkhorn_iters,
+            sinkhorn_eps: cfg.sinkhorn_eps,
+            disparity_band: cfg.disparity_band,
+            side_cells,
+            occlusion_bin: cfg.occlusion_bin,
+        }
+    }
 }
 
 /// Initial similarity that a match must beat to be preferred to the occlusion bin (cost e^{1−s}).

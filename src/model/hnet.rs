@@ -73,19 +73,9 @@ impl HNetOutput {
 
 impl HNet {
     pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
-        let att_cfg = AttentionConfig {
-            matching: cfg.matching,
-            scope: cfg.scope,
-            reduction: cfg.attention_reduction,
-            sinkhorn_iters: cfg.sinkhorn_iters,
-            sinkhorn_eps: cfg.sinkhorn_eps,
-            disparity_band: cfg.disparity_band,
-            side_cells: 0,
-            occlusion_bin: cfg.occlusion_bin,
-        };
         // A block on a grid of stride 2^k sees side_padding >> k padded columns on each side.
         let block = |path: nn::Path, on: bool, c: i64, k: usize| {
-            (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, AttentionConfig { side_cells: cfg.side_padding >> k, ..att_cfg }))
+            (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, AttentionConfig::for_model(cfg, cfg.side_padding >> k)))
         };
         let encoder_attention = (0..5)
             .map(|l| block(vs / "attention" / format!("encoder{l}"), cfg.encoder_attention.contains(&l), ENCODER_CHANNELS[l], l + 1))

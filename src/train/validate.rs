@@ -48,12 +48,11 @@ pub fn constant_median_baseline(data: &dyn StereoDataset) -> Result<DepthMetrics
             gts.push(g);
         }
     }
-    let mut all: Vec<f32> = gts.iter().flatten().copied().collect();
+    let all: Vec<f32> = gts.iter().flatten().copied().collect();
     if all.is_empty() {
         bail!("no ground-truth depth in `{}`", data.describe());
     }
-    all.sort_by(f32::total_cmp);
-    let median = all[all.len() / 2];
+    let median = crate::eval::protocol::median(&all) as f32;
     let per_image: Vec<DepthMetrics> =
         gts.iter().filter_map(|g| DepthMetrics::compute(g, &vec![median; g.len()])).collect();
     DepthMetrics::mean(&per_image).ok_or_else(|| anyhow::anyhow!("no ground truth"))
