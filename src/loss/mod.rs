@@ -8,7 +8,7 @@ pub mod smoothness;
 use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
-use photometric::photometric_error;
+use photometric::{photometric_error, SsimTarget};
 use smoothness::edge_aware_smoothness;
 use tch::{Kind, Tensor};
 
@@ -41,17 +41,23 @@ pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, 
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
+    // Each view's SSIM statistics, and with automasking its identity error, are the same at every
+    // output, so they are computed once.
+    let views = [(left, right, Target::Left), (right, left, Target::Right)].map(|(target, source, which)| {
+        let stats = SsimTarget::new(target);
+        // Pixels the unwarped source already explains (static scene, no parallax) are masked by
+        // taking the minimum with the identity error.
+        let identity = cfg.automask.then(|| photometric_error(&stats, source, cfg.ssim_weight));
+        (target, source, which, stats, identity)
+    });
     for (dl, dr) in disps {
-        for (disp, target, source, which) in [(dl, left, right, Target::Left), (dr, right, left, Target::Right)] {
+        for (disp, (target, source, which, stats, identity)) in [dl, dr].into_iter().zip(&views) {
             let full = resize_bilinear(disp, h, w);
-            let recon = reconstruct(source, &disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w)), which);
-            let mut err = photometric_error(target, &recon, cfg.ssim_weight);
-            if cfg.automask {
-                // Pixels the unwarped source already explains (static scene, no parallax) are masked
-                // by taking the minimum with the identity error, plus a tiny tie-breaking noise.
-                let identity = photometric_error(target, source, cfg.ssim_weight);
-                let identity = &identity + Tensor::randn_like(&identity) * 1e-5;
-                err = err.minimum(&identity);
+            let recon = reconstruct(source, &disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w)), *which);
+            let mut err = photometric_error(stats, &recon, cfg.ssim_weight);
+            if let Some(identity) = identity {
+                // A tiny noise breaks ties, drawn afresh for each output.
+                err = err.minimum(&(identity + Tensor::randn_like(identity) * 1e-5));
             }
             photo += err.mean(Kind::Float);
             // Smoothness at the head's own resolution, against the image shrunk to it (antialiased),

@@ -9,22 +9,47 @@ fn pool3(x: &Tensor) -> Tensor {
     x.reflection_pad2d([1, 1, 1, 1]).avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>)
 }
 
-/// SSIM per pixel and channel, `[B, C, H, W]`.
-pub fn ssim(x: &Tensor, y: &Tensor) -> Tensor {
-    let mu_x = pool3(x);
-    let mu_y = pool3(y);
-    let sigma_x = pool3(&(x * x)) - &mu_x * &mu_x;
-    let sigma_y = pool3(&(y * y)) - &mu_y * &mu_y;
-    let sigma_xy = pool3(&(x * y)) - &mu_x * &mu_y;
-    let num = (&mu_x * &mu_y * 2.0 + C1) * (sigma_xy * 2.0 + C2);
-    let den = (&mu_x * &mu_x + &mu_y * &mu_y + C1) * (sigma_x + sigma_y + C2);
+/// One image's side of SSIM: the image and its 3×3 means of x and x². Computed once per target
+/// view and shared by every reconstruction compared with it (each scale of Eq. 9).
+pub struct SsimTarget {
+    x: Tensor,
+    mu: Tensor,
+    mean_sq: Tensor,
+}
+
+impl SsimTarget {
+    pub fn new(x: &Tensor) -> Self {
+        let c = x.size()[1];
+        let pooled = pool3(&Tensor::cat(&[x.shallow_clone(), x * x], 1));
+        SsimTarget { x: x.shallow_clone(), mu: pooled.narrow(1, 0, c), mean_sq: pooled.narrow(1, c, c) }
+    }
+}
+
+/// SSIM per pixel and channel, `[B, C, H, W]`, of the target `t` against `y`; the three means
+/// that involve `y` are pooled in one pass.
+pub fn ssim_against(t: &SsimTarget, y: &Tensor) -> Tensor {
+    let c = y.size()[1];
+    let pooled = pool3(&Tensor::cat(&[y.shallow_clone(), y * y, &t.x * y], 1));
+    let (mu_y, mean_yy, mean_xy) = (pooled.narrow(1, 0, c), pooled.narrow(1, c, c), pooled.narrow(1, 2 * c, c));
+    let mu_x = &t.mu;
+    let sigma_x = &t.mean_sq - mu_x * mu_x;
+    let sigma_y = mean_yy - &mu_y * &mu_y;
+    let sigma_xy = mean_xy - mu_x * &mu_y;
+    let num = (mu_x * &mu_y * 2.0 + C1) * (sigma_xy * 2.0 + C2);
+    let den = (mu_x * mu_x + &mu_y * &mu_y + C1) * (sigma_x + sigma_y + C2);
     num / den
 }
 
-/// Eq. 7's per-pixel error `[B, 1, H, W]` (mean over channels), γ = `ssim_weight`.
-pub fn photometric_error(target: &Tensor, reconstructed: &Tensor, ssim_weight: f64) -> Tensor {
-    let l1 = (target - reconstructed).abs().mean_dim(1i64, true, Kind::Float);
-    let dssim = ((ssim(target, reconstructed).neg() + 1.0) / 2.0).clamp(0.0, 1.0).mean_dim(1i64, true, Kind::Float);
+/// SSIM per pixel and channel, `[B, C, H, W]`.
+pub fn ssim(x: &Tensor, y: &Tensor) -> Tensor {
+    ssim_against(&SsimTarget::new(x), y)
+}
+
+/// Eq. 7's per-pixel error `[B, 1, H, W]` (mean over channels) of a reconstruction of the
+/// target, γ = `ssim_weight`.
+pub fn photometric_error(target: &SsimTarget, reconstructed: &Tensor, ssim_weight: f64) -> Tensor {
+    let l1 = (&target.x - reconstructed).abs().mean_dim(1i64, true, Kind::Float);
+    let dssim = ((ssim_against(target, reconstructed).neg() + 1.0) / 2.0).clamp(0.0, 1.0).mean_dim(1i64, true, Kind::Float);
     dssim * ssim_weight + l1 * (1.0 - ssim_weight)
 }
 
@@ -55,9 +80,10 @@ mod tests {
     fn perfect_reconstruction_has_zero_error() {
         tch::manual_seed(2);
         let x = Tensor::rand([2, 3, 8, 9], (Kind::Float, Device::Cpu));
-        assert!(photometric_error(&x, &x, 0.85).abs().max().double_value(&[]) < 1e-6);
+        let t = SsimTarget::new(&x);
+        assert!(photometric_error(&t, &x, 0.85).abs().max().double_value(&[]) < 1e-6);
         let y = (&x + 0.1).clamp(0.0, 1.0);
-        let e = photometric_error(&x, &y, 0.0).mean(Kind::Float).double_value(&[]);
+        let e = photometric_error(&t, &y, 0.0).mean(Kind::Float).double_value(&[]);
         let l1 = (&x - &y).abs().mean(Kind::Float).double_value(&[]);
         assert!((e - l1).abs() < 1e-6, "γ = 0 is pure L1");
     }
