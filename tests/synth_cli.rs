@@ -126,3 +126,23 @@ fn json_means_the_same_in_every_subcommand() {
     let on_stdout: serde_json::Value = serde_json::from_slice(&o.stdout).expect("only JSON on standard output");
     assert!(o.status.success() && in_file == on_stdout && on_stdout.as_array().is_some_and(|a| !a.is_empty()), "{on_stdout}");
 }
+
+#[test]
+fn bench_profiles_the_step_and_the_inference_by_component() {
+    let o = Command::new(env!("CARGO_BIN_EXE_hnet"))
+        .args(["--threads", "1", "bench", "--variant", "hnet-plan", "--height", "64", "--width", "64", "--batch", "1", "--reps", "1", "--warmup", "0", "--profile", "--json"])
+        .output()
+        .expect("hnet runs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let report: serde_json::Value = serde_json::from_slice(&o.stdout).expect("only JSON on standard output");
+    let (step, infer) = (&report["profile_s"], &report["infer_profile_s"]);
+    for name in ["encoder", "attention", "decoder", "loss", "backward", "optimiser"] {
+        assert!(step[name].as_f64().is_some_and(|s| s > 0.0), "step section {name}: {report}");
+    }
+    // Propagation and the left-right check run at inference only; backward never does.
+    for name in ["encoder", "decoder", "propagation", "left-right check"] {
+        assert!(infer[name].as_f64().is_some_and(|s| s > 0.0), "inference section {name}: {report}");
+    }
+    assert!(infer.get("backward").is_none() && infer.get("loss").is_none(), "{report}");
+    assert!(step["left-right check"].is_null(), "the check is inference-only: {report}");
+}

@@ -29,8 +29,9 @@ pub struct BenchArgs {
     pub warmup: usize,
     #[command(flatten)]
     pub json: super::JsonArg,
-    /// Also time each component of the training step (encoder, attention, read-out, fusion,
-    /// decoder, loss, backward, optimiser), averaged over the timed repetitions.
+    /// Also time each component of the training step (encoder, attention, read-out, refinement,
+    /// fusion, decoder, loss, backward, optimiser) and of an inference (with hnet-plan's
+    /// propagation and left-right check), averaged over the timed repetitions.
     #[arg(long)]
     pub profile: bool,
 }
@@ -87,11 +88,20 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let _ = net.predict_disp(&l, &r);
         Ok(())
     })?;
+    let infer_profile = if args.profile {
+        crate::profile::start();
+        for _ in 0..args.reps {
+            let _ = net.predict_disp(&l, &r);
+        }
+        crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect()
+    } else {
+        vec![]
+    };
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
     if let Some(out) = &args.json.json {
-        let sections: serde_json::Map<String, serde_json::Value> = profile.iter().map(|(n, s)| (n.to_string(), json!(s))).collect();
-        out.write(&json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections}))?;
+        let sections = |p: &[(&str, f64)]| -> serde_json::Map<String, serde_json::Value> { p.iter().map(|(n, s)| (n.to_string(), json!(s))).collect() };
+        out.write(&json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections(&profile), "infer_profile_s": sections(&infer_profile)}))?;
     }
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
         println!("{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, crate::model::precision::current(), args.reps);
@@ -100,11 +110,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
         if let Some(p) = peak {
             println!("  peak RSS: {:.2} GiB", p as f64 / (1u64 << 30) as f64);
         }
-        if !profile.is_empty() {
-            let total: f64 = profile.iter().map(|(_, s)| s).sum();
-            println!("  profile of a training step (mean of {}):", args.reps);
-            for (name, s) in &profile {
-                println!("    {name:<10} {s:7.3} s  {:5.1} %", 100.0 * s / total);
+        for (what, p) in [("a training step", &profile), ("an inference", &infer_profile)] {
+            if p.is_empty() {
+                continue;
+            }
+            let total: f64 = p.iter().map(|(_, s)| s).sum();
+            println!("  profile of {what} (mean of {}):", args.reps);
+            for (name, s) in p {
+                println!("    {name:<16} {s:7.3} s  {:5.1} %", 100.0 * s / total);
             }
         }
     }

@@ -181,13 +181,13 @@ impl HNet {
             0 => fill(px),
             k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
         };
-        let readout = readout.map(|px| time("read-out", || {
-            let mut px = clean(px);
+        let readout = readout.map(|px| {
+            let mut px = time("read-out", || clean(px));
             let (radius, patch) = (self.cfg.refine_radius, self.cfg.refine_image_patch);
             let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
             if radius > 0 {
                 for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
-                    px = clean(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius));
+                    px = time("refinement", || clean(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius)));
                 }
             }
             if patch > 0 {
@@ -195,17 +195,16 @@ impl HNet {
                 // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
                 // and its steps took 1.8× as long.
                 let rounds = if train { 0 } else { self.cfg.propagation_rounds };
-                px = propagate_on_images(&x, &px, patch, &self.cfg.propagation_jumps, rounds);
-                px = clean(refine_on_images(&x, &px, radius, patch));
+                px = time("propagation", || propagate_on_images(&x, &px, patch, &self.cfg.propagation_jumps, rounds));
+                px = time("refinement", || clean(refine_on_images(&x, &px, radius, patch)));
             }
             // At inference only, like propagation: the finest map checked against the other view's.
             if !train && self.cfg.lr_check > 0.0 {
-                let checked = sides.on_real_columns(&px, |real| fill_inconsistent(real, self.cfg.lr_check));
-                px = clean(checked);
+                px = time("left-right check", || clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, self.cfg.lr_check))));
             }
             let fw = px.size()[3];
             px * per_pixel(fw)
-        }));
+        });
         if self.cfg.siamese {
             feats = time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect());
         }
