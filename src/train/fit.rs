@@ -1,6 +1,6 @@
 //! The training loop of §4.1: epochs of shuffled, augmented batches, the step learning-rate
 //! schedule, validation at each epoch end, JSON-lines metrics, checkpoints, time limits and Ctrl-C.
-use super::trainer::{Batch, Trainer};
+use super::trainer::{Batch, StepLoss, Trainer};
 use crate::config::RunConfig;
 use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
@@ -107,18 +107,65 @@ fn truncate_metrics(path: &Path, step: i64) -> Result<()> {
     write_bytes_atomic(path, kept)
 }
 
-fn append_jsonl(path: &Path, value: &serde_json::Value) -> Result<()> {
-    let mut f = std::fs::OpenOptions::new().create(true).append(true).open(path)
-        .with_context(|| format!("cannot open metrics log {}", path.display()))?;
-    writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", path.display()))
+/// What a run shows and records: a progress bar (without a terminal, a line every 20 steps
+/// instead) and one JSON line per step and per validation in `metrics.jsonl`.
+struct RunLog {
+    path: PathBuf,
+    bar: ProgressBar,
+    /// Progress was asked for but no terminal draws the bar.
+    lines: bool,
+    steps: (i64, i64),
+    batch: i64,
+    started: Instant,
 }
 
-/// Prints above the progress bar, or plainly when the bar is hidden (not a terminal, or off).
-fn say(bar: &ProgressBar, msg: String) {
-    if bar.is_hidden() {
-        println!("{msg}");
-    } else {
-        bar.println(msg);
+impl RunLog {
+    /// The log of a run going from step `steps.0` to `steps.1`; a resumed run's log loses what a
+    /// crash logged after its checkpoint.
+    fn open(run_dir: &Path, resumed: bool, steps: (i64, i64), batch: i64, progress: bool) -> Result<Self> {
+        let path = run_dir.join("metrics.jsonl");
+        if resumed {
+            truncate_metrics(&path, steps.0)?;
+        }
+        let bar = if progress { ProgressBar::new((steps.1 - steps.0).max(0) as u64) } else { ProgressBar::hidden() };
+        bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").expect("a valid template"));
+        Ok(RunLog { path, lines: progress && bar.is_hidden(), bar, steps, batch, started: Instant::now() })
+    }
+
+    fn append(&self, value: &serde_json::Value) -> Result<()> {
+        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&self.path)
+            .with_context(|| format!("cannot open metrics log {}", self.path.display()))?;
+        writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", self.path.display()))
+    }
+
+    /// Prints above the progress bar, or plainly when the bar is hidden (not a terminal, or off).
+    fn say(&self, msg: String) {
+        if self.bar.is_hidden() {
+            println!("{msg}");
+        } else {
+            self.bar.println(msg);
+        }
+    }
+
+    /// After optimiser step `step` (1-based) of `epoch`, at learning rate `lr`.
+    fn step(&self, step: i64, epoch: usize, loss: &StepLoss, lr: f64) -> Result<()> {
+        let rate = ((step - self.steps.0) * self.batch) as f64 / self.started.elapsed().as_secs_f64();
+        self.bar.inc(1);
+        self.bar.set_message(format!("epoch {epoch} loss {:.4} {rate:.1} pairs/s", loss.total));
+        if self.lines && step % 20 == 0 {
+            tracing::info!("step {step}/{} epoch {epoch} loss {:.4} {rate:.2} pairs/s", self.steps.1, loss.total);
+        }
+        self.append(&json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate}))
+    }
+
+    /// A validation after `step` steps, printed with `what` before it.
+    fn validation(&self, step: i64, epoch: usize, m: &DepthMetrics, what: String) -> Result<()> {
+        self.say(format!("{what} validation:\n{}", m.table()));
+        self.append(&json!({"step": step, "epoch": epoch, "val": m}))
+    }
+
+    fn minutes(&self) -> f64 {
+        self.started.elapsed().as_secs_f64() / 60.0
     }
 }
 
@@ -135,22 +182,17 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
     let total_steps = (spe * t.epochs) as i64;
     let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
     let start_step = trainer.step;
-    let log = opts.run_dir.join("metrics.jsonl");
     write_bytes_atomic(&opts.run_dir.join("config.json"), serde_json::to_string_pretty(&trainer.cfg)?)?;
-    if trainer.resumed_from.is_some() {
-        truncate_metrics(&log, start_step)?;
-    }
+    let log = RunLog::open(&opts.run_dir, trainer.resumed_from.is_some(), (start_step, end_step), t.batch_size, opts.progress)?;
     tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", trainer.cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
 
     let save = |tr: &Trainer| tr.save(&opts.run_dir, tr.step as usize / spe);
-    let validate_now = |tr: &Trainer, v: &dyn StereoDataset, epoch: usize, bar: &ProgressBar, what: String| -> Result<DepthMetrics> {
+    let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<DepthMetrics>> {
+        let Some(v) = val_set else { return Ok(None) };
         let m = tr.validate(v)?;
-        say(bar, format!("{what} validation:\n{}", m.table()));
-        append_jsonl(&log, &json!({"step": tr.step, "epoch": epoch, "val": m}))?;
-        Ok(m)
+        log.validation(tr.step, epoch, &m, what)?;
+        Ok(Some(m))
     };
-    let bar = if opts.progress { ProgressBar::new((end_step - start_step).max(0) as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").unwrap());
     // A fresh run saves its start, so that a crash before the first checkpoint can resume; a
     // resumed run already has that checkpoint (saving it again would only risk it).
     let mut last_ckpt = match &trainer.resumed_from {
@@ -158,9 +200,7 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
         None => save(trainer)?,
     };
     let mut val = None;
-    let mut order_epoch = usize::MAX;
-    let mut order = Vec::new();
-    let started = Instant::now();
+    let mut order = (usize::MAX, Vec::new()); // (epoch, its order of pairs)
     let mut interrupted = false;
     while trainer.step < end_step {
         let step = trainer.step;
@@ -168,50 +208,38 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
             interrupted = true;
             break;
         }
-        if opts.max_minutes.is_some_and(|m| started.elapsed().as_secs_f64() >= 60.0 * m) {
+        if opts.max_minutes.is_some_and(|m| log.minutes() >= m) {
             if step > start_step {
                 last_ckpt = save(trainer)?;
-                if let Some(v) = val_set {
-                    val = Some(validate_now(trainer, v, step as usize / spe, &bar, format!("time limit at step {step}:"))?);
-                }
+                val = validate(trainer, step as usize / spe, format!("time limit at step {step}:"))?.or(val);
             }
             break;
         }
         let epoch = step as usize / spe;
-        if epoch != order_epoch {
-            order = epoch_order(train_set.len(), t.seed, epoch);
-            order_epoch = epoch;
+        if order.0 != epoch {
+            order = (epoch, epoch_order(train_set.len(), t.seed, epoch));
         }
         // libtorch's own generator, seeded per step, so a resumed run draws what an unbroken one does.
         tch::manual_seed((t.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step as u64) >> 1) as i64);
-        let b = load_batch(train_set, &order, step, &trainer.cfg, trainer.device())?;
+        let b = load_batch(train_set, &order.1, step, &trainer.cfg, trainer.device())?;
         let lr = learning_rate(&t, epoch);
         let loss = trainer.step(&b, lr)
             .map_err(|e| e.context(format!("training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}", last_ckpt.display())))?;
         let step = trainer.step;
-        let rate = ((step - start_step) * t.batch_size) as f64 / started.elapsed().as_secs_f64();
-        bar.inc(1);
-        bar.set_message(format!("epoch {epoch} loss {:.4} {rate:.1} pairs/s", loss.total));
-        if bar.is_hidden() && opts.progress && step % 20 == 0 {
-            // No terminal (a log file, CI): a line now and then instead of the bar.
-            tracing::info!("step {step}/{end_step} epoch {epoch} loss {:.4} {rate:.2} pairs/s", loss.total);
-        }
-        append_jsonl(&log, &json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate}))?;
+        log.step(step, epoch, &loss, lr)?;
         let epoch_done = (step as usize).is_multiple_of(spe);
         if epoch_done || step == end_step || (t.checkpoint_every > 0 && (step as usize).is_multiple_of(t.checkpoint_every)) {
             last_ckpt = save(trainer)?;
         }
         if epoch_done || step == end_step {
-            if let Some(v) = val_set {
-                val = Some(validate_now(trainer, v, epoch, &bar, format!("step {step} epoch {epoch}"))?);
-            }
+            val = validate(trainer, epoch, format!("step {step} epoch {epoch}"))?.or(val);
         }
     }
     if interrupted {
         last_ckpt = save(trainer)?;
-        say(&bar, format!("interrupted at step {}: checkpoint {}", trainer.step, last_ckpt.display()));
+        log.say(format!("interrupted at step {}: checkpoint {}", trainer.step, last_ckpt.display()));
     }
-    bar.finish_and_clear();
+    log.bar.finish_and_clear();
     Ok(TrainSummary { steps: trainer.step, epochs: trainer.step as usize / spe, checkpoint: last_ckpt, val, interrupted })
 }
 
