@@ -75,28 +75,26 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let (l, r) = (img(0), img(1));
     let batch = Batch::plain(&l, &r);
     let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &batch).map(|_| ()))?;
-    let profile = if args.profile {
+    // With --profile, the mean seconds per section over `reps` more runs of `f`.
+    let sections = |f: &mut dyn FnMut() -> Result<()>| -> Result<Vec<(&'static str, f64)>> {
+        if !args.profile {
+            return Ok(vec![]);
+        }
         crate::profile::start();
         for _ in 0..args.reps {
-            train_step(&net, &mut opt, &loss_cfg, &batch)?;
+            f()?;
         }
-        crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect()
-    } else {
-        vec![]
+        Ok(crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect())
     };
+    let profile = sections(&mut || train_step(&net, &mut opt, &loss_cfg, &batch).map(|_| ()))?;
     let infer_s = median_seconds(args.reps, args.warmup, || {
         let _ = net.predict_disp(&l, &r);
         Ok(())
     })?;
-    let infer_profile = if args.profile {
-        crate::profile::start();
-        for _ in 0..args.reps {
-            let _ = net.predict_disp(&l, &r);
-        }
-        crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect()
-    } else {
-        vec![]
-    };
+    let infer_profile = sections(&mut || {
+        let _ = net.predict_disp(&l, &r);
+        Ok(())
+    })?;
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
     if let Some(out) = &args.json.json {

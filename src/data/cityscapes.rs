@@ -117,9 +117,9 @@ impl StereoDataset for Cityscapes {
     }
 }
 
-#[cfg(any(test, feature = "fixtures"))]
 /// Writes a tiny Cityscapes-format tree (for tests): `frames` (city, name, wall depth m) at `w`×`h`,
 /// with real-looking camera values (fx 2262.52 px, baseline 0.209313 m).
+#[cfg(any(test, feature = "fixtures"))]
 pub fn write_fixture(root: &Path, subset: &str, frames: &[(&str, &str, f64)], w: u32, h: u32) -> Result<()> {
     let (fx, baseline) = (2262.52, 0.209313);
     for (city, name, depth) in frames {

@@ -9,19 +9,23 @@ fn pool3(x: &Tensor) -> Tensor {
     x.reflection_pad2d([1, 1, 1, 1]).avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>)
 }
 
-/// One image's side of SSIM: the image and its 3×3 means of x and x². Computed once per target
-/// view and shared by every reconstruction compared with it (each scale of Eq. 9).
+/// One image's side of SSIM: the image, its 3×3 mean μ, μ² and its 3×3 variance σ². Computed
+/// once per target view and shared by every reconstruction compared with it (each scale of Eq. 9).
 pub struct SsimTarget {
     x: Tensor,
     mu: Tensor,
-    mean_sq: Tensor,
+    mu_sq: Tensor,
+    sigma: Tensor,
 }
 
 impl SsimTarget {
     pub fn new(x: &Tensor) -> Self {
         let c = x.size()[1];
         let pooled = pool3(&Tensor::cat(&[x.shallow_clone(), x * x], 1));
-        SsimTarget { x: x.shallow_clone(), mu: pooled.narrow(1, 0, c), mean_sq: pooled.narrow(1, c, c) }
+        let mu = pooled.narrow(1, 0, c);
+        let mu_sq = &mu * &mu;
+        let sigma = pooled.narrow(1, c, c) - &mu_sq;
+        SsimTarget { x: x.shallow_clone(), mu, mu_sq, sigma }
     }
 }
 
@@ -32,11 +36,11 @@ pub fn ssim_against(t: &SsimTarget, y: &Tensor) -> Tensor {
     let pooled = pool3(&Tensor::cat(&[y.shallow_clone(), y * y, &t.x * y], 1));
     let (mu_y, mean_yy, mean_xy) = (pooled.narrow(1, 0, c), pooled.narrow(1, c, c), pooled.narrow(1, 2 * c, c));
     let mu_x = &t.mu;
-    let sigma_x = &t.mean_sq - mu_x * mu_x;
-    let sigma_y = mean_yy - &mu_y * &mu_y;
+    let mu_y_sq = &mu_y * &mu_y;
+    let sigma_y = mean_yy - &mu_y_sq;
     let sigma_xy = mean_xy - mu_x * &mu_y;
     let num = (mu_x * &mu_y * 2.0 + C1) * (sigma_xy * 2.0 + C2);
-    let den = (mu_x * mu_x + &mu_y * &mu_y + C1) * (sigma_x + sigma_y + C2);
+    let den = (&t.mu_sq + mu_y_sq + C1) * (&t.sigma + sigma_y + C2);
     num / den
 }
 

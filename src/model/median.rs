@@ -114,14 +114,31 @@ fn median_network(n: usize) -> Vec<Select> {
 /// only element-wise minima and maxima, which libtorch runs far faster than a median along a
 /// short last dimension (5×5 windows of a 96×320 batch of 8: 63 ms by `median_dim`).
 fn median_by_network(inputs: &[Tensor]) -> Tensor {
-    let mut values: Vec<Tensor> = inputs.iter().map(Tensor::shallow_clone).collect();
-    for step in median_network(inputs.len()) {
-        values.push(match step {
-            Select::Min(x, y) => values[x].minimum(&values[y]),
-            Select::Max(x, y) => values[x].maximum(&values[y]),
-        });
+    let steps = median_network(inputs.len());
+    // Each value is dropped after its last use, so at most a few dozen maps are alive at once
+    // rather than every step's.
+    let mut last_use = vec![usize::MAX; inputs.len() + steps.len()];
+    for (s, step) in steps.iter().enumerate() {
+        let (Select::Min(x, y) | Select::Max(x, y)) = *step;
+        last_use[x] = s;
+        last_use[y] = s;
     }
-    values.pop().expect("a network for at least one input")
+    let mut values: Vec<Option<Tensor>> = inputs.iter().map(|t| Some(t.shallow_clone())).collect();
+    for (s, step) in steps.iter().enumerate() {
+        let (Select::Min(x, y) | Select::Max(x, y)) = *step;
+        let (a, b) = (values[x].as_ref().expect("a live input"), values[y].as_ref().expect("a live input"));
+        let value = match step {
+            Select::Min(..) => a.minimum(b),
+            Select::Max(..) => a.maximum(b),
+        };
+        for i in [x, y] {
+            if last_use[i] == s {
+                values[i] = None;
+            }
+        }
+        values.push(Some(value));
+    }
+    values.pop().flatten().expect("a network for at least one input")
 }
 
 #[cfg(test)]

@@ -91,7 +91,7 @@ fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp
         for (cand, score) in cands.iter().zip(&scores).skip(1) {
             let better = score.gt_tensor(&best);
             chosen = cand.where_self(&better, &chosen);
-            best = tch::no_grad(|| score.maximum(&best));
+            best = score.maximum(&best);
         }
         chosen
     };

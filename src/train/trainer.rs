@@ -72,7 +72,6 @@ pub struct Trainer {
     pub step: i64,
     /// The checkpoint this run continues, if it was resumed.
     pub resumed_from: Option<PathBuf>,
-    loss_cfg: LossConfig,
 }
 
 impl Trainer {
@@ -87,7 +86,7 @@ impl Trainer {
             tracing::info!("loaded {n} pretrained encoder tensors from {p}");
         }
         let opt = Adam::new(&vs, cfg.train.lr);
-        Ok(Trainer { cfg: cfg.clone(), vs, net, opt, step: 0, resumed_from: None, loss_cfg: loss_config(cfg) })
+        Ok(Trainer { cfg: cfg.clone(), vs, net, opt, step: 0, resumed_from: None })
     }
 
     /// The run saved in checkpoint `dir` (with sidecar `meta`), continued under `cfg`: same
@@ -112,8 +111,7 @@ impl Trainer {
         let mut opt = Adam::new(&vs, cfg.train.lr);
         opt.load(&dir.join(OPTIMIZER_FILE))?;
         tracing::info!("resuming from {} at step {}", dir.display(), meta.step);
-        let loss_cfg = loss_config(&cfg);
-        Ok(Trainer { cfg, vs, net, opt, step: meta.step, resumed_from: Some(dir.to_path_buf()), loss_cfg })
+        Ok(Trainer { cfg, vs, net, opt, step: meta.step, resumed_from: Some(dir.to_path_buf()) })
     }
 
     pub fn device(&self) -> Device {
@@ -123,7 +121,7 @@ impl Trainer {
     /// One optimiser step on `batch` at learning rate `lr`.
     pub fn step(&mut self, batch: &Batch, lr: f64) -> Result<StepLoss> {
         self.opt.lr = lr;
-        let loss = train_step(&self.net, &mut self.opt, &self.loss_cfg, batch)?;
+        let loss = train_step(&self.net, &mut self.opt, &loss_config(&self.cfg), batch)?;
         self.step += 1;
         Ok(loss)
     }
