@@ -7,6 +7,7 @@
 //! - [`checkpoint`] and [`inference`]: checkpoint folders, and the network restored from one
 //! - [`train`]: the training loop, writing checkpoints, resume
 //! - [`cli`]: the `hnet` subcommands
+pub mod allocator;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;

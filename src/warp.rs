@@ -11,6 +11,17 @@ pub enum Target {
     Right,
 }
 
+impl Target {
+    /// Where a target pixel samples the source, in units of its disparity: the left view sees
+    /// the right one at x − d, the right view the left one at x + d.
+    pub fn shift_sign(self) -> f64 {
+        match self {
+            Target::Left => -1.0,
+            Target::Right => 1.0,
+        }
+    }
+}
+
 /// Samples `source [B, C, H, W]` at `(x ∓ disp_px, y)` for every target pixel; `disp_px [B, 1, H, W]`.
 /// Differentiable with respect to both the image and the disparity.
 pub fn reconstruct(source: &Tensor, disp_px: &Tensor, target: Target) -> Tensor {
@@ -21,11 +32,7 @@ pub fn reconstruct(source: &Tensor, disp_px: &Tensor, target: Target) -> Tensor 
     let ys = (Tensor::arange(h, opts) + 0.5) * (2.0 / h as f64) - 1.0;
     let base_x = xs.view([1, 1, w]).expand([b, h, w], false);
     let base_y = ys.view([1, h, 1]).expand([b, h, w], false);
-    let sign = match target {
-        Target::Left => -1.0,
-        Target::Right => 1.0,
-    };
-    let shift = disp_px.to_kind(Kind::Float).squeeze_dim(1) * (sign * 2.0 / w as f64);
+    let shift = disp_px.to_kind(Kind::Float).squeeze_dim(1) * (target.shift_sign() * 2.0 / w as f64);
     let grid = Tensor::stack(&[base_x + shift, base_y], 3);
     // interpolation 0 = bilinear, padding 1 = border
     source.grid_sampler_2d(&grid, 0, 1, false)

@@ -2,15 +2,17 @@
 //! disparity is upsampled to the input resolution, the view is reconstructed from the other
 //! one (Eq. 7's photometric error) and an edge-aware smoothness term (Eq. 8) is added; the
 //! total is averaged over scales and views (Eq. 9).
+pub mod fused;
 pub mod photometric;
 pub mod smoothness;
 
 use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
+use fused::{photometric_term, FusedView};
 use photometric::{photometric_error, SsimTarget};
 use smoothness::edge_aware_smoothness;
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
 pub struct LossConfig {
@@ -34,32 +36,74 @@ pub struct LossTerms {
     pub smoothness: f64,
 }
 
+/// How Eq. 7's photometric error and its gradient are computed: through libtorch's autograd
+/// (any device), or in one fused pass on the CPU (`fused.rs`, the same maths, several times faster).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum PhotometricPath {
+    Autograd,
+    Fused,
+}
+
+impl PhotometricPath {
+    /// Fused for images in CPU memory that need no gradient themselves (always so in training).
+    pub fn for_images(left: &Tensor, right: &Tensor) -> Self {
+        let data = !left.requires_grad() && !right.requires_grad();
+        if data && left.device() == Device::Cpu && left.kind() == Kind::Float && right.kind() == Kind::Float {
+            PhotometricPath::Fused
+        } else {
+            PhotometricPath::Autograd
+        }
+    }
+}
+
+/// One target view's side of the photometric error, the same at every output.
+enum ViewStats {
+    Autograd(SsimTarget),
+    Fused(FusedView),
+}
+
 /// Eq. 9. Each entry of `disps` holds the (left, right) network disparities `[B, 1, h_s, w_s]` of
 /// one output (a scale, or hnet-plan's read-out); `left`, `right` are the un-jittered input
 /// images `[B, 3, H, W]`. Every entry given is used.
 pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, right: &Tensor) -> LossTerms {
+    stereo_loss_by(PhotometricPath::for_images(left, right), cfg, disps, left, right)
+}
+
+/// [`stereo_loss`] with the photometric error computed by `path`.
+pub fn stereo_loss_by(path: PhotometricPath, cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, right: &Tensor) -> LossTerms {
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
     // Each view's SSIM statistics, and with automasking its identity error, are the same at every
     // output, so they are computed once.
     let views = [(left, right, Target::Left), (right, left, Target::Right)].map(|(target, source, which)| {
-        let stats = SsimTarget::new(target);
+        let ssim = (path == PhotometricPath::Autograd || cfg.automask).then(|| SsimTarget::new(target));
         // Pixels the unwarped source already explains (static scene, no parallax) are masked by
         // taking the minimum with the identity error.
-        let identity = cfg.automask.then(|| photometric_error(&stats, source, cfg.ssim_weight));
+        let identity = ssim.as_ref().filter(|_| cfg.automask).map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
+        let stats = match (path, ssim) {
+            (PhotometricPath::Autograd, Some(t)) => ViewStats::Autograd(t),
+            _ => ViewStats::Fused(FusedView::new(target, source)),
+        };
         (target, source, which, stats, identity)
     });
     for (dl, dr) in disps {
         for (disp, (target, source, which, stats, identity)) in [dl, dr].into_iter().zip(&views) {
             let full = resize_bilinear(disp, h, w);
-            let recon = reconstruct(source, &disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w)), *which);
-            let mut err = photometric_error(stats, &recon, cfg.ssim_weight);
-            if let Some(identity) = identity {
-                // A tiny noise breaks ties, drawn afresh for each output.
-                err = err.minimum(&(identity + Tensor::randn_like(identity) * 1e-5));
-            }
-            photo += err.mean(Kind::Float);
+            let px = disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w));
+            // A tiny noise breaks ties with the identity error, drawn afresh for each output.
+            let floor = identity.as_ref().map(|id| id + Tensor::randn_like(id) * 1e-5);
+            photo += match stats {
+                ViewStats::Autograd(stats) => {
+                    let err = photometric_error(stats, &reconstruct(source, &px, *which), cfg.ssim_weight);
+                    match &floor {
+                        Some(floor) => err.minimum(floor),
+                        None => err,
+                    }
+                    .mean(Kind::Float)
+                }
+                ViewStats::Fused(view) => photometric_term(view, &(px * which.shift_sign()), cfg.ssim_weight, floor.as_ref()),
+            };
             // Smoothness at the head's own resolution, against the image shrunk to it (antialiased),
             // scaled by 1/2^s (the shrink factor) as monodepth2 does so coarse scales do not dominate.
             let (hs, ws) = (disp.size()[2], disp.size()[3]);

@@ -2,8 +2,8 @@
 //! monodepth2: 3×3 average pooling over a reflection-padded image, C1 = 0.01², C2 = 0.03².
 use tch::{Kind, Tensor};
 
-const C1: f64 = 0.01 * 0.01;
-const C2: f64 = 0.03 * 0.03;
+pub(super) const C1: f64 = 0.01 * 0.01;
+pub(super) const C2: f64 = 0.03 * 0.03;
 
 fn pool3(x: &Tensor) -> Tensor {
     x.reflection_pad2d([1, 1, 1, 1]).avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>)
