@@ -11,6 +11,7 @@ pub mod allocator;
 pub mod checkpoint;
 pub mod cli;
 pub mod config;
+pub mod cpu_kernel;
 pub mod data;
 pub mod device;
 pub mod eval;

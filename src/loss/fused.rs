@@ -14,11 +14,14 @@
 //! + (1 − γ)·|I − I*|` averaged over channels and pixels; tests check value and gradient against
 //! libtorch's autograd. The images are data: no gradient reaches them.
 use super::photometric::{C1, C2};
+use crate::cpu_kernel::{parallel_map, with_avx2, Scratch};
 use tch::{Kind, Tensor};
 
-/// A `[…]` float tensor's values, row-major.
-fn values(t: &Tensor) -> Vec<f32> {
-    Vec::<f32>::try_from(t.detach().to_kind(Kind::Float).contiguous().view(-1)).expect("a float tensor on the CPU")
+/// A float tensor's values, row-major, in a scratch buffer.
+fn values(t: &Tensor) -> Scratch {
+    let mut out = Scratch::new(t.numel());
+    t.to_kind(Kind::Float).copy_data(&mut out, t.numel());
+    out
 }
 
 fn dims(t: &Tensor) -> [usize; 4] {
@@ -68,10 +71,10 @@ fn mean_of(a: f32, b: f32, c: f32) -> f32 {
 /// A target view and the view it is synthesised from, with the target's side of SSIM (3×3
 /// means μ and variances σ²), computed once per view and step.
 pub struct FusedView {
-    x: Vec<f32>,
-    mu: Vec<f32>,
-    sigma: Vec<f32>,
-    source: Vec<f32>,
+    x: Scratch,
+    mu: Scratch,
+    sigma: Scratch,
+    source: Scratch,
     dims: [usize; 4],
 }
 
@@ -82,8 +85,8 @@ impl FusedView {
         assert_eq!(dims, self::dims(source), "source and target sizes differ");
         let [_, _, h, w] = dims;
         let x = values(target);
-        let (mut mu, mut sigma) = (vec![0f32; x.len()], vec![0f32; x.len()]);
-        let (mut sx, mut sxx, mut sq) = (vec![0f32; h * w], vec![0f32; h * w], vec![0f32; w]);
+        let (mut mu, mut sigma) = (Scratch::new(x.len()), Scratch::new(x.len()));
+        let (mut sx, mut sxx, mut sq) = (Scratch::new(h * w), Scratch::new(h * w), vec![0f32; w]);
         for ((xp, mp), vp) in x.chunks_exact(h * w).zip(mu.chunks_exact_mut(h * w)).zip(sigma.chunks_exact_mut(h * w)) {
             for ((row, s), ss) in xp.chunks_exact(w).zip(sx.chunks_exact_mut(w)).zip(sxx.chunks_exact_mut(w)) {
                 sum3(row, s);
@@ -107,14 +110,14 @@ impl FusedView {
 /// combination over channels and for the backward sweep.
 struct PlaneForward {
     /// The reconstruction I* and its derivative with respect to the shift.
-    y: Vec<f32>,
-    dy: Vec<f32>,
+    y: Scratch,
+    dy: Scratch,
     /// This channel's share of the per-pixel error: (γ·dssim + (1 − γ)·|I − I*|) / C.
-    error: Vec<f32>,
+    error: Scratch,
     /// ∂error/∂(μ_y, E[y²], E[xy]) (zero where the clamp holds dssim at a bound).
-    d_mu: Vec<f32>,
-    d_yy: Vec<f32>,
-    d_xy: Vec<f32>,
+    d_mu: Scratch,
+    d_yy: Scratch,
+    d_xy: Scratch,
 }
 
 /// Row `i` of I*(i, j) = s(i, j + shift) (bilinear, border padding) and its derivative.
@@ -204,7 +207,8 @@ fn row_sums(y: &[f32], x: &[f32], prod: &mut [f32], slot: &mut [f32]) {
 #[inline(always)]
 fn plane_forward_body(x: &[f32], mu: &[f32], sigma: &[f32], s: &[f32], shift: &[f32], h: usize, w: usize, scale: (f32, f32)) -> PlaneForward {
     let n = h * w;
-    let mut out = PlaneForward { y: vec![0f32; n], dy: vec![0f32; n], error: vec![0f32; n], d_mu: vec![0f32; n], d_yy: vec![0f32; n], d_xy: vec![0f32; n] };
+    let buf = || Scratch::new(n);
+    let mut out = PlaneForward { y: buf(), dy: buf(), error: buf(), d_mu: buf(), d_yy: buf(), d_xy: buf() };
     // 3-tap row sums of y, y² and xy for the last three rows, in a ring.
     let mut sums = vec![0f32; 9 * w];
     let mut prod = vec![0f32; w];
@@ -267,13 +271,13 @@ fn adjoint_row_sums(partials: [&[f32]; 3], weight: &[f32], pre: &mut [f32], slot
 /// The backward sweep of one plane: the gradient of the weighted mean error with respect to the
 /// shift, given each pixel's `weight` in the mean (zero where the floor won).
 #[inline(always)]
-fn plane_backward_body(f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w: usize, l1_scale: f32) -> Vec<f32> {
+fn plane_backward_body(f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w: usize, l1_scale: f32) -> Scratch {
     // The three partials, weighted, pass back through the 3×3 mean (its adjoint, row by row
     // with a ring of three rows of adjoint 3-tap sums), then through I*'s products, then
     // the sampling.
     let mut sums = vec![0f32; 9 * w];
     let mut pre = vec![0f32; w];
-    let mut grad = vec![0f32; h * w];
+    let mut grad = Scratch::new(h * w);
     let zero = vec![0f32; w];
     for r in 0..=h {
         if r < h {
@@ -299,50 +303,8 @@ fn plane_backward_body(f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w:
     grad
 }
 
-/// The release build targets plain x86-64 (SSE2); these run the sweeps compiled for AVX2 and
-/// FMA, 8 lanes wide, where the CPU has them.
-macro_rules! with_avx2 {
-    ($name:ident, $fast:ident, $body:ident, ($($arg:ident: $ty:ty),*) -> $ret:ty) => {
-        fn $name($($arg: $ty),*) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-                // SAFETY: the CPU has the features the function is compiled for.
-                return unsafe { $fast($($arg),*) };
-            }
-            $body($($arg),*)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx2,fma")]
-        unsafe fn $fast($($arg: $ty),*) -> $ret {
-            $body($($arg),*)
-        }
-    };
-}
-
 with_avx2!(plane_forward, plane_forward_avx2, plane_forward_body, (x: &[f32], mu: &[f32], sigma: &[f32], s: &[f32], shift: &[f32], h: usize, w: usize, scale: (f32, f32)) -> PlaneForward);
-with_avx2!(plane_backward, plane_backward_avx2, plane_backward_body, (f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w: usize, l1_scale: f32) -> Vec<f32>);
-
-/// Runs `f` on every element of `items` on up to libtorch's thread count of scoped threads.
-fn parallel<T: Send, R: Send>(items: Vec<T>, f: impl Fn(T) -> R + Sync) -> Vec<R> {
-    let threads = (tch::get_num_threads().max(1) as usize).min(items.len());
-    if threads <= 1 {
-        return items.into_iter().map(f).collect();
-    }
-    let per = items.len().div_ceil(threads);
-    let mut chunks: Vec<Vec<T>> = Vec::new();
-    for (i, item) in items.into_iter().enumerate() {
-        if i % per == 0 {
-            chunks.push(Vec::new());
-        }
-        chunks.last_mut().expect("a chunk was pushed").push(item);
-    }
-    let f = &f;
-    std::thread::scope(|scope| {
-        let handles: Vec<_> = chunks.into_iter().map(|chunk| scope.spawn(move || chunk.into_iter().map(f).collect::<Vec<R>>())).collect();
-        handles.into_iter().flat_map(|h| h.join().expect("a loss worker panicked")).collect()
-    })
-}
+with_avx2!(plane_backward, plane_backward_avx2, plane_backward_body, (f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w: usize, l1_scale: f32) -> Scratch);
 
 /// The mean photometric error (Eq. 7, averaged over channels and pixels) of `view`'s target
 /// against its source sampled at `shift [B, 1, H, W]` pixels (I*(x) = source(x + shift)), and its
@@ -357,17 +319,17 @@ pub fn photometric_mean_and_grad(view: &FusedView, shift: &Tensor, ssim_weight: 
     let alpha = ssim_weight as f32;
     let scale = (alpha / c as f32, (1.0 - alpha) / c as f32);
     let at = |p: usize| p * plane..(p + 1) * plane;
-    let forward = parallel((0..b * c).collect(), |p| {
+    let forward = parallel_map((0..b * c).collect(), |p| {
         plane_forward(&view.x[at(p)], &view.mu[at(p)], &view.sigma[at(p)], &view.source[at(p)], &shift[at(p / c)], h, w, scale)
     });
     // Per pixel: the error summed over channels, its floor, and the pixel's weight in the mean.
     let mut sum = 0f64;
-    let mut weight = vec![1.0 / (b * plane) as f32; b * plane];
-    let mut error = vec![0f32; plane];
+    let mut weight = Scratch::filled(b * plane, 1.0 / (b * plane) as f32);
+    let mut error = Scratch::new(plane);
     for bi in 0..b {
         error.iter_mut().for_each(|e| *e = 0.0);
         for f in &forward[bi * c..(bi + 1) * c] {
-            error.iter_mut().zip(&f.error).for_each(|(e, v)| *e += v);
+            error.iter_mut().zip(f.error.iter()).for_each(|(e, v)| *e += v);
         }
         if let Some(fl) = &floor {
             for ((e, f), k) in error.iter_mut().zip(&fl[at(bi)]).zip(&mut weight[at(bi)]) {
@@ -380,12 +342,12 @@ pub fn photometric_mean_and_grad(view: &FusedView, shift: &Tensor, ssim_weight: 
         sum += error.iter().map(|&e| e as f64).sum::<f64>();
     }
     let mean = sum / (b * plane) as f64;
-    let grads = parallel(forward.iter().enumerate().collect(), |(p, f)| plane_backward(f, &view.x[at(p)], &weight[at(p / c)], h, w, scale.1));
-    let mut grad = vec![0f32; b * plane];
+    let grads = parallel_map(forward.iter().enumerate().collect(), |(p, f)| plane_backward(f, &view.x[at(p)], &weight[at(p / c)], h, w, scale.1));
+    let mut grad = Scratch::filled(b * plane, 0.0);
     for (p, g) in grads.iter().enumerate() {
-        grad[at(p / c)].iter_mut().zip(g).for_each(|(a, v)| *a += v);
+        grad[at(p / c)].iter_mut().zip(g.iter()).for_each(|(a, v)| *a += v);
     }
-    (mean, Tensor::from_slice(&grad).view([b as i64, 1, h as i64, w as i64]))
+    (mean, Tensor::from_slice(&grad[..]).view([b as i64, 1, h as i64, w as i64]))
 }
 
 /// The mean photometric error as a scalar tensor whose gradient reaches `shift` (and through it
@@ -424,7 +386,7 @@ mod tests {
                 let cfg = LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales, automask, disparity_width: None };
                 // Network disparities whose pixels span −0.3 w … 1.3 w: some samples fall off each side.
                 let unit = crate::model::depth::disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
-                let disps: Vec<Tensor> = (0..scales).map(|s| ((Tensor::rand([4, 1, (h >> s).max(1), (w >> s).max(1)], o) * 1.6 - 0.3) * (w as f64 / unit))).collect();
+                let disps: Vec<Tensor> = (0..scales).map(|s| (Tensor::rand([4, 1, (h >> s).max(1), (w >> s).max(1)], o) * 1.6 - 0.3) * (w as f64 / unit)).collect();
                 let (a, ga) = loss_and_grads(PhotometricPath::Autograd, &cfg, &disps, &l, &r);
                 let (f, gf) = loss_and_grads(PhotometricPath::Fused, &cfg, &disps, &l, &r);
                 assert!((a - f).abs() <= 1e-5 * a.abs(), "{h}×{w} automask {automask}: loss {f} fused vs {a}");
