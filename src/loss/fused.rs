@@ -1,10 +1,10 @@
-//! Eq. 7's photometric error of a view synthesised by Eq. 6's sampling, and its gradient with
-//! respect to the disparity, in one pass over the pixels on the CPU.
+//! Eq. 7's photometric error of a view synthesised by the re-projection sampler (§3.4), and its
+//! gradient with respect to the disparity, in one pass over the pixels on the CPU.
 //!
 //! Why hand-written: through libtorch the same maths is about thirty memory-bound tensor ops per
 //! output (sampling, three 3×3 poolings, SSIM's products and quotients, L1, means) and as many
-//! again in backward; at 640×192 they took 0.42 s of a 2.9 s fp32 training step, and weigh more in
-//! a bf16 one, where the convolutions are fast and the loss stays fp32. Here each image plane is
+//! again in backward; at 640×192 they took 0.42 s of a 3.3 s fp32 hnet training step, and weigh more
+//! in a bf16 one, where the convolutions are fast and the loss stays fp32. Here each image plane is
 //! swept row by row, twice (forward, then back through the poolings), with three-row windows
 //! that stay in cache.
 //!

@@ -31,24 +31,39 @@ impl Adam {
         }
     }
 
-    /// One update with bias-corrected moments; variables without a gradient are left alone.
+    /// The gradient of `loss` with respect to every variable, in the optimiser's order, without
+    /// touching the variables' `.grad` (undefined for a variable the loss does not reach). Unlike
+    /// `backward` after `zero_grad`, nothing is zero-filled and accumulated into: each gradient
+    /// is the buffer autograd made.
+    pub fn gradients(&self, loss: &Tensor) -> Vec<Tensor> {
+        let vars: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
+        Tensor::run_backward(&[loss], &vars, false, false)
+    }
+
+    /// [`Adam::step_with`] on the gradients accumulated in the variables' `.grad`.
+    pub fn step(&mut self) -> Result<()> {
+        let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).collect();
+        self.step_with(&grads)
+    }
+
+    /// One update with bias-corrected moments from `grads` (one per variable, in the order of
+    /// [`Adam::gradients`]); variables without a gradient are left alone.
     /// A non-finite gradient anywhere is an error naming the variable, and nothing is updated
     /// (one NaN would otherwise spread through the moments into every weight).
-    pub fn step(&mut self) -> Result<()> {
+    pub fn step_with(&mut self, grads: &[Tensor]) -> Result<()> {
+        assert_eq!(grads.len(), self.params.len(), "one gradient per variable");
         // One sum over every gradient is non-finite exactly when some entry is (NaN and ±inf
         // propagate); only then are the variables checked one by one, to name them.
-        let sums: Vec<Tensor> = tch::no_grad(|| self.params.iter().map(|(_, p)| p.grad()).filter(|g| g.defined()).map(|g| g.sum(Kind::Double)).collect());
+        let sums: Vec<Tensor> = tch::no_grad(|| grads.iter().filter(|g| g.defined()).map(|g| g.sum(Kind::Double)).collect());
         let total = if sums.is_empty() { 0.0 } else { tch::no_grad(|| Tensor::stack(&sums, 0).sum(Kind::Double).double_value(&[])) };
         let bad: Vec<&str> = if total.is_finite() {
             vec![]
         } else {
             self.params
                 .iter()
-                .filter(|(_, p)| {
-                    let g = p.grad();
-                    g.defined() && tch::no_grad(|| g.isfinite().all().int64_value(&[]) == 0)
-                })
-                .map(|(name, _)| name.as_str())
+                .zip(grads)
+                .filter(|(_, g)| g.defined() && tch::no_grad(|| g.isfinite().all().int64_value(&[]) == 0))
+                .map(|((name, _), _)| name.as_str())
                 .collect()
         };
         if let Some(first) = bad.first() {
@@ -59,14 +74,13 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
         tch::no_grad(|| {
-            for ((_, p), (m, v)) in self.params.iter_mut().zip(self.m.iter_mut().zip(self.v.iter_mut())) {
-                let g = p.grad();
+            for (((_, p), g), (m, v)) in self.params.iter_mut().zip(grads).zip(self.m.iter_mut().zip(self.v.iter_mut())) {
                 if !g.defined() {
                     continue;
                 }
                 // In place, with two temporaries per variable (g² and the step): the naive
                 // expression allocated eight and took 0.4 s of a 4.9 s hnet-plan step.
-                let _ = m.lerp_(&g, 1.0 - self.beta1);
+                let _ = m.lerp_(g, 1.0 - self.beta1);
                 let _ = v.lerp_(&g.square(), 1.0 - self.beta2);
                 let mut step = v.sqrt();
                 let _ = step.g_mul_scalar_(1.0 / bc2.sqrt()).g_add_scalar_(self.eps).reciprocal_();
@@ -174,6 +188,35 @@ mod tests {
         let got = w.double_value(&[0]);
         assert!((got - expected).abs() < 1e-6, "w after two steps: {got}, by hand {expected}");
         assert!((opt.m[0].double_value(&[0]) - m2).abs() < 1e-7 && (opt.v[0].double_value(&[0]) - v2).abs() < 1e-9);
+    }
+
+    #[test]
+    fn gradients_without_grad_buffers_give_the_same_steps() {
+        // Two Adam steps from `gradients` + `step_with` against `zero_grad` + `backward` + `step`;
+        // `c` is not in the loss: it gets no gradient and must not move.
+        let run = |fresh: bool| {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let w = vs.root().var_copy("w", &Tensor::from_slice(&[0.5f32, -1.0, 2.0]));
+            let c = vs.root().var_copy("c", &Tensor::from_slice(&[3.0f32]));
+            let mut opt = Adam::new(&vs, 0.1);
+            for _ in 0..2 {
+                let loss = (&w * &w * Tensor::from_slice(&[1.0f32, 2.0, 3.0])).sum(Kind::Float);
+                if fresh {
+                    let grads = opt.gradients(&loss);
+                    assert!(!grads.iter().all(|g| g.defined()), "c is unused and has no gradient");
+                    opt.step_with(&grads).unwrap();
+                } else {
+                    opt.zero_grad();
+                    loss.backward();
+                    opt.step().unwrap();
+                }
+            }
+            (Vec::<f32>::try_from(&w).unwrap(), c.double_value(&[0]), w.grad().defined())
+        };
+        let (fresh, old) = (run(true), run(false));
+        assert_eq!(fresh.0, old.0, "the same updates");
+        assert_eq!((fresh.1, old.1), (3.0, 3.0), "the unused variable moved");
+        assert!(!fresh.2 && old.2, "gradients() leaves .grad alone; backward fills it");
     }
 
     #[test]

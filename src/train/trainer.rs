@@ -50,9 +50,8 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
     }
-    opt.zero_grad();
-    time("backward", || terms.total.backward());
-    time("optimiser", || opt.step())?;
+    let grads = time("backward", || opt.gradients(&terms.total));
+    time("optimiser", || opt.step_with(&grads))?;
     Ok(StepLoss { total, photometric: terms.photometric, smoothness: terms.smoothness })
 }
 
