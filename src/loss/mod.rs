@@ -81,9 +81,9 @@ pub fn stereo_loss_by(path: PhotometricPath, cfg: &LossConfig, disps: &[(Tensor,
         // Pixels the unwarped source already explains (static scene, no parallax) are masked by
         // taking the minimum with the identity error.
         let identity = ssim.as_ref().filter(|_| cfg.automask).map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
-        let stats = match (path, ssim) {
-            (PhotometricPath::Autograd, Some(t)) => ViewStats::Autograd(t),
-            _ => ViewStats::Fused(FusedView::new(target, source)),
+        let stats = match path {
+            PhotometricPath::Autograd => ViewStats::Autograd(ssim.expect("built for the autograd path")),
+            PhotometricPath::Fused => ViewStats::Fused(FusedView::new(target, source)),
         };
         (target, source, which, stats, identity)
     });

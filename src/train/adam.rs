@@ -25,32 +25,19 @@ impl Adam {
         Adam { params, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
     }
 
-    pub fn zero_grad(&mut self) {
-        for (_, p) in &mut self.params {
-            p.zero_grad();
-        }
-    }
-
-    /// The gradient of `loss` with respect to every variable, in the optimiser's order, without
-    /// touching the variables' `.grad` (undefined for a variable the loss does not reach). Unlike
-    /// `backward` after `zero_grad`, nothing is zero-filled and accumulated into: each gradient
-    /// is the buffer autograd made.
+    /// The gradient of `loss` with respect to every variable, in the optimiser's order (undefined
+    /// for a variable the loss does not reach). The variables' `.grad` is not used: nothing is
+    /// zero-filled and accumulated into, each gradient is the buffer autograd made.
     pub fn gradients(&self, loss: &Tensor) -> Vec<Tensor> {
         let vars: Vec<&Tensor> = self.params.iter().map(|(_, p)| p).collect();
         Tensor::run_backward(&[loss], &vars, false, false)
-    }
-
-    /// [`Adam::step_with`] on the gradients accumulated in the variables' `.grad`.
-    pub fn step(&mut self) -> Result<()> {
-        let grads: Vec<Tensor> = self.params.iter().map(|(_, p)| p.grad()).collect();
-        self.step_with(&grads)
     }
 
     /// One update with bias-corrected moments from `grads` (one per variable, in the order of
     /// [`Adam::gradients`]); variables without a gradient are left alone.
     /// A non-finite gradient anywhere is an error naming the variable, and nothing is updated
     /// (one NaN would otherwise spread through the moments into every weight).
-    pub fn step_with(&mut self, grads: &[Tensor]) -> Result<()> {
+    pub fn step(&mut self, grads: &[Tensor]) -> Result<()> {
         assert_eq!(grads.len(), self.params.len(), "one gradient per variable");
         // One sum over every gradient is non-finite exactly when some entry is (NaN and ±inf
         // propagate); only then are the variables checked one by one, to name them.
@@ -135,9 +122,8 @@ mod tests {
         let x = vs.root().var("x", &[3], nn::Init::Const(5.0));
         let mut opt = Adam::new(&vs, 0.1);
         for _ in 0..300 {
-            opt.zero_grad();
-            (&x * &x).sum(Kind::Float).backward();
-            opt.step().unwrap();
+            let g = opt.gradients(&(&x * &x).sum(Kind::Float));
+            opt.step(&g).unwrap();
         }
         assert!(x.abs().max().double_value(&[]) < 0.05, "{x:?}");
         let dir = tempfile::tempdir().unwrap();
@@ -158,9 +144,8 @@ mod tests {
         let scale = Tensor::from_slice(&[1e-3f32, 1e3]);
         let mut opt = Adam::new(&vs, 0.01);
         for _ in 0..3 {
-            opt.zero_grad();
-            (&x * &scale).sum(Kind::Float).backward();
-            opt.step().unwrap();
+            let g = opt.gradients(&(&x * &scale).sum(Kind::Float));
+            opt.step(&g).unwrap();
         }
         for i in 0..2 {
             let moved = x.double_value(&[i]);
@@ -178,9 +163,8 @@ mod tests {
         let lr = 0.1;
         let mut opt = Adam::new(&vs, lr);
         for g in [0.5, -2.0] {
-            opt.zero_grad();
-            (&w * g).sum(Kind::Float).backward();
-            opt.step().unwrap();
+            let grads = opt.gradients(&(&w * g).sum(Kind::Float));
+            opt.step(&grads).unwrap();
         }
         let (m2, v2) = (0.9 * 0.05 - 0.1 * 2.0, 0.999 * 0.25 * 0.001 + 0.001 * 4.0);
         let (bc1, bc2) = (1.0 - 0.9f64 * 0.9, 1.0 - 0.999f64 * 0.999);
@@ -191,32 +175,22 @@ mod tests {
     }
 
     #[test]
-    fn gradients_without_grad_buffers_give_the_same_steps() {
-        // Two Adam steps from `gradients` + `step_with` against `zero_grad` + `backward` + `step`;
-        // `c` is not in the loss: it gets no gradient and must not move.
-        let run = |fresh: bool| {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let w = vs.root().var_copy("w", &Tensor::from_slice(&[0.5f32, -1.0, 2.0]));
-            let c = vs.root().var_copy("c", &Tensor::from_slice(&[3.0f32]));
-            let mut opt = Adam::new(&vs, 0.1);
-            for _ in 0..2 {
-                let loss = (&w * &w * Tensor::from_slice(&[1.0f32, 2.0, 3.0])).sum(Kind::Float);
-                if fresh {
-                    let grads = opt.gradients(&loss);
-                    assert!(!grads.iter().all(|g| g.defined()), "c is unused and has no gradient");
-                    opt.step_with(&grads).unwrap();
-                } else {
-                    opt.zero_grad();
-                    loss.backward();
-                    opt.step().unwrap();
-                }
-            }
-            (Vec::<f32>::try_from(&w).unwrap(), c.double_value(&[0]), w.grad().defined())
-        };
-        let (fresh, old) = (run(true), run(false));
-        assert_eq!(fresh.0, old.0, "the same updates");
-        assert_eq!((fresh.1, old.1), (3.0, 3.0), "the unused variable moved");
-        assert!(!fresh.2 && old.2, "gradients() leaves .grad alone; backward fills it");
+    fn a_variable_the_loss_does_not_reach_has_no_gradient_and_stays() {
+        // `c` is not in the loss: its gradient is undefined and it must not move, while `w`
+        // takes Adam's first step (−lr · sign of its gradient); `.grad` is never filled.
+        let vs = nn::VarStore::new(Device::Cpu);
+        let w = vs.root().var_copy("w", &Tensor::from_slice(&[0.5f32, -1.0, 2.0]));
+        let c = vs.root().var_copy("c", &Tensor::from_slice(&[3.0f32]));
+        let mut opt = Adam::new(&vs, 0.1);
+        let grads = opt.gradients(&(&w * &w * Tensor::from_slice(&[1.0f32, 2.0, 3.0])).sum(Kind::Float));
+        assert_eq!(grads.iter().filter(|g| g.defined()).count(), 1, "only w has a gradient");
+        opt.step(&grads).unwrap();
+        let moved = Vec::<f32>::try_from(&w).unwrap();
+        for (got, start) in moved.iter().zip([0.5f32, -1.0, 2.0]) {
+            assert!((got - (start - 0.1 * start.signum())).abs() < 1e-6, "{moved:?}");
+        }
+        assert_eq!(c.double_value(&[0]), 3.0, "the unused variable moved");
+        assert!(!w.grad().defined(), "gradients() leaves .grad alone");
     }
 
     #[test]
@@ -224,9 +198,8 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let x = vs.root().var("x", &[2], nn::Init::Const(1.0));
         let mut opt = Adam::new(&vs, 0.1);
-        opt.zero_grad();
-        (&x * Tensor::from_slice(&[1.0f32, f32::NAN])).sum(Kind::Float).backward();
-        let err = opt.step().unwrap_err().to_string();
+        let g = opt.gradients(&(&x * Tensor::from_slice(&[1.0f32, f32::NAN])).sum(Kind::Float));
+        let err = opt.step(&g).unwrap_err().to_string();
         assert!(err.contains("`x`"), "{err}");
         assert_eq!(opt.step, 0);
         assert!(x.equal(&Tensor::ones([2], (Kind::Float, Device::Cpu))) && opt.m[0].abs().sum(Kind::Float).double_value(&[]) == 0.0);

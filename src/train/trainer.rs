@@ -51,7 +51,7 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
         bail!("non-finite loss ({total})");
     }
     let grads = time("backward", || opt.gradients(&terms.total));
-    time("optimiser", || opt.step_with(&grads))?;
+    time("optimiser", || opt.step(&grads))?;
     Ok(StepLoss { total, photometric: terms.photometric, smoothness: terms.smoothness })
 }
 
