@@ -7,7 +7,7 @@ use serde_json::Value;
 use crate::data::spec::DataSource;
 use std::path::Path;
 
-pub use crate::model::config::{Matching, ModelConfig, Scope, Variant};
+pub use crate::model::config::{Fusion, Matching, ModelConfig, Scope, Variant};
 
 /// Training settings; defaults are the paper's (§4.1) except the image size and batch.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -163,7 +163,16 @@ impl RunConfig {
         Ok(run)
     }
 
+    /// Reads a config file. A path that does not exist but names one of the presets built into
+    /// the binary (`demo`, `configs/cpu-small.json`, …, see [`BUILTIN_CONFIGS`]) gives that
+    /// preset, so commands work from any folder.
     pub fn load(path: &Path) -> Result<Self> {
+        if !path.exists() {
+            let stem = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
+            if let Some((name, text)) = BUILTIN_CONFIGS.iter().find(|(name, _)| *name == stem) {
+                return Self::from_json(text, &format!("built-in configs/{name}.json"));
+            }
+        }
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
         Self::from_json(&text, &path.display().to_string())
     }
@@ -173,6 +182,20 @@ impl RunConfig {
         self.train.validate()
     }
 }
+
+/// The files of `configs/`, built into the binary: (name, JSON).
+pub const BUILTIN_CONFIGS: [(&str, &str); 10] = [
+    ("backbone", include_str!("../configs/backbone.json")),
+    ("cpu-small", include_str!("../configs/cpu-small.json")),
+    ("demo", include_str!("../configs/demo.json")),
+    ("hnet", include_str!("../configs/hnet.json")),
+    ("hnet-plan", include_str!("../configs/hnet-plan.json")),
+    ("hnet-synthetic", include_str!("../configs/hnet-synthetic.json")),
+    ("se-sd", include_str!("../configs/se-sd.json")),
+    ("se-sd-eg-mea", include_str!("../configs/se-sd-eg-mea.json")),
+    ("se-sd-eg-mnl", include_str!("../configs/se-sd-eg-mnl.json")),
+    ("se-sd-ot-mnl", include_str!("../configs/se-sd-ot-mnl.json")),
+];
 
 /// `base` with the keys of the JSON object `overrides` replaced, re-read with unknown keys rejected.
 fn merged<T: Serialize + serde::de::DeserializeOwned>(base: &T, overrides: &Value) -> Result<T> {

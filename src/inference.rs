@@ -30,6 +30,12 @@ pub fn load_model(path: &Path, device: Device) -> Result<LoadedModel> {
 }
 
 impl LoadedModel {
+    /// Runs only the stages with trained weights from now on (see [`crate::config::ModelConfig::network_only`]).
+    pub fn network_only(mut self) -> Self {
+        self.net.cfg = self.net.cfg.network_only();
+        self
+    }
+
     /// Network disparity of both views for one pair `[3, H, W]` at any size: resized to the
     /// model's size, predicted, and resized back (bilinear).
     pub fn predict_pair(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
@@ -78,8 +84,10 @@ impl DisparityPredictor for PostProcessed {
     }
 }
 
-/// A boxed predictor for `hnet eval`, post-processed with `post_process`.
-pub fn load_predictor(path: &Path, post_process: bool) -> Result<Box<dyn DisparityPredictor>> {
+/// A boxed predictor for `hnet eval`, post-processed with `post_process`, the stages without
+/// trained weights off with `network_only`.
+pub fn load_predictor(path: &Path, post_process: bool, network_only: bool) -> Result<Box<dyn DisparityPredictor>> {
     let model = load_model(path, crate::device::selected())?;
+    let model = if network_only { model.network_only() } else { model };
     Ok(if post_process { Box::new(PostProcessed(model)) } else { Box::new(model) })
 }

@@ -218,13 +218,13 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
 }
 
 #[test]
-fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
+fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("d.json");
     let o = hnet(&["diagnose", "--from-scratch", "--variant", "hnet-plan", "--width", "96", "--height", "64", "--count", "2", "--json", json.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
-    let blocks: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
-    let blocks = blocks.as_array().unwrap();
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let blocks = report["blocks"].as_array().unwrap();
     assert_eq!(blocks.len(), 3, "hnet-plan has three encoder MEA blocks: {blocks:?}");
     for b in blocks {
         assert!(b["pixels"].as_u64().unwrap() > 0, "{b}");
@@ -235,8 +235,18 @@ fn diagnose_scores_the_plans_and_refuses_a_variant_without_them() {
     }
     // A fresh band-limited plan already finds most matches at 1/8 on textured synthetic scenes.
     assert!(blocks[0]["peak_within_1px"].as_f64().unwrap() > 0.5, "{}", blocks[0]);
-    let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1"]);
-    assert!(!o.status.success() && text(&o).contains("backbone") && text(&o).contains("no attention block") && !text(&o).contains("panicked"), "{}", text(&o));
+    // ... and it is a matcher: with right = left its disparity collapses, and a shifted right
+    // image moves it.
+    let cross = &report["cross_view"];
+    assert!(cross["same_view_drop"].as_f64().unwrap() > 0.7, "{cross}");
+    assert!(cross["shift_response_px"].as_f64().unwrap() > 2.0, "{cross}");
+    // The backbone sees one view: neither probe moves it at all.
+    let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1", "--json", json.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["cross_view"]["same_view_drop"].as_f64(), Some(0.0), "{report}");
+    assert_eq!(report["cross_view"]["shift_response_px"].as_f64(), Some(0.0), "{report}");
+    assert!(report["blocks"].as_array().unwrap().is_empty());
 }
 
 #[test]

@@ -1,4 +1,4 @@
-//! Crash safety (issue 10): `hnet train` killed with SIGKILL at arbitrary moments and resumed
+//! Crash safety: `hnet train` killed with SIGKILL at arbitrary moments and resumed
 //! each time ends with the same weights as an unbroken run, and a resume keeps the flags given.
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -33,58 +33,127 @@ fn weights(run: &Path) -> HashMap<String, Tensor> {
     Tensor::read_safetensors(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display())).into_iter().collect()
 }
 
-fn has_complete_checkpoint(run: &Path) -> bool {
-    std::fs::read_dir(run.join("checkpoints")).map_or(false, |entries| {
-        entries.flatten().any(|e| e.file_name().to_string_lossy().starts_with("step-") && e.path().join("optimizer.safetensors").is_file() && e.path().join("checkpoint.json").is_file())
+/// Optimiser steps of the newest complete checkpoint in `run` (what a resume starts from), if any.
+fn resume_step(run: &Path) -> Option<i64> {
+    let entries = std::fs::read_dir(run.join("checkpoints")).ok()?;
+    entries
+        .flatten()
+        .filter(|e| e.path().join("optimizer.safetensors").is_file() && e.path().join("checkpoint.json").is_file())
+        .filter_map(|e| e.file_name().to_string_lossy().strip_prefix("step-")?.parse().ok())
+        .max()
+}
+
+/// The highest step logged in `run`'s metrics.jsonl (0 if none).
+fn logged_step(run: &Path) -> i64 {
+    let text = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap_or_default();
+    text.lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("loss").is_some())
+        .filter_map(|v| v["step"].as_i64())
+        .max()
+        .unwrap_or(0)
+}
+
+/// The temporary folders of checkpoints being written (or left half-written by a kill) in `run`.
+fn checkpoint_temporaries(run: &Path) -> Vec<String> {
+    std::fs::read_dir(run.join("checkpoints")).map_or(vec![], |entries| {
+        entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".tmp")).collect()
     })
+}
+
+/// Where in a run a kill is aimed. Each is defined by the run's own progress, not by wall time, so
+/// the same kills land on a fast or a busy machine.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum KillAt {
+    /// A random moment within one step's time after the process starts (start-up, loading).
+    StartUp,
+    /// A random moment within one step after the second new step is logged (mid-step or mid-save).
+    MidStep,
+    /// The moment a checkpoint's temporary folder appears (mid-write).
+    CheckpointWrite,
+}
+
+struct XorShift(u64);
+
+impl XorShift {
+    /// A uniform draw in [0, 1).
+    fn next(&mut self) -> f64 {
+        self.0 ^= self.0 << 13;
+        self.0 ^= self.0 >> 7;
+        self.0 ^= self.0 << 17;
+        (self.0 % 1_000_000) as f64 / 1e6
+    }
 }
 
 #[test]
 fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
+    const KILLS: usize = 6;
     let dir = tempfile::tempdir().unwrap();
     let cfg = config(dir.path());
     let unbroken = dir.path().join("unbroken");
-    let started = Instant::now();
     let out = train(&cfg, &unbroken, false).output().unwrap();
     assert!(out.status.success(), "unbroken run failed: {}", String::from_utf8_lossy(&out.stderr));
-    let unbroken_s = started.elapsed().as_secs_f64();
+    // One step's time on this machine, as the run itself measured it (batch 1: pairs/s = steps/s).
+    let log = std::fs::read_to_string(unbroken.join("metrics.jsonl")).unwrap();
+    let rate = log.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).filter_map(|v| v["pairs_per_s"].as_f64()).last().unwrap();
+    let step_time = Duration::from_secs_f64(1.0 / rate);
 
-    // Kill times spread over the whole run (start-up, steps, checkpoint writes), from a fixed
-    // pseudo-random sequence so a failure can be reproduced.
+    // Kills cycle through start-up, mid-step and mid-write, at moments drawn from a fixed
+    // sequence so a failure can be reproduced, until KILLS have landed on a live process; then
+    // one attempt runs to the end.
     let killed = dir.path().join("killed");
-    let mut kills = 0;
-    let mut x: u64 = 0x2545_F491_4F6C_DD1D;
-    let finished = (0..40).any(|attempt| {
-        let mut child = train(&cfg, &killed, has_complete_checkpoint(&killed)).spawn().unwrap();
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        // After a few kills, let one attempt run to the end.
-        let wait = if attempt < 8 { Duration::from_secs_f64(0.2 + (x % 1000) as f64 / 1000.0 * unbroken_s * 0.4) } else { Duration::from_secs(600) };
-        let t0 = Instant::now();
+    let mut random = XorShift(0x2545_F491_4F6C_DD1D);
+    let mut landed: Vec<KillAt> = Vec::new();
+    for attempt in 0.. {
+        assert!(attempt < 100, "{attempt} attempts and only {} kills landed", landed.len());
+        let from = resume_step(&killed);
+        let kind = match (landed.len() >= KILLS, attempt % 3) {
+            (true, _) => None,
+            // A mid-step kill must leave a step after it, so the run cannot end before it lands.
+            (false, 1) if from.unwrap_or(0) + 2 < STEPS => Some(KillAt::MidStep),
+            (false, 2) if from.unwrap_or(0) + 1 < STEPS => Some(KillAt::CheckpointWrite),
+            (false, _) => Some(KillAt::StartUp),
+        };
+        let stale = checkpoint_temporaries(&killed);
+        let mut child = train(&cfg, &killed, from.is_some()).spawn().unwrap();
+        let start = Instant::now();
+        let delay = step_time.mul_f64(random.next());
+        let mut aim: Option<Instant> = (kind == Some(KillAt::StartUp)).then(|| start + delay);
         loop {
             if let Some(status) = child.try_wait().unwrap() {
                 let mut err = String::new();
                 std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
-                assert!(status.success(), "attempt {attempt} failed: {err}");
-                return true;
+                assert!(status.success(), "attempt {attempt} ({kind:?}) failed: {err}");
+                assert!(kind.is_none(), "attempt {attempt}: the run ended before its {kind:?} kill");
+                break;
             }
-            if t0.elapsed() >= wait {
+            // Steps after `from` logged by this process (older lines only reach `from` + 1).
+            let fresh = logged_step(&killed) >= from.unwrap_or(0) + 2;
+            match kind {
+                Some(KillAt::MidStep) if aim.is_none() && fresh => aim = Some(Instant::now() + delay),
+                Some(KillAt::CheckpointWrite) if aim.is_none() && (fresh || checkpoint_temporaries(&killed).iter().any(|t| !stale.contains(t))) => aim = Some(Instant::now()),
+                _ => {}
+            }
+            if aim.is_some_and(|t| Instant::now() >= t) {
                 child.kill().unwrap(); // SIGKILL
-                child.wait().unwrap();
-                kills += 1;
-                return false;
+                let status = child.wait().unwrap();
+                // A process that exited on its own before the signal did not see a kill.
+                if !status.success() {
+                    landed.push(kind.unwrap());
+                }
+                break;
             }
-            std::thread::sleep(Duration::from_millis(10));
+            std::thread::sleep(Duration::from_millis(1));
         }
-    });
-    assert!(finished, "the run never finished");
-    eprintln!("unbroken run {unbroken_s:.1} s; {kills} kills");
-    assert!(kills >= 5, "only {kills} kills landed; the test did not exercise resume");
+        if kind.is_none() {
+            break;
+        }
+    }
+    eprintln!("one step {:.2} s; kills landed: {landed:?}", step_time.as_secs_f64());
     let (a, b) = (weights(&unbroken), weights(&killed));
     assert_eq!(a.len(), b.len());
     for (name, t) in &a {
-        assert!(t.equal(&b[name]), "`{name}` differs after {kills} kills and resumes");
+        assert!(t.equal(&b[name]), "`{name}` differs after kills {landed:?} and resumes");
     }
     let leftovers: Vec<String> = std::fs::read_dir(killed.join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with('.')).collect();
     assert!(leftovers.is_empty(), "temporaries left behind: {leftovers:?}");
@@ -176,4 +245,30 @@ fn a_checkpoint_whose_weights_or_sidecar_disagree_with_its_variant_is_refused() 
     std::fs::write(&json, text).unwrap();
     let err = format!("{:#}", load_model(&saved, tch::Device::Cpu).err().unwrap());
     assert!(err.contains("se-sd") && err.contains("hnet"), "{err}");
+}
+
+#[test]
+fn two_trainers_on_one_run_folder_one_trains_and_the_other_names_its_pid() {
+    let dir = tempfile::tempdir().unwrap();
+    let cfg = config(dir.path());
+    let run = dir.path().join("run");
+    let spawn = || {
+        let mut c = train(&cfg, &run, false);
+        c.args(["--max-steps", "2"]);
+        c.spawn().unwrap()
+    };
+    let (a, b) = (spawn(), spawn());
+    let pids = [a.id(), b.id()];
+    let outs = [a.wait_with_output().unwrap(), b.wait_with_output().unwrap()];
+    let ok: Vec<usize> = (0..2).filter(|&i| outs[i].status.success()).collect();
+    assert_eq!(ok.len(), 1, "exactly one trainer must train: {:?}", outs.iter().map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).collect::<Vec<_>>());
+    let (winner, loser) = (ok[0], 1 - ok[0]);
+    let err = String::from_utf8_lossy(&outs[loser].stderr);
+    assert!(err.contains(&format!("PID {}", pids[winner])) && err.contains(&run.display().to_string()) && !err.contains("panicked"), "{err}");
+    assert!(run.join(format!("checkpoints/step-{:08}/model.safetensors", 2)).is_file());
+    // The lock died with its holder: a resume now trains.
+    let mut more = train(&cfg, &run, true);
+    more.args(["--max-steps", "3"]);
+    let out = more.output().unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }

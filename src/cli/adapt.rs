@@ -49,6 +49,10 @@ pub struct AdaptArgs {
     /// calib.json with fx, baseline (and Middlebury's doffs) for depth outputs and depth metrics.
     #[arg(long)]
     pub calib: Option<PathBuf>,
+    /// Adapt and predict with only the stages that have trained weights; the adapted checkpoint
+    /// keeps them off.
+    #[command(flatten)]
+    pub network_only: super::NetworkOnlyArg,
 }
 
 /// The left view's disparity scored against the ground truth, which must have a valid pixel.
@@ -80,11 +84,17 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let (vs, net, cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
             let m = load_model(p, device)?;
+            let m = if args.network_only.network_only { m.network_only() } else { m };
             let before = m.predict_pair(&left, &right)?.0;
-            (m.vs, m.net, m.meta.config, before)
+            let mut cfg = m.meta.config;
+            cfg.model = m.net.cfg.clone();
+            (m.vs, m.net, cfg, before)
         }
         None => {
-            let cfg = RunConfig::for_variant(args.start.variant);
+            let mut cfg = RunConfig::for_variant(args.start.variant);
+            if args.network_only.network_only {
+                cfg.model = cfg.model.network_only();
+            }
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);

@@ -15,7 +15,8 @@ use tch::Tensor;
 
 #[derive(Args, Debug)]
 pub struct DemoArgs {
-    /// Demo configuration.
+    /// Demo configuration: a JSON file, or the name of a preset built into the binary (`demo`,
+    /// `cpu-small`, …; the files of configs/).
     #[arg(long, default_value = "configs/demo.json")]
     pub config: PathBuf,
     /// Training steps (overrides the config's steps_per_epoch × epochs).
@@ -61,6 +62,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     let steps = (cfg.train.epochs * cfg.train.steps_per_epoch.max(1)) as i64;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| crate::train::default_run_dir("demo"));
+    let _lock = crate::train::lock::lock_run_dir(&run_dir)?;
     let (train_set, val_set) = source::synthetic(&cfg.train);
     let val_set = val_set.expect("synthetic data has a validation set");
     println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());

@@ -1,8 +1,13 @@
-//! `hnet diagnose`: does each attention block's plan find the true match on held-out synthetic
-//! pairs, does Sinkhorn meet its marginals, and does the network's disparity follow the plan?
+//! `hnet diagnose`: does the network use the second view (the cross-view probe), does each
+//! attention block's plan find the true match on held-out synthetic pairs, does Sinkhorn meet its
+//! marginals, does the network's disparity follow the plan, and where does the gradient go?
 use crate::config::RunConfig;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
+use crate::data::StereoDataset;
+use crate::eval::cross_view::{cross_view, CrossView};
 use crate::eval::matching::{diagnose, table};
+use crate::train::gradient_norms::{gradient_norms, table as gradient_table, GroupNorm};
+use crate::train::Batch;
 use crate::model::HNet;
 use crate::checkpoint::CheckpointMeta;
 use crate::inference::{load_model, LoadedModel};
@@ -25,8 +30,24 @@ pub struct DiagnoseArgs {
     /// Seed of the held-out pairs (training uses the run's seed and seed + 1000003).
     #[arg(long, default_value_t = 424242)]
     pub seed: u64,
+    /// Shift in pixels of the right image for the cross-view probe.
+    #[arg(long, default_value_t = 4)]
+    pub shift: i64,
+    #[command(flatten)]
+    pub network_only: super::NetworkOnlyArg,
+    /// Also print one training step's gradient norm per group of parameters.
+    #[arg(long)]
+    pub gradients: bool,
     #[command(flatten)]
     pub json: super::JsonArg,
+}
+
+/// What `hnet diagnose --json` writes.
+#[derive(serde::Serialize)]
+struct Report {
+    cross_view: CrossView,
+    blocks: Vec<crate::eval::matching::BlockMatching>,
+    gradients: Option<Vec<GroupNorm>>,
 }
 
 pub fn run(args: DiagnoseArgs) -> Result<()> {
@@ -47,17 +68,32 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
+    let model = if args.network_only.network_only { model.network_only() } else { model };
     let world = SyntheticWorld::new(SyntheticConfig { width: model.meta.width, height: model.meta.height, seed: args.seed, count: args.count });
-    let blocks = diagnose(&model, &world)?;
-    if blocks.is_empty() {
-        bail!("{} (variant `{}`) has no MEA attention block to diagnose", model.dir.display(), model.meta.variant);
-    }
+    let cross = cross_view(&model, &world, args.shift)?;
+    // Attention diagnostics need MEA blocks; other variants get the cross-view probe alone.
+    let blocks = if model.net.cfg.has_attention() { diagnose(&model, &world)? } else { vec![] };
+    let gradients = match args.gradients {
+        true => {
+            let pairs: Vec<_> = (0..args.count.min(4)).map(|i| world.get(i)).collect::<Result<_>>()?;
+            let stack = |f: fn(&crate::data::StereoPair) -> &tch::Tensor| tch::Tensor::stack(&pairs.iter().map(|p| f(p).to_device(device)).collect::<Vec<_>>(), 0);
+            Some(gradient_norms(&model, &Batch::plain(&stack(|p| &p.left), &stack(|p| &p.right)))?)
+        }
+        false => None,
+    };
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
-        println!("{} at step {}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
-        print!("{}", table(&blocks));
+        let only = if args.network_only.network_only { ", network only" } else { "" };
+        println!("{} at step {}{only}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
+        print!("{}", cross.report());
+        if !blocks.is_empty() {
+            print!("{}", table(&blocks));
+        }
+        if let Some(g) = &gradients {
+            print!("{}", gradient_table(g));
+        }
     }
     if let Some(out) = &args.json.json {
-        out.write(&blocks)?;
+        out.write(&Report { cross_view: cross, blocks, gradients })?;
     }
     Ok(())
 }

@@ -99,6 +99,8 @@ pub struct EvalArgs {
     /// Twice the inference time.
     #[arg(long, conflicts_with = "pred_disps")]
     pub post_process: bool,
+    #[command(flatten)]
+    pub network_only: super::NetworkOnlyArg,
     /// Also write the checkpoint's disparities as an N×H×W float32 .npy in split order (the
     /// network's input size; frames not evaluated hold zeros), as --pred-disps reads it.
     #[arg(long, value_name = "FILE.npy", conflicts_with = "pred_disps")]
@@ -140,7 +142,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.post_process)?))),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.post_process, args.network_only.network_only)?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -237,7 +239,7 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     if data.skipped() > 0 {
         println!("skipped {} bad pairs (--skip-missing)", data.skipped());
     }
-    let mut predictor = crate::inference::load_predictor(ckpt, args.post_process)?;
+    let mut predictor = crate::inference::load_predictor(ckpt, args.post_process, args.network_only.network_only)?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
     let json = args.json.json.as_ref();
     if !json.is_some_and(|o| o.replaces_text()) {

@@ -44,6 +44,16 @@ impl JsonOut {
     }
 }
 
+/// `--network-only` as `predict`, `eval`, `adapt` and `diagnose` declare it.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct NetworkOnlyArg {
+    /// Run only the stages with trained weights (encoder, attention plans and their read-out,
+    /// refinement on learned features, decoder): no matching of image windows, propagation,
+    /// medians, left-right check or border fill (docs/hnet-plan.md lists the stages).
+    #[arg(long)]
+    pub network_only: bool,
+}
+
 /// `--json [FILE]` as every subcommand declares it.
 #[derive(clap::Args, Debug, Clone)]
 pub struct JsonArg {
@@ -56,7 +66,7 @@ pub struct JsonArg {
 #[derive(Parser, Debug)]
 #[command(
     name = "hnet",
-    version,
+    version = concat!(env!("CARGO_PKG_VERSION"), " (", env!("HNET_LIBTORCH"), ")"),
     about = "H-Net: unsupervised stereo depth estimation (train, evaluate, predict) on libtorch",
     long_about = "H-Net (Huang et al., ICCV 2021): a Siamese ResNet18 encoder-decoder with Mutual Epipolar \
 Attention and optimal-transport matching, trained without depth labels by view synthesis on rectified \

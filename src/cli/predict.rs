@@ -14,6 +14,8 @@ pub struct PredictArgs {
     /// A checkpoint: a run folder (its latest checkpoint) or a checkpoint folder.
     #[arg(long)]
     pub checkpoint: PathBuf,
+    #[command(flatten)]
+    pub network_only: super::NetworkOnlyArg,
     /// Left image, or a folder of left images.
     #[arg(long)]
     pub left: PathBuf,
@@ -109,6 +111,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let pairs = collect_pairs(&args.left, &args.right)?;
     let calib = rig_calib(&args)?;
     let model = load_model(&args.checkpoint, crate::device::selected())?;
+    let model = if args.network_only.network_only { model.network_only() } else { model };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // A bar for folders; each pair's line is printed above it.
     let bar = if pairs.len() > 1 { crate::progress::counting_bar("predicting", pairs.len(), "pairs") } else { indicatif::ProgressBar::hidden() };

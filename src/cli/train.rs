@@ -3,6 +3,7 @@ use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
 use crate::data::source::{self, DataSource};
 use crate::train::checkpoint::resume_point;
+use crate::train::lock::lock_run_dir;
 use crate::train::{default_run_dir, install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -107,13 +108,24 @@ pub fn run(args: TrainArgs) -> Result<()> {
     // A resumed run keeps its checkpoint's settings, with this command's flags applied (the
     // trainer logs each change and refuses those that cannot change mid-run).
     let device = crate::device::selected();
-    let (cfg, mut trainer) = match &args.resume {
-        None => {
-            let cfg = args.run_config()?;
+    let fresh_cfg = match &args.resume {
+        None => Some(args.run_config()?),
+        Some(_) => None,
+    };
+    let run_dir = match (&args.run_dir, &args.resume, &fresh_cfg) {
+        (Some(d), _, _) => d.clone(),
+        (None, Some(r), _) => run_dir_of(r),
+        (None, None, Some(cfg)) => default_run_dir(cfg.variant.name()),
+        (None, None, None) => unreachable!("a fresh run has its config"),
+    };
+    // Before anything reads or cleans the run's checkpoints: one trainer per run folder.
+    let _lock = lock_run_dir(&run_dir)?;
+    let (cfg, mut trainer) = match (&args.resume, fresh_cfg) {
+        (None, Some(cfg)) => {
             let trainer = Trainer::new(&cfg, device)?;
             (cfg, trainer)
         }
-        Some(r) => {
+        (Some(r), _) => {
             let (dir, meta) = resume_point(r)?;
             if let Some(v) = args.variant.filter(|v| *v != meta.variant) {
                 bail!("--resume {}: the run trains `{}`; --variant {v} cannot change mid-run", dir.display(), meta.variant);
@@ -122,14 +134,10 @@ pub fn run(args: TrainArgs) -> Result<()> {
             let trainer = Trainer::resume(&cfg, &dir, &meta, device)?;
             (cfg, trainer)
         }
+        (None, None) => unreachable!("a fresh run has its config"),
     };
     let pairs = PairsOptions { skip_bad: args.skip_bad, left_glob: args.left_glob.clone(), right_glob: args.right_glob.clone() };
     let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split, &pairs)?;
-    let run_dir = match (&args.run_dir, &args.resume) {
-        (Some(d), _) => d.clone(),
-        (None, Some(r)) => run_dir_of(r),
-        (None, None) => default_run_dir(cfg.variant.name()),
-    };
     install_interrupt_handler();
     let opts = TrainOptions { run_dir: run_dir.clone(), max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress };
     let summary = train(&opts, &mut trainer, train_set.as_ref(), val_set.as_deref())?;

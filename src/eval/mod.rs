@@ -3,6 +3,7 @@ use anyhow::Result;
 use tch::Tensor;
 
 pub mod cityscapes;
+pub mod cross_view;
 pub mod disparity;
 pub mod disparity_gt;
 pub mod kitti;

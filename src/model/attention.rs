@@ -31,6 +31,8 @@ pub struct AttentionConfig {
     pub side_cells: i64,
     /// OT only: an occlusion bin that positions without a match send their mass to.
     pub occlusion_bin: bool,
+    /// The output projection starts at zero (the block starts as the identity).
+    pub zero_start: bool,
 }
 
 impl AttentionConfig {
@@ -46,6 +48,7 @@ impl AttentionConfig {
             disparity_band: cfg.disparity_band,
             side_cells,
             occlusion_bin: cfg.occlusion_bin,
+            zero_start: cfg.zero_start_attention,
         }
     }
 }
@@ -121,7 +124,7 @@ impl MutualAttention {
             key,
             value: conv1x1(&vs / "value", channels, inner),
             mass,
-            out: conv1x1_const(&vs / "out", inner, channels, 0.0),
+            out: if cfg.zero_start { conv1x1_const(&vs / "out", inner, channels, 0.0) } else { conv1x1(&vs / "out", inner, channels) },
             bin_similarity: (cfg.matching == Matching::Ot && cfg.occlusion_bin).then(|| vs.var("bin_similarity", &[], nn::Init::Const(BIN_SIMILARITY_INIT))),
         }
     }
@@ -230,7 +233,7 @@ mod tests {
     use tch::{Device, Kind};
 
     fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
-        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, side_cells: 0, occlusion_bin: false };
+        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, side_cells: 0, occlusion_bin: false, zero_start: true };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
 
@@ -291,7 +294,7 @@ mod tests {
         tch::manual_seed(9);
         for matching in [Matching::Eg, Matching::Ot] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, side_cells: 0, occlusion_bin: false };
+            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, side_cells: 0, occlusion_bin: false, zero_start: true };
             let b = MutualAttention::new(vs.root() / "att", 8, cfg);
             let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10
             let (_, m) = b.forward_pair_with_matching(&x); // [2·3, 10, 10]

@@ -75,6 +75,18 @@ pub enum Matching {
     Ot,
 }
 
+/// How the Siamese branches are fused at each encoder level (`model/fusion.rs`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Fusion {
+    /// The paper's (§3.1): each branch's map replaced by a convolution of the concatenated pair.
+    Concat,
+    /// The branch's own map plus the fused one through per-channel gates that start at zero (a
+    /// fresh network is monocular); what checkpoints without this key were trained with.
+    #[default]
+    Gated,
+}
+
 /// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -88,6 +100,13 @@ pub enum Scope {
 pub struct ModelConfig {
     /// Two views in, Siamese encoder + per-scale fusion + Siamese decoder (§3.1). False = Monodepth2 backbone.
     pub siamese: bool,
+    /// How the branches are fused (`concat`, the paper's, or `gated`, which starts monocular).
+    #[serde(default)]
+    pub fusion: Fusion,
+    /// Attention output projections start at zero, so a fresh block is the identity (true for
+    /// checkpoints without this key); false starts them random, as a plain 1×1 convolution.
+    #[serde(default = "default_true")]
+    pub zero_start_attention: bool,
     pub matching: Matching,
     pub scope: Scope,
     /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
@@ -163,6 +182,10 @@ pub struct ModelConfig {
     pub lr_check: f64,
 }
 
+fn default_true() -> bool {
+    true
+}
+
 fn default_residual_range() -> f64 {
     0.05
 }
@@ -177,6 +200,8 @@ impl ModelConfig {
     pub fn preset(variant: Variant) -> Self {
         let base = ModelConfig {
             siamese: true,
+            fusion: Fusion::Concat,
+            zero_start_attention: false,
             matching: Matching::None,
             scope: Scope::Mea,
             encoder_attention: vec![],
@@ -223,7 +248,10 @@ impl ModelConfig {
             // each, a 5×5 median after each grid, two sweeps of propagation with jumps of 32 … 2 px
             // before the image step, a left-right check after it), and then by the decoder, which
             // sees it, instead of decoder blocks (docs/accuracy.md).
+            // Gated fusion and zero-started attention: its read-out carries the second view.
             Variant::HnetPlan => ModelConfig {
+                fusion: Fusion::Gated,
+                zero_start_attention: true,
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
@@ -332,6 +360,14 @@ impl ModelConfig {
             bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);
         }
         Ok(())
+    }
+
+    /// This network with every stage that has no trained weights switched off (`--network-only`):
+    /// no ZNCC step on image windows, no propagation, no medians, no left-right check, no
+    /// border fill. What remains is learned: the encoder, the attention plans and their
+    /// read-out, its refinement on the learned feature grids, and the decoder.
+    pub fn network_only(&self) -> Self {
+        ModelConfig { refine_image_patch: 0, propagation_rounds: 0, lr_check: 0.0, median_filter: 0, border_fill: false, ..self.clone() }
     }
 
     /// True when attention blocks are built.

@@ -84,7 +84,7 @@ impl HNet {
             .map(|i| block(vs / "attention" / format!("decoder{i}"), cfg.decoder_attention.contains(&i), DECODER_CHANNELS[i], i))
             .collect();
         let fusion = if cfg.siamese {
-            (0..5).map(|l| StereoFusion::new(vs / "fusion" / l.to_string(), ENCODER_CHANNELS[l])).collect()
+            (0..5).map(|l| StereoFusion::new(vs / "fusion" / l.to_string(), ENCODER_CHANNELS[l], cfg.fusion)).collect()
         } else {
             vec![]
         };
@@ -322,8 +322,10 @@ mod tests {
 
     #[test]
     fn heads_start_near_one_percent_of_width() {
+        // With gated fusion the heads see the backbone's features alone, so this is the heads'
+        // own start; the paper's concatenating fusion feeds them features that move it.
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::Hnet));
+        let net = HNet::new(&vs.root(), &ModelConfig { fusion: crate::config::Fusion::Gated, ..ModelConfig::preset(Variant::Hnet) });
         let (l, r) = images(1, 64, 128);
         let (d, _) = net.predict_disp(&l, &r);
         let px = crate::model::depth::disp_to_pixels(&d, 128).mean(Kind::Float).double_value(&[]);
@@ -395,10 +397,11 @@ mod tests {
     }
 
     #[test]
-    fn fresh_se_sd_computes_the_backbone() {
+    fn fresh_gated_se_sd_computes_the_backbone() {
         tch::manual_seed(3);
         let vs = nn::VarStore::new(Device::Cpu);
-        let se_sd = HNet::new(&vs.root(), &ModelConfig::preset(Variant::SeSd));
+        let gated = ModelConfig { fusion: crate::config::Fusion::Gated, ..ModelConfig::preset(Variant::SeSd) };
+        let se_sd = HNet::new(&vs.root(), &gated);
         let mut vb = nn::VarStore::new(Device::Cpu);
         let backbone = HNet::new(&vb.root(), &ModelConfig::preset(Variant::Backbone));
         vb.copy(&vs).unwrap(); // every backbone variable exists in SE-SD under the same name

@@ -1,0 +1,87 @@
+//! Does a network use the second view? Two probes on each pair, at the model's input size:
+//! - right = left: the true disparity becomes 0 everywhere, so a stereo network's median
+//!   disparity falls towards 0 while a monocular prior's stays where it was;
+//! - right shifted by k px (its content moved k px to the left): every true disparity grows by
+//!   k, so a stereo network's disparity grows by about k and a monocular prior's not at all.
+use crate::data::StereoDataset;
+use crate::inference::LoadedModel;
+use crate::model::depth::disp_to_pixels;
+use anyhow::{bail, Result};
+use serde::Serialize;
+use tch::{Kind, Tensor};
+
+/// The two probes' results, averaged over pairs (disparities in pixels of the model's input).
+#[derive(Debug, Clone, Serialize)]
+pub struct CrossView {
+    pub pairs: usize,
+    /// Median disparity of the left view on the real pair.
+    pub median_px: f64,
+    /// The same with the right image replaced by the left one (a stereo network reads about 0).
+    pub same_view_median_px: f64,
+    /// (median − same-view median) / median: 1 for stereo, 0 for a monocular prior.
+    pub same_view_drop: f64,
+    /// How far the right image was shifted.
+    pub shift_px: i64,
+    /// Mean change of the disparity under that shift, away from the image sides (stereo: ≈ shift).
+    pub shift_response_px: f64,
+}
+
+/// `image` `[3, H, W]` with its content moved `k` px to the left (the last column repeated).
+pub fn shift_left(image: &Tensor, k: i64) -> Tensor {
+    let w = image.size()[2];
+    let moved = image.narrow(2, k, w - k);
+    let edge = image.narrow(2, w - 1, 1).expand([-1, -1, k], false);
+    Tensor::cat(&[moved, edge], 2)
+}
+
+/// Runs both probes on every pair of `data` (at the model's input size).
+pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> Result<CrossView> {
+    if data.is_empty() {
+        bail!("cross-view probe: no pairs");
+    }
+    let w = model.meta.width;
+    if !(1..w / 4).contains(&shift) {
+        bail!("the cross-view shift must be in 1..{} px for a {w} px wide model, got {shift}", w / 4);
+    }
+    let left_px = |l: &Tensor, r: &Tensor| -> Result<Tensor> { Ok(disp_to_pixels(&model.predict_pair_at_model_size(l, r)?.0, w)) };
+    let median = |t: &Tensor| t.median().double_value(&[]);
+    let (mut med, mut same, mut drop, mut response) = (0.0, 0.0, 0.0, 0.0);
+    for i in 0..data.len() {
+        let pair = data.get(i)?;
+        let prep = |t: &Tensor| crate::image_io::resize_bilinear(t, model.meta.height, w);
+        let (l, r) = (prep(&pair.left), prep(&pair.right));
+        let d = left_px(&l, &r)?;
+        let (m, m_same) = (median(&d), median(&left_px(&l, &l)?));
+        med += m;
+        same += m_same;
+        drop += (m - m_same) / m.max(1e-6);
+        // Left columns past the first quarter, whose shifted match stays inside the right image.
+        let moved = left_px(&l, &shift_left(&r, shift))? - &d;
+        response += moved.narrow(1, w / 4, w - w / 4).mean(Kind::Float).double_value(&[]);
+    }
+    let n = data.len() as f64;
+    Ok(CrossView { pairs: data.len(), median_px: med / n, same_view_median_px: same / n, same_view_drop: drop / n, shift_px: shift, shift_response_px: response / n })
+}
+
+impl CrossView {
+    /// The lines `hnet diagnose` prints.
+    pub fn report(&self) -> String {
+        format!(
+            "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {} px: disparity {:+.2} px (stereo ≈ {:+}, monocular 0)\n",
+            self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_px, self.shift_response_px, self.shift_px
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn shifting_moves_content_left_and_repeats_the_edge() {
+        let img = Tensor::arange(6, (Kind::Float, Device::Cpu)).view([1, 1, 6]).expand([3, 1, 6], false).contiguous();
+        let s = shift_left(&img, 2);
+        assert_eq!(Vec::<f32>::try_from(&s.get(0).view([-1])).unwrap(), vec![2.0, 3.0, 4.0, 5.0, 5.0, 5.0]);
+    }
+}
