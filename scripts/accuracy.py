@@ -1,11 +1,11 @@
 #!/usr/bin/env python3
-"""Held-out accuracy benchmark (issue 8): renders synthetic pairs with a seed that training never
+"""Held-out accuracy benchmark: renders synthetic pairs with a seed that training never
 uses (training uses the run's seed, validation seed + 1000003), predicts them with each hnet run
 given and with OpenCV SGBM (blockSize 5, 3-way mode, holes filled from the left), and prints one
 table of the standard depth metrics (per-image means, ground truth in (1e-3, 80) m, predictions
 clamped to that range, as `hnet eval` does).
 
-    scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--json out.json] RUN...
+    scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--network-only] [--json out.json] RUN...
 """
 import argparse, json, os, subprocess, sys, tempfile
 import numpy as np
@@ -94,6 +94,8 @@ def main():
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--height", type=int, default=96)
     ap.add_argument("--no-sgbm", action="store_true")
+    ap.add_argument("--network-only", action="store_true",
+                    help="also score each run with only its trained stages (hnet predict --network-only)")
     ap.add_argument("--breakdown", action="store_true", help="also print where each run's abs_rel comes from")
     ap.add_argument("--json", help="write the table as JSON here")
     ap.add_argument("--work", help="folder for the rendered pairs and predictions (default: a temporary one)")
@@ -117,17 +119,20 @@ def main():
             d = sgbm_disparity(l, r, num_disp)
             ms.append(metrics(gt, fx * baseline / np.maximum(d, 0.1)))
         rows[f"SGBM (blockSize 5, 3-way, {num_disp} disparities)"] = mean(ms)
+    modes = [("", [])] + ([(" (network only)", ["--network-only"])] if a.network_only else [])
     for i, run in enumerate(a.runs):
-        out = os.path.join(work, f"pred{i}")
-        subprocess.run([a.hnet, "predict", "--checkpoint", run, "--left", os.path.join(data, "left"),
-                        "--right", os.path.join(data, "right"), "--out", out, "--fx", str(fx),
-                        "--baseline", str(baseline)], check=True, stdout=subprocess.DEVNULL)
-        preds = [np.load(os.path.join(out, n + "_depth.npy")) for n in names]
-        rows[run] = mean([metrics(gt, p) for gt, p in zip(gts, preds)])
-        if a.breakdown:
-            print(f"\nwhere {run}'s abs_rel {rows[run]['abs_rel']:.4f} comes from:")
-            for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline).items():
-                print(f"  {g:20s} {part:.4f} ({100 * frac:4.1f} % of it) on {100 * pixels:4.1f} % of the pixels")
+        for j, (label, flags) in enumerate(modes):
+            out = os.path.join(work, f"pred{i}-{j}")
+            subprocess.run([a.hnet, "predict", "--checkpoint", run, "--left", os.path.join(data, "left"),
+                            "--right", os.path.join(data, "right"), "--out", out, "--fx", str(fx),
+                            "--baseline", str(baseline)] + flags, check=True, stdout=subprocess.DEVNULL)
+            preds = [np.load(os.path.join(out, n + "_depth.npy")) for n in names]
+            name = run + label
+            rows[name] = mean([metrics(gt, p) for gt, p in zip(gts, preds)])
+            if a.breakdown:
+                print(f"\nwhere {name}'s abs_rel {rows[name]['abs_rel']:.4f} comes from:")
+                for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline).items():
+                    print(f"  {g:20s} {part:.4f} ({100 * frac:4.1f} % of it) on {100 * pixels:4.1f} % of the pixels")
     print(f"\n{a.count} held-out synthetic pairs, {a.width}x{a.height}, seed {a.seed} ({data})\n")
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
     print("| method | " + " | ".join(keys) + " |")

@@ -47,6 +47,12 @@ pub struct TrainConfig {
     pub pretrained_encoder: Option<String>,
     /// Save a checkpoint every this many steps (0 = only at epoch ends).
     pub checkpoint_every: usize,
+    /// Proxy supervision (`hnet-plan` only, `loss/proxy.rs`): weight of the loss that pulls the
+    /// network's own outputs towards its full pipeline where that passes a left-right check;
+    /// 0 = off. Training then runs the `--network-only` path.
+    pub proxy_weight: f64,
+    /// The left-right check threshold in pixels for the proxy's confident matches.
+    pub proxy_check_px: f64,
 }
 
 impl Default for TrainConfig {
@@ -73,6 +79,8 @@ impl Default for TrainConfig {
             seed: 0,
             pretrained_encoder: None,
             checkpoint_every: 0,
+            proxy_weight: 0.0,
+            proxy_check_px: 1.0,
         }
     }
 }
@@ -112,6 +120,12 @@ impl TrainConfig {
         }
         if !(0.0..1.0).contains(&self.color_jitter) {
             bail!("train.color_jitter must be in [0, 1), got {}", self.color_jitter);
+        }
+        if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
+            bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);
+        }
+        if !(self.proxy_check_px > 0.0 && self.proxy_check_px.is_finite()) {
+            bail!("train.proxy_check_px must be a positive number of pixels, got {}", self.proxy_check_px);
         }
         if self.synthetic_train < 1 {
             bail!("train.synthetic_train must be at least 1, got {}", self.synthetic_train);
@@ -179,7 +193,11 @@ impl RunConfig {
 
     pub fn validate(&self) -> Result<()> {
         self.model.validate()?;
-        self.train.validate()
+        self.train.validate()?;
+        if self.train.proxy_weight > 0.0 && (self.model.plan_readout.is_none() || self.model.refine_image_patch == 0) {
+            bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan)");
+        }
+        Ok(())
     }
 }
 

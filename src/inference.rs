@@ -3,10 +3,39 @@
 use crate::checkpoint::{load_meta, resolve, CheckpointMeta, MODEL_FILE};
 use crate::eval::DisparityPredictor;
 use crate::image_io::resize_bilinear;
+use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use tch::{nn, Device, Tensor};
+
+/// The size a checkpoint's network runs at on a pair (`--size`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputSize {
+    /// The pair's own size (the network is fully convolutional; any size ≥ 64×64 works).
+    Native,
+    /// The checkpoint's training size: the pair is resized to it and the disparity back.
+    Train,
+    /// This width and height.
+    Fixed { width: i64, height: i64 },
+}
+
+impl std::str::FromStr for InputSize {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Self> {
+        match s {
+            "native" => Ok(InputSize::Native),
+            "train" => Ok(InputSize::Train),
+            _ => {
+                let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| Some((w.parse::<i64>().ok()?, h.parse::<i64>().ok()?)));
+                match parsed {
+                    Some((width, height)) if width >= MIN_INPUT_SIDE && height >= MIN_INPUT_SIDE => Ok(InputSize::Fixed { width, height }),
+                    _ => bail!("--size must be `native`, `train` or WIDTHxHEIGHT (each at least {MIN_INPUT_SIDE}), got `{s}`"),
+                }
+            }
+        }
+    }
+}
 
 /// A network restored from a checkpoint.
 pub struct LoadedModel {
@@ -14,6 +43,8 @@ pub struct LoadedModel {
     pub net: HNet,
     pub meta: CheckpointMeta,
     pub dir: PathBuf,
+    /// The size the network runs at on a pair (the checkpoint's training size unless set).
+    pub size: InputSize,
 }
 
 /// Loads the network of a checkpoint (run folder, checkpoint folder or file inside one).
@@ -26,7 +57,7 @@ pub fn load_model(path: &Path, device: Device) -> Result<LoadedModel> {
     let net = HNet::new(&vs.root(), &meta.config.model);
     let weights = dir.join(MODEL_FILE);
     vs.load(&weights).with_context(|| format!("cannot load weights {}", weights.display()))?;
-    Ok(LoadedModel { vs, net, meta, dir })
+    Ok(LoadedModel { vs, net, meta, dir, size: InputSize::Train })
 }
 
 impl LoadedModel {
@@ -36,8 +67,23 @@ impl LoadedModel {
         self
     }
 
+    /// Runs the network at `size` from now on.
+    pub fn at_size(mut self, size: InputSize) -> Self {
+        self.size = size;
+        self
+    }
+
+    /// The (height, width) the network runs at for a pair of `h`×`w` pixels.
+    pub fn input_size(&self, h: i64, w: i64) -> (i64, i64) {
+        match self.size {
+            InputSize::Native => (h, w),
+            InputSize::Train => (self.meta.height, self.meta.width),
+            InputSize::Fixed { width, height } => (height, width),
+        }
+    }
+
     /// Network disparity of both views for one pair `[3, H, W]` at any size: resized to the
-    /// model's size, predicted, and resized back (bilinear).
+    /// input size ([`Self::input_size`]), predicted, and resized back (bilinear).
     pub fn predict_pair(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
         let (h, w) = (left.size()[1], left.size()[2]);
         let (dl, dr) = self.predict_pair_at_model_size(left, right)?;
@@ -45,12 +91,17 @@ impl LoadedModel {
     }
 
     /// [`LoadedModel::predict_pair`] without the resize back: both views' disparities at the
-    /// model's input size, on the CPU.
+    /// input size, on the CPU. Away from the training width, the settings in pixels scale with
+    /// the width ([`crate::config::ModelConfig::for_width`]).
     pub fn predict_pair_at_model_size(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
-        if left.size() != right.size() {
-            bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
+        HNet::check_pair(left, right)?;
+        let (h, w) = self.input_size(left.size()[1], left.size()[2]);
+        if (h, w) != (self.meta.height, self.meta.width) {
+            crate::model::memory::check_fits(&self.net.cfg, 1, h, w, false, crate::model::memory::available_bytes())
+                .with_context(|| format!("checkpoint {} at {w}x{h} (try --size train or a smaller --size)", self.dir.display()))?;
         }
-        Ok(self.net.predict_pair_at_input_size(left, right, (self.meta.height, self.meta.width), self.vs.device()))
+        let stages = self.net.cfg.for_width(self.meta.width, w);
+        Ok(self.net.predict_pair_with(&stages, left, right, (h, w), self.vs.device()))
     }
 }
 
@@ -84,10 +135,19 @@ impl DisparityPredictor for PostProcessed {
     }
 }
 
-/// A boxed predictor for `hnet eval`, post-processed with `post_process`, the stages without
-/// trained weights off with `network_only`.
-pub fn load_predictor(path: &Path, post_process: bool, network_only: bool) -> Result<Box<dyn DisparityPredictor>> {
-    let model = load_model(path, crate::device::selected())?;
-    let model = if network_only { model.network_only() } else { model };
-    Ok(if post_process { Box::new(PostProcessed(model)) } else { Box::new(model) })
+/// How `hnet eval` runs a checkpoint.
+#[derive(Clone, Copy, Debug)]
+pub struct PredictorOptions {
+    /// monodepth2's post-processing ([`PostProcessed`]).
+    pub post_process: bool,
+    /// Only the stages with trained weights ([`LoadedModel::network_only`]).
+    pub network_only: bool,
+    pub size: InputSize,
+}
+
+/// A boxed predictor for `hnet eval`.
+pub fn load_predictor(path: &Path, opts: PredictorOptions) -> Result<Box<dyn DisparityPredictor>> {
+    let model = load_model(path, crate::device::selected())?.at_size(opts.size);
+    let model = if opts.network_only { model.network_only() } else { model };
+    Ok(if opts.post_process { Box::new(PostProcessed(model)) } else { Box::new(model) })
 }

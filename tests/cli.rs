@@ -293,3 +293,43 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
     let t = text(&o);
     assert!(!o.status.success() && t.contains("eft.png") && !t.contains("panicked"), "{t}");
 }
+
+/// abs_rel of a predicted depth map against a synthetic ground truth (KITTI's 16-bit PNG, /256).
+fn abs_rel(pred: &Path, gt: &Path) -> f64 {
+    let p = Tensor::read_npy(pred).unwrap();
+    let g = hnet::image_io::load_png16(gt).unwrap() / 256.0;
+    assert_eq!(p.size(), g.size(), "the prediction has the ground truth's size");
+    let valid = g.gt(1e-3).logical_and(&g.lt(80.0));
+    let (p, g) = (p.masked_select(&valid), g.masked_select(&valid));
+    ((p.clamp(1e-3, 80.0) - &g).abs() / &g).mean(Kind::Float).double_value(&[])
+}
+
+#[test]
+fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
+    let dir = tempfile::tempdir().unwrap();
+    // A fresh hnet-plan (a stereo matcher before any training) saved at 320×96.
+    let cfg = dir.path().join("plan.json");
+    std::fs::write(&cfg, r#"{"variant": "hnet-plan", "train": {"height": 96, "width": 320, "synthetic_train": 2, "synthetic_val": 1}}"#).unwrap();
+    let run = dir.path().join("run");
+    let o = hnet(&["train", "--config", cfg.to_str().unwrap(), "--max-steps", "0", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o));
+    // One 640×480 pair: 4:3 at five times the rows the checkpoint was trained on.
+    let pairs = dir.path().join("pairs");
+    let o = hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "1", "--width", "640", "--height", "480", "--seed", "31"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let calib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
+    let (fx, baseline) = (calib["fx"].to_string(), calib["baseline"].to_string());
+    let score = |size: &str| {
+        let out = dir.path().join(format!("out-{size}"));
+        let o = hnet(&[
+            "predict", "--checkpoint", run.to_str().unwrap(), "--left", pairs.join("left/000000.png").to_str().unwrap(),
+            "--right", pairs.join("right/000000.png").to_str().unwrap(), "--out", out.to_str().unwrap(), "--fx", &fx, "--baseline", &baseline, "--size", size,
+        ]);
+        assert!(o.status.success(), "--size {size}: {}", text(&o));
+        abs_rel(&out.join("000000_depth.npy"), &pairs.join("depth_left/000000.png"))
+    };
+    let (native, squashed) = (score("native"), score("train"));
+    assert!(native < squashed, "native abs_rel {native:.4} is not below the squashed prediction's {squashed:.4}");
+    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", "x.png", "--right", "y.png", "--out", "o", "--size", "12x9000"]);
+    assert!(!o.status.success() && text(&o).contains("--size") && !text(&o).contains("panicked"), "{}", text(&o));
+}

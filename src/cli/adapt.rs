@@ -53,6 +53,10 @@ pub struct AdaptArgs {
     /// keeps them off.
     #[command(flatten)]
     pub network_only: super::NetworkOnlyArg,
+    /// The size the starting checkpoint is scored at before adapting (the adapted network
+    /// predicts at the pair's own size).
+    #[command(flatten)]
+    pub size: super::SizeArg,
 }
 
 /// The left view's disparity scored against the ground truth, which must have a valid pixel.
@@ -83,7 +87,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     // Start: a checkpoint (scored as it would normally predict) or a fresh network.
     let (vs, net, cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
-            let m = load_model(p, device)?;
+            let m = load_model(p, device)?.at_size(args.size.size.unwrap_or(crate::inference::InputSize::Native));
             let m = if args.network_only.network_only { m.network_only() } else { m };
             let before = m.predict_pair(&left, &right)?.0;
             let mut cfg = m.meta.config;

@@ -34,6 +34,9 @@ pub struct BenchArgs {
     /// propagation and left-right check), averaged over the timed repetitions.
     #[arg(long)]
     pub profile: bool,
+    /// Time training steps with proxy supervision of this weight (`train.proxy_weight`).
+    #[arg(long, default_value_t = 0.0)]
+    pub proxy_weight: f64,
 }
 
 /// Peak resident set size of this process in bytes (Linux `VmHWM`), if available.
@@ -64,7 +67,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
     let device = crate::device::selected();
-    let cfg = RunConfig::for_variant(args.variant);
+    let mut cfg = RunConfig::for_variant(args.variant);
+    cfg.train.proxy_weight = args.proxy_weight;
+    cfg.validate()?;
     crate::model::memory::check_fits(&cfg.model, args.batch, args.height, args.width, true, crate::model::memory::available_bytes())?;
     let vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &cfg.model);

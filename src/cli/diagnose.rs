@@ -62,7 +62,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
             tch::manual_seed(cfg.train.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);
-            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.start.variant)) }
+            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.start.variant)), size: crate::inference::InputSize::Train }
         }
     };
     if args.count == 0 {

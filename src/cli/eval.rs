@@ -1,12 +1,12 @@
 //! `hnet eval`: depth evaluation on KITTI (Eigen split, improved benchmark GT, or a split file)
 //! and Cityscapes, from a checkpoint or a `.npy` of predicted disparities (see docs/kitti.md).
+use crate::inference::{InputSize, PredictorOptions};
 use crate::data::cityscapes::Cityscapes;
 use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth, GtKind};
 use crate::data::kitti::KittiRaw;
 use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
 use crate::eval::DisparityPredictor;
 use anyhow::{bail, Context, Result};
-use indicatif::ProgressBar;
 use tch::{Device, Kind, Tensor};
 use clap::{ArgGroup, Args};
 use std::io::Write;
@@ -34,7 +34,7 @@ impl Source {
     /// Sets the progress bar's length: the frames a predictor will be run on at most.
     fn expect(&self, frames: usize) {
         if let Source::Predictor(p) = self {
-            p.bar.set_length(frames as u64);
+            p.bar.set_len(frames);
         }
     }
 }
@@ -42,13 +42,13 @@ impl Source {
 /// A predictor that ticks a progress bar (stderr; drawn only on a terminal) at every frame.
 struct WithProgress {
     inner: Box<dyn DisparityPredictor>,
-    bar: ProgressBar,
+    bar: crate::progress::Progress,
 }
 
 impl WithProgress {
     fn new(inner: Box<dyn DisparityPredictor>) -> Self {
         // Its length is set once the protocol knows how many frames it scores.
-        let bar = crate::progress::counting_bar("predicting", 0, "frames");
+        let bar = crate::progress::Progress::new("predicting", 0, "frames");
         WithProgress { inner, bar }
     }
 }
@@ -56,14 +56,14 @@ impl WithProgress {
 impl DisparityPredictor for WithProgress {
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
         let d = self.inner.predict_left(left, right);
-        self.bar.inc(1);
+        self.bar.inc(String::new);
         d
     }
 }
 
 impl Drop for WithProgress {
     fn drop(&mut self) {
-        self.bar.finish_and_clear();
+        self.bar.finish();
     }
 }
 
@@ -101,6 +101,8 @@ pub struct EvalArgs {
     pub post_process: bool,
     #[command(flatten)]
     pub network_only: super::NetworkOnlyArg,
+    #[command(flatten)]
+    pub size: super::SizeArg,
     /// Also write the checkpoint's disparities as an N×H×W float32 .npy in split order (the
     /// network's input size; frames not evaluated hold zeros), as --pred-disps reads it.
     #[arg(long, value_name = "FILE.npy", conflicts_with = "pred_disps")]
@@ -133,6 +135,13 @@ pub struct EvalArgs {
     pub per_image: Option<PathBuf>,
 }
 
+impl EvalArgs {
+    /// How the checkpoint runs, with `size` unless `--size` is given.
+    fn predictor_options(&self, size: InputSize) -> PredictorOptions {
+        PredictorOptions { post_process: self.post_process, network_only: self.network_only.network_only, size: self.size.size.unwrap_or(size) }
+    }
+}
+
 pub fn run(args: EvalArgs) -> Result<()> {
     if args.split == EvalSplit::Pairs {
         return run_pairs(&args);
@@ -142,7 +151,7 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.post_process, args.network_only.network_only)?))),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.predictor_options(InputSize::Train))?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -239,7 +248,7 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
     if data.skipped() > 0 {
         println!("skipped {} bad pairs (--skip-missing)", data.skipped());
     }
-    let mut predictor = crate::inference::load_predictor(ckpt, args.post_process, args.network_only.network_only)?;
+    let mut predictor = crate::inference::load_predictor(ckpt, args.predictor_options(InputSize::Native))?;
     let report = crate::eval::disparity::evaluate_pairs(&data, gt, predictor.as_mut())?;
     let json = args.json.json.as_ref();
     if !json.is_some_and(|o| o.replaces_text()) {

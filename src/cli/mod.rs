@@ -54,6 +54,17 @@ pub struct NetworkOnlyArg {
     pub network_only: bool,
 }
 
+/// `--size` as `predict`, `eval` and `adapt` declare it.
+#[derive(clap::Args, Debug, Clone, Copy)]
+pub struct SizeArg {
+    /// The size the network runs at: `native` (the pair's own size, padded as the network needs;
+    /// the default of predict, adapt and eval --split pairs), `train` (the checkpoint's training
+    /// size, the pair resized to it and the depth back; the default of the KITTI and Cityscapes
+    /// protocols) or WIDTHxHEIGHT.
+    #[arg(long, value_name = "native|train|WxH")]
+    pub size: Option<crate::inference::InputSize>,
+}
+
 /// `--json [FILE]` as every subcommand declares it.
 #[derive(clap::Args, Debug, Clone)]
 pub struct JsonArg {

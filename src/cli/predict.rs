@@ -4,7 +4,8 @@ use crate::image_io::{colorize_inverse, load_rgb, require_file, save_rgb, write_
 use crate::viz::attention::{attention_picture, attention_rows};
 use crate::data::pairs::is_image;
 use crate::data::calib::RigCalib;
-use crate::inference::load_model;
+use crate::inference::{load_model, InputSize};
+use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -16,6 +17,8 @@ pub struct PredictArgs {
     pub checkpoint: PathBuf,
     #[command(flatten)]
     pub network_only: super::NetworkOnlyArg,
+    #[command(flatten)]
+    pub size: super::SizeArg,
     /// Left image, or a folder of left images.
     #[arg(long)]
     pub left: PathBuf,
@@ -110,11 +113,11 @@ fn rig_calib(args: &PredictArgs) -> Result<RigCalib> {
 pub fn run(args: PredictArgs) -> Result<()> {
     let pairs = collect_pairs(&args.left, &args.right)?;
     let calib = rig_calib(&args)?;
-    let model = load_model(&args.checkpoint, crate::device::selected())?;
+    let model = load_model(&args.checkpoint, crate::device::selected())?.at_size(args.size.size.unwrap_or(InputSize::Native));
     let model = if args.network_only.network_only { model.network_only() } else { model };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // A bar for folders; each pair's line is printed above it.
-    let bar = if pairs.len() > 1 { crate::progress::counting_bar("predicting", pairs.len(), "pairs") } else { indicatif::ProgressBar::hidden() };
+    let bar = if pairs.len() > 1 { Progress::new("predicting", pairs.len(), "pairs") } else { Progress::hidden() };
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);
         let w = left.size()[2];
@@ -136,9 +139,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
         if args.both {
             write_depth_maps(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
         }
-        bar.suspend(|| println!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display()));
-        bar.inc(1);
+        bar.println(&format!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display()));
+        bar.inc(String::new);
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok(())
 }

@@ -383,7 +383,7 @@ mod tests {
                 tch::manual_seed(seed as i64);
                 let (l, r) = (Tensor::rand([2, 3, h, w], o), Tensor::rand([2, 3, h, w], o));
                 let scales = if h >= 8 { 3 } else { 1 };
-                let cfg = LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales, automask, disparity_width: None };
+                let cfg = LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales, automask, disparity_width: None, proxy: None };
                 // Network disparities whose pixels span −0.3 w … 1.3 w: some samples fall off each side.
                 let unit = crate::model::depth::disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
                 let disps: Vec<Tensor> = (0..scales).map(|s| (Tensor::rand([4, 1, (h >> s).max(1), (w >> s).max(1)], o) * 1.6 - 0.3) * (w as f64 / unit)).collect();

@@ -4,6 +4,7 @@
 //! total is averaged over scales and views (Eq. 9).
 pub mod fused;
 pub mod photometric;
+pub mod proxy;
 pub mod smoothness;
 
 use crate::image_io::resize_bilinear;
@@ -27,6 +28,8 @@ pub struct LossConfig {
     /// Width whose 0.058·width converts network disparity to pixels; None = the images' width.
     /// Crops of a larger image set it to the full image's width so disparity keeps one meaning.
     pub disparity_width: Option<i64>,
+    /// Proxy supervision of the network's own outputs by its full pipeline (`proxy.rs`).
+    pub proxy: Option<proxy::ProxyConfig>,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -123,7 +126,7 @@ mod tests {
     use tch::Device;
 
     fn cfg() -> LossConfig {
-        LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales: 4, automask: false, disparity_width: None }
+        LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales: 4, automask: false, disparity_width: None, proxy: None }
     }
 
     /// A textured pair with a constant true pixel disparity `d` (right = left shifted by d).

@@ -370,6 +370,20 @@ impl ModelConfig {
         ModelConfig { refine_image_patch: 0, propagation_rounds: 0, lr_check: 0.0, median_filter: 0, border_fill: false, ..self.clone() }
     }
 
+    /// This config for images `width` pixels wide when it was trained at `trained_width`: the
+    /// settings in image pixels (side padding, propagation jumps) scale with the width, so they
+    /// cover the same part of the scene; fractions of the width (the band) and grid-cell radii
+    /// need no change.
+    pub fn for_width(&self, trained_width: i64, width: i64) -> Self {
+        if width == trained_width || trained_width <= 0 {
+            return self.clone();
+        }
+        let k = width as f64 / trained_width as f64;
+        let side_padding = if self.side_padding == 0 { 0 } else { (((self.side_padding as f64 * k) / 32.0).round().max(1.0) as i64 * 32).min(256) };
+        let propagation_jumps = self.propagation_jumps.iter().map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64)).collect();
+        ModelConfig { side_padding, propagation_jumps, ..self.clone() }
+    }
+
     /// True when attention blocks are built.
     pub fn has_attention(&self) -> bool {
         self.matching != Matching::None

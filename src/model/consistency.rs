@@ -20,13 +20,28 @@ pub fn fill_inconsistent(disp_px: &Tensor, threshold: f64) -> Tensor {
     Tensor::cat(&[l, r], 0)
 }
 
-/// The check and the fill for left views `own` against the right views' disparities `other`.
-fn fill_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
+/// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) pass the check: their
+/// match lies inside the other view and reads a disparity within `threshold` of their own.
+pub fn consistent(disp_px: &Tensor, threshold: f64) -> Tensor {
+    let b = disp_px.size()[0] / 2;
+    let (left, right) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
+    let mirrored = |t: &Tensor| t.flip([3]);
+    let l = kept_left_view(&left, &right, threshold);
+    let r = mirrored(&kept_left_view(&mirrored(&right), &mirrored(&left), threshold));
+    Tensor::cat(&[l, r], 0)
+}
+
+/// The check for left views `own` against the right views' disparities `other`.
+fn kept_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
     let w = own.size()[3];
     let x = Tensor::arange(w, (Kind::Float, own.device())).view([1, 1, 1, w]);
     let partner = reconstruct(other, own, Target::Left); // the right view's disparity at x − d
-    let kept = (own - partner).abs().le(threshold).logical_and(&(x - own).ge(0.0));
-    fill_row_gaps(own, &kept)
+    (own - partner).abs().le(threshold).logical_and(&(x - own).ge(0.0))
+}
+
+/// The check and the fill for left views `own` against the right views' disparities `other`.
+fn fill_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
+    fill_row_gaps(own, &kept_left_view(own, other, threshold))
 }
 
 /// Each pixel not `kept` takes the smaller of the nearest kept values to its left and right on

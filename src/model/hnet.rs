@@ -102,6 +102,19 @@ impl HNet {
         }
     }
 
+    /// Rejects a pair `[3, H, W]` the network cannot take, naming the problem (smaller than
+    /// 64×64 is fine: [`Self::predict_pair_with`] pads it).
+    pub fn check_pair(left: &Tensor, right: &Tensor) -> Result<()> {
+        let (ls, rs) = (left.size(), right.size());
+        if ls.len() != 3 || ls[0] != 3 {
+            bail!("expected an image as [3, H, W], got {ls:?}");
+        }
+        if ls != rs {
+            bail!("left and right images differ in size: {ls:?} vs {rs:?}");
+        }
+        Ok(())
+    }
+
     /// Rejects inputs the network cannot take, naming the problem.
     pub fn check_input(left: &Tensor, right: &Tensor) -> Result<()> {
         let (ls, rs) = (left.size(), right.size());
@@ -119,25 +132,41 @@ impl HNet {
 
     /// Disparity maps for both views at all scales. Sizes need not be multiples of 32.
     pub fn forward_t(&self, left: &Tensor, right: &Tensor, train: bool) -> HNetOutput {
-        self.forward_inner(left, right, train, left.size()[3], None)
+        self.forward_inner(&self.cfg, left, right, train, left.size()[3], None)
     }
 
     /// [`Self::forward_t`] for crops of a wider image: disparities keep the units of an image
     /// `disparity_width` pixels wide (what the loss converts them to pixels with).
     pub fn forward_crop(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64) -> HNetOutput {
-        self.forward_inner(left, right, train, disparity_width, None)
+        self.forward_inner(&self.cfg, left, right, train, disparity_width, None)
+    }
+
+    /// [`Self::forward_crop`] with only the stages that have trained weights
+    /// ([`ModelConfig::network_only`]), whatever this network's config says.
+    pub fn forward_network_only(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64) -> HNetOutput {
+        self.forward_inner(&self.cfg.network_only(), left, right, train, disparity_width, None)
+    }
+
+    /// The teacher of proxy supervision (`loss/proxy.rs`): the full pipeline at inference, without
+    /// its left-right fill (the loss checks the views itself); the read-out at full resolution,
+    /// before the decoder's residual, `[2B, 1, H, W]` in network units.
+    pub fn forward_teacher(&self, left: &Tensor, right: &Tensor, disparity_width: i64) -> Tensor {
+        let stages = ModelConfig { lr_check: 0.0, ..self.cfg.clone() };
+        let out = self.forward_inner(&stages, left, right, false, disparity_width, None);
+        let readout = out.readout.expect("proxy supervision needs plan_readout (checked with the config)");
+        readout.upsample_bilinear2d([left.size()[2], left.size()[3]], false, None, None)
     }
 
     /// Inference that also returns every attention block's matching matrix (for pictures).
     pub fn forward_with_attention(&self, left: &Tensor, right: &Tensor) -> (HNetOutput, Vec<AttentionRecord>) {
         let mut records = Vec::new();
-        let out = tch::no_grad(|| self.forward_inner(left, right, false, left.size()[3], Some(&mut records)));
+        let out = tch::no_grad(|| self.forward_inner(&self.cfg, left, right, false, left.size()[3], Some(&mut records)));
         (out, records)
     }
 
-    fn forward_inner(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
+    fn forward_inner(&self, stages: &ModelConfig, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
         let (batch, image_w) = (left.size()[0], left.size()[3]);
-        let sides = SidePadding { pad: self.cfg.side_padding, image_w };
+        let sides = SidePadding { pad: stages.side_padding, image_w };
         let x = sides.apply(&Tensor::cat(&[left, right], 0));
         let (h, w) = (x.size()[2], x.size()[3]);
         // Network disparity per pixel of a grid `fw` pixels wide over the (padded) input, in units
@@ -161,7 +190,7 @@ impl HNet {
             let mut f = time("encoder", || self.encoder.stage(level, &feats[level - 1], train));
             if let Some(att) = &self.encoder_attention[level] {
                 let (y, m) = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
-                if self.cfg.plan_readout == Some(level) {
+                if stages.plan_readout == Some(level) {
                     readout = Some(time("read-out", || plan_disparity(&m, 2 * batch, f.size()[2]))); // pixels of this grid
                 }
                 f = y;
@@ -172,21 +201,21 @@ impl HNet {
         // with `refine_image_patch`, on the image's own grid after `propagation_rounds` of
         // propagation (edge pixels without a match filled from inside at each grid, at the real
         // image's sides, and median-filtered), then in network units.
-        let fill = |px: Tensor| match (self.cfg.border_fill, band_pixels(self.cfg.disparity_band, sides.real_columns(px.size()[3]).1)) {
+        let fill = |px: Tensor| match (stages.border_fill, band_pixels(stages.disparity_band, sides.real_columns(px.size()[3]).1)) {
             (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
             _ => px,
         };
         // After each grid: edge pixels filled, then isolated wrong matches removed by the median.
-        let clean = |px: Tensor| match self.cfg.median_filter {
+        let clean = |px: Tensor| match stages.median_filter {
             0 => fill(px),
             k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
         };
         let readout = readout.map(|px| {
             let mut px = time("read-out", || clean(px));
-            let (radius, patch) = (self.cfg.refine_radius, self.cfg.refine_image_patch);
+            let (radius, patch) = (stages.refine_radius, stages.refine_image_patch);
             let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
             if radius > 0 {
-                for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+                for f in feats[..stages.plan_readout.unwrap_or(0)].iter().rev() {
                     px = time("refinement", || clean(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius)));
                 }
             }
@@ -194,18 +223,18 @@ impl HNet {
                 px = upsample(&px, h, w);
                 // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
                 // and its steps took 1.8× as long.
-                let rounds = if train { 0 } else { self.cfg.propagation_rounds };
-                px = time("propagation", || propagate_on_images(&x, &px, patch, &self.cfg.propagation_jumps, rounds));
+                let rounds = if train { 0 } else { stages.propagation_rounds };
+                px = time("propagation", || propagate_on_images(&x, &px, patch, &stages.propagation_jumps, rounds));
                 px = time("refinement", || clean(refine_on_images(&x, &px, radius, patch)));
             }
             // At inference only, like propagation: the finest map checked against the other view's.
-            if !train && self.cfg.lr_check > 0.0 {
-                px = time("left-right check", || clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, self.cfg.lr_check))));
+            if !train && stages.lr_check > 0.0 {
+                px = time("left-right check", || clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, stages.lr_check))));
             }
             let fw = px.size()[3];
             px * per_pixel(fw)
         });
-        if self.cfg.siamese {
+        if stages.siamese {
             feats = time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect());
         }
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
@@ -222,12 +251,12 @@ impl HNet {
                 let _decoder = Section::new("decoder");
                 let head = self.decoder.disp_head(i, &y);
                 disps[i] = match &readout {
-                    None => sigmoid_to_disp(&head.sigmoid(), self.cfg.min_depth, self.cfg.max_depth),
+                    None => sigmoid_to_disp(&head.sigmoid(), stages.min_depth, stages.max_depth),
                     Some(r) => {
                         let (hs, ws) = (head.size()[2], head.size()[3]);
                         let base = r.upsample_bilinear2d([hs, ws], false, None, None);
-                        let residual = head.tanh() * (self.cfg.residual_range * image_w as f64 * per_pixel(w));
-                        (base + residual).clamp_min(1.0 / self.cfg.max_depth)
+                        let residual = head.tanh() * (stages.residual_range * image_w as f64 * per_pixel(w));
+                        (base + residual).clamp_min(1.0 / stages.max_depth)
                     }
                 };
             }
@@ -251,9 +280,23 @@ impl HNet {
 
     /// [`HNet::predict_pair_at`] without the resize back: both views' disparities at `size`, on the CPU.
     pub fn predict_pair_at_input_size(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
-        let prep = |t: &Tensor| resize_bilinear(&t.to_device(device), size.0, size.1).unsqueeze(0);
-        let (dl, dr) = self.predict_disp(&prep(left), &prep(right));
-        let cpu = |d: Tensor| d.squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
+        self.predict_pair_with(&self.cfg, left, right, size, device)
+    }
+
+    /// [`HNet::predict_pair_at_input_size`] with the stages of `stages` (this network's config,
+    /// or one derived from it: [`ModelConfig::network_only`], [`ModelConfig::for_width`]).
+    /// A side below [`MIN_INPUT_SIDE`] is padded (edge pixels repeated, below and to the right)
+    /// and the output cropped back, in the units of the real width.
+    pub fn predict_pair_with(&self, stages: &ModelConfig, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
+        let (h, w) = size;
+        let (ph, pw) = (h.max(MIN_INPUT_SIDE), w.max(MIN_INPUT_SIDE));
+        let prep = |t: &Tensor| {
+            let t = resize_bilinear(&t.to_device(device), h, w).unsqueeze(0);
+            if (ph, pw) == (h, w) { t } else { t.pad([0, pw - w, 0, ph - h], "replicate", None) }
+        };
+        let out = tch::no_grad(|| self.forward_inner(stages, &prep(left), &prep(right), false, w, None));
+        let (dl, dr) = out.views(0);
+        let cpu = |d: Tensor| d.narrow(2, 0, h).narrow(3, 0, w).squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
         (cpu(dl), cpu(dr))
     }
 

@@ -10,7 +10,7 @@ use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use crate::progress::Progress;
 use tch::{nn, Kind, Tensor};
 
 #[derive(Clone, Debug)]
@@ -55,8 +55,7 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
     let lc = adapt_loss_config(cfg, w);
     let mut opt = Adam::new(vs, opts.lr);
     let dev = vs.device();
-    let bar = if opts.progress { ProgressBar::new(opts.steps as u64) } else { ProgressBar::hidden() };
-    bar.set_style(ProgressStyle::with_template("adapting [{elapsed_precise}] {bar:30} {pos}/{len} {msg}").unwrap());
+    let bar = if opts.progress { Progress::new("adapting", opts.steps, "steps") } else { Progress::hidden() };
     let mut losses = Vec::with_capacity(opts.steps);
     for step in 0..opts.steps {
         let mut rng = Rng::for_item(opts.seed, step as u64);
@@ -73,9 +72,8 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
         let (l, r) = (Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev), Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev));
         let loss = train_step(net, &mut opt, &lc, &Batch::plain(&l, &r)).map_err(|e| e.context(format!("adaptation step {step}")))?.total;
         losses.push(loss);
-        bar.inc(1);
-        bar.set_message(format!("loss {loss:.4}"));
+        bar.inc(|| format!("loss {loss:.4}"));
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok(losses)
 }

@@ -8,7 +8,7 @@ use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{resize_bilinear, write_bytes_atomic};
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use crate::progress::Progress;
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -111,9 +111,7 @@ fn truncate_metrics(path: &Path, step: i64) -> Result<()> {
 /// instead) and one JSON line per step and per validation in `metrics.jsonl`.
 struct RunLog {
     path: PathBuf,
-    bar: ProgressBar,
-    /// Progress was asked for but no terminal draws the bar.
-    lines: bool,
+    bar: Progress,
     steps: (i64, i64),
     batch: i64,
     started: Instant,
@@ -127,9 +125,8 @@ impl RunLog {
         if resumed {
             truncate_metrics(&path, steps.0)?;
         }
-        let bar = if progress { ProgressBar::new((steps.1 - steps.0).max(0) as u64) } else { ProgressBar::hidden() };
-        bar.set_style(ProgressStyle::with_template("{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} steps {msg}").expect("a valid template"));
-        Ok(RunLog { path, lines: progress && bar.is_hidden(), bar, steps, batch, started: Instant::now() })
+        let bar = if progress { Progress::new("training", (steps.1 - steps.0).max(0) as usize, "steps") } else { Progress::hidden() };
+        Ok(RunLog { path, bar, steps, batch, started: Instant::now() })
     }
 
     fn append(&self, value: &serde_json::Value) -> Result<()> {
@@ -140,22 +137,19 @@ impl RunLog {
 
     /// Prints above the progress bar, or plainly when the bar is hidden (not a terminal, or off).
     fn say(&self, msg: String) {
-        if self.bar.is_hidden() {
-            println!("{msg}");
-        } else {
-            self.bar.println(msg);
-        }
+        self.bar.println(&msg);
     }
 
     /// After optimiser step `step` (1-based) of `epoch`, at learning rate `lr`.
     fn step(&self, step: i64, epoch: usize, loss: &StepLoss, lr: f64) -> Result<()> {
         let rate = ((step - self.steps.0) * self.batch) as f64 / self.started.elapsed().as_secs_f64();
-        self.bar.inc(1);
-        self.bar.set_message(format!("epoch {epoch} loss {:.4} {rate:.1} pairs/s", loss.total));
-        if self.lines && step % 20 == 0 {
-            tracing::info!("step {step}/{} epoch {epoch} loss {:.4} {rate:.2} pairs/s", self.steps.1, loss.total);
+        self.bar.inc(|| format!("(step {step}/{}) epoch {epoch} loss {:.4} {rate:.1} pairs/s", self.steps.1, loss.total));
+        let mut line = json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate});
+        if let Some((proxy, coverage)) = loss.proxy {
+            line["proxy"] = json!(proxy);
+            line["proxy_coverage"] = json!(coverage);
         }
-        self.append(&json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate}))
+        self.append(&line)
     }
 
     /// A validation after `step` steps, printed with `what` before it.
@@ -239,7 +233,7 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
         last_ckpt = save(trainer)?;
         log.say(format!("interrupted at step {}: checkpoint {}", trainer.step, last_ckpt.display()));
     }
-    log.bar.finish_and_clear();
+    log.bar.finish();
     Ok(TrainSummary { steps: trainer.step, epochs: trainer.step as usize / spe, checkpoint: last_ckpt, val, interrupted })
 }
 

@@ -7,6 +7,7 @@ use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
+use crate::loss::proxy::{Proxy, ProxyConfig};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::memory::{available_bytes, check_fits};
 use crate::model::HNet;
@@ -32,31 +33,50 @@ impl Batch {
     }
 }
 
-/// The terms of Eq. 9 after one step.
+/// The terms of Eq. 9 after one step, and the proxy term when there is one.
 #[derive(Clone, Copy, Debug)]
 pub struct StepLoss {
     pub total: f64,
     pub photometric: f64,
     pub smoothness: f64,
+    /// The proxy term (before its weight) and the fraction of pixels the teacher was sure of.
+    pub proxy: Option<(f64, f64)>,
 }
 
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
 /// non-finite loss before it reaches the weights.
+///
+/// With proxy supervision the step trains the network's own path (`--network-only`), which the
+/// full pipeline, run first without gradients, teaches where it passes its left-right check.
 pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Batch) -> Result<StepLoss> {
-    let out = net.forward_crop(&batch.left_in, &batch.right_in, true, loss_cfg.disparity_width.unwrap_or(batch.left_in.size()[3]));
+    let width = loss_cfg.disparity_width.unwrap_or(batch.left_in.size()[3]);
+    let (out, proxy) = match loss_cfg.proxy {
+        None => (net.forward_crop(&batch.left_in, &batch.right_in, true, width), None),
+        Some(p) => {
+            let teacher = time("proxy teacher", || tch::no_grad(|| net.forward_teacher(&batch.left_in, &batch.right_in, width)));
+            (net.forward_network_only(&batch.left_in, &batch.right_in, true, width), Some((p, Proxy::new(&teacher, width, p.check_px))))
+        }
+    };
     let disps = out.loss_disps(loss_cfg.scales);
-    let terms = time("loss", || stereo_loss(loss_cfg, &disps, &batch.left, &batch.right));
+    let mut terms = time("loss", || stereo_loss(loss_cfg, &disps, &batch.left, &batch.right));
+    let proxy = proxy.map(|(p, teacher)| {
+        let term = teacher.loss(&disps);
+        let value = term.double_value(&[]);
+        terms.total = &terms.total + term * p.weight;
+        (value, teacher.coverage())
+    });
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
     }
     let grads = time("backward", || opt.gradients(&terms.total));
     time("optimiser", || opt.step(&grads))?;
-    Ok(StepLoss { total, photometric: terms.photometric, smoothness: terms.smoothness })
+    Ok(StepLoss { total, photometric: terms.photometric, smoothness: terms.smoothness, proxy })
 }
 
 pub fn loss_config(cfg: &RunConfig) -> LossConfig {
-    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask, disparity_width: None }
+    let proxy = (cfg.train.proxy_weight > 0.0).then_some(ProxyConfig { weight: cfg.train.proxy_weight, check_px: cfg.train.proxy_check_px });
+    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask, disparity_width: None, proxy }
 }
 
 /// A network in training: its weights, Adam's state and the step count, what `hnet train` and

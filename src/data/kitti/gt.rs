@@ -68,9 +68,9 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
         GtKind::Velodyne => "projecting scans",
         GtKind::Benchmark => "reading maps",
     };
-    let bar = crate::progress::counting_bar(what, entries.len(), "frames");
+    let bar = crate::progress::Progress::new(what, entries.len(), "frames");
     for (i, e) in entries.iter().enumerate() {
-        bar.inc(1);
+        bar.inc(String::new);
         if !missing[i].is_empty() {
             maps.push(None);
             continue;
@@ -87,7 +87,7 @@ pub fn compute_ground_truth(ds: &KittiRaw, kind: GtKind, skip_missing: bool) -> 
         };
         maps.push(Some(map));
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok((GroundTruth { maps, fingerprint: fingerprint(entries) }, skipped))
 }
 

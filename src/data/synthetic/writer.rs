@@ -42,7 +42,7 @@ pub fn write_dataset(dir: &Path, cfg: &SyntheticConfig) -> Result<()> {
     let json = serde_json::to_string_pretty(&calib).context("cannot encode calib.json")?;
     write_bytes_atomic(&calib_path, &json)?;
 
-    let bar = crate::progress::counting_bar("rendering", cfg.count, "pairs");
+    let bar = crate::progress::Progress::new("rendering", cfg.count, "pairs");
     let (h, w) = (cfg.height, cfg.width);
     for i in 0..cfg.count {
         let raw = render_raw(cfg, i);
@@ -53,8 +53,8 @@ pub fn write_dataset(dir: &Path, cfg: &SyntheticConfig) -> Result<()> {
         save_png16(&dir.join("depth_left").join(&name), &dl, DEPTH_PNG_SCALE)?;
         let dr = Tensor::from_slice(&depth_for_png(&raw.depth_right)).view([h, w]);
         save_png16(&dir.join("depth_right").join(&name), &dr, DEPTH_PNG_SCALE)?;
-        bar.inc(1);
+        bar.inc(String::new);
     }
-    bar.finish_and_clear();
+    bar.finish();
     Ok(())
 }

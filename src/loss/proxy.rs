@@ -1,0 +1,84 @@
+//! Proxy supervision from confident matches (beyond the paper; Tonioni et al. 2017, Aleotti et al.
+//! 2020): `hnet-plan`'s full pipeline (its plan's read-out refined on image windows, propagated,
+//! median-filtered) is the teacher, and where its disparity passes its own left-right check the
+//! network's own outputs (`--network-only`: the stages with trained weights) are pulled towards it
+//! by an L1 loss in pixels, as proxy-supervised stereo networks are trained. The photometric loss of Eq. 9 still applies everywhere, so the
+//! network learns quickly what the matcher is sure of and, where the matcher fails (occlusions,
+//! low texture), what view synthesis says. No depth label is used.
+use crate::model::consistency::consistent;
+use crate::model::depth::disp_to_pixels;
+use tch::{Kind, Tensor};
+
+/// How strongly, and from which matches, the network learns from the teacher.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ProxyConfig {
+    /// Weight of the proxy term beside Eq. 9's total.
+    pub weight: f64,
+    /// Left-right check threshold (image pixels) a teacher pixel must pass to be used.
+    pub check_px: f64,
+}
+
+/// The teacher's disparities and which of their pixels are confident.
+pub struct Proxy {
+    /// Network disparity `[2B, 1, H, W]` (left views first).
+    pub disp: Tensor,
+    /// 1 where the teacher passed its left-right check, else 0 (float, same shape).
+    pub mask: Tensor,
+    /// Network disparity → pixels: the width the disparities are in units of.
+    width: i64,
+}
+
+impl Proxy {
+    /// From the teacher's full-resolution disparity `disp [2B, 1, H, W]` (network units of an
+    /// image `disparity_width` pixels wide), checked left against right.
+    pub fn new(disp: &Tensor, disparity_width: i64, check_px: f64) -> Self {
+        let px = disp_to_pixels(disp, disparity_width);
+        Proxy { disp: disp.detach(), mask: consistent(&px, check_px).to_kind(Kind::Float), width: disparity_width }
+    }
+
+    /// Fraction of pixels the teacher is sure of.
+    pub fn coverage(&self) -> f64 {
+        self.mask.mean(Kind::Float).double_value(&[])
+    }
+
+    /// Mean over `outputs` (each the (left, right) disparities of one output, any size, upsampled
+    /// to the teacher's) of the masked mean |d − d_teacher| in pixels.
+    pub fn loss(&self, outputs: &[(Tensor, Tensor)]) -> Tensor {
+        let (h, w) = (self.disp.size()[2], self.disp.size()[3]);
+        let pixels = self.mask.sum(Kind::Float).clamp_min(1.0);
+        let mut total = Tensor::zeros([], (Kind::Float, self.disp.device()));
+        for (l, r) in outputs {
+            let d = Tensor::cat(&[l, r], 0).upsample_bilinear2d([h, w], false, None, None);
+            total = total + (disp_to_pixels(&(d - &self.disp).abs(), self.width) * &self.mask).sum(Kind::Float) / &pixels;
+        }
+        total / outputs.len().max(1) as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn only_confident_pixels_pull_and_a_perfect_student_costs_nothing() {
+        // Left and right views of a constant 4 px shift agree; a right view that reads 9 px at one
+        // column makes the left pixels that land there fail the check.
+        let (h, w) = (2, 16);
+        let o = (Kind::Float, Device::Cpu);
+        let px = Tensor::full([2, 1, h, w], 4.0, o);
+        let _ = px.narrow(0, 1, 1).narrow(3, 8, 1).fill_(9.0);
+        let unit = crate::model::depth::pixels_to_disp(1.0, w);
+        let teacher = Proxy::new(&(&px * unit), w, 1.0);
+        let mask = teacher.mask.get(0).get(0);
+        assert_eq!(mask.get(0).int64_value(&[12]), 0, "left x 12 lands on the right view's outlier at 8");
+        assert_eq!(mask.get(0).int64_value(&[6]), 1);
+        assert_eq!(mask.get(0).int64_value(&[2]), 0, "left x 2 - 4 px falls outside the right image");
+        let same = (teacher.disp.narrow(0, 0, 1), teacher.disp.narrow(0, 1, 1));
+        assert!(teacher.loss(&[(same.0.shallow_clone(), same.1.shallow_clone())]).double_value(&[]) < 1e-6);
+        // A student 1.5× off everywhere (6 px for 4 px) costs 2 px on the confident pixels,
+        // whatever the others read.
+        let off = (&same.0 * 1.5, &same.1 * 1.5);
+        assert!((teacher.loss(&[off]).double_value(&[]) - 2.0).abs() < 1e-4);
+    }
+}
