@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The paper's ablation in miniature (issue 8): backbone, se-sd, hnet, hnet with band-limited
+# The paper's ablation in miniature: backbone, se-sd, hnet, hnet with band-limited
 # matching, and hnet-plan, each trained on the synthetic world for the same wall-clock time
 # (320x96, batch 4, lr 1e-4, two runs at a time with one thread each; hnet-plan with two seeds), then scored on the held-out
 # pairs of scripts/accuracy.sh next to SGBM.

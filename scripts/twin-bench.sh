@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Issue 9's comparison in one run: `hnet bench` next to a plain PyTorch eager twin of the same
+# `hnet bench` next to a plain PyTorch eager twin of the same
 # networks (scripts/twin.py), variant by variant, alternating the two so that the machine's drift
 # hits both alike, and a table of the ratios hnet / PyTorch (below 1: hnet is faster).
 #

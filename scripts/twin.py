@@ -1,6 +1,6 @@
 """A plain PyTorch eager twin of hnet's `backbone`, `se-sd` and `hnet` networks, timed like `hnet bench`.
 
-Issue 9 measures hnet's training step and inference against what a PyTorch user gets on the same
+This measures hnet's training step and inference against what a PyTorch user gets on the same
 CPU: fp32, or bf16 autocast with channels-last memory. This twin builds the same networks from the
 same equations (the ResNet18 encoder, per-scale fusion, OT-MEA blocks after encoder levels 2–4 and
 decoder blocks 4–2, monodepth2's decoder, the view-synthesis loss of Eq. 7–9, Adam) the way a

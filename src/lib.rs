@@ -6,6 +6,7 @@
 //! - [`eval`]: depth and disparity metrics and the community's evaluation protocols
 //! - [`checkpoint`] and [`inference`]: checkpoint folders, and the network restored from one
 //! - [`train`]: the training loop, writing checkpoints, resume
+//! - [`diagnose`]: does a network use the second view, do its plans find the match
 //! - [`cli`]: the `hnet` subcommands
 pub mod allocator;
 pub mod checkpoint;
@@ -14,6 +15,7 @@ pub mod config;
 pub mod cpu_kernel;
 pub mod data;
 pub mod device;
+pub mod diagnose;
 pub mod eval;
 pub mod image_io;
 pub mod inference;

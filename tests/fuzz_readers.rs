@@ -1,4 +1,4 @@
-//! Every reader of outside files (issue 10) is fed random, truncated and bit-flipped versions of a
+//! Every reader of outside files is fed random, truncated and bit-flipped versions of a
 //! valid file: each must return (an error or a value) without panicking and without hanging.
 use hnet::config::{RunConfig, Variant};
 use hnet::data::calib::RigCalib;

@@ -3,7 +3,8 @@
 use anyhow::Result;
 use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
-use hnet::data::{source, StereoDataset, StereoPair};
+use hnet::data::{StereoDataset, StereoPair};
+use hnet::train::source;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;

@@ -2,7 +2,7 @@
 //! network and the best constant prediction, trains H-Net for a few minutes on the CPU, measures
 //! again, and writes example depth maps, so a newcomer sees the network learn depth unsupervised.
 use crate::config::RunConfig;
-use crate::data::source;
+use crate::train::source;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};

@@ -4,9 +4,9 @@
 use crate::config::RunConfig;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::data::StereoDataset;
-use crate::eval::cross_view::{cross_view, CrossView};
-use crate::eval::matching::{diagnose, table};
-use crate::train::gradient_norms::{gradient_norms, table as gradient_table, GroupNorm};
+use crate::diagnose::cross_view::{cross_view, CrossView};
+use crate::diagnose::gradients::{gradient_norms, table as gradient_table, GroupNorm};
+use crate::diagnose::matching::{diagnose, table};
 use crate::train::Batch;
 use crate::model::HNet;
 use crate::checkpoint::CheckpointMeta;
@@ -46,7 +46,7 @@ pub struct DiagnoseArgs {
 #[derive(serde::Serialize)]
 struct Report {
     cross_view: CrossView,
-    blocks: Vec<crate::eval::matching::BlockMatching>,
+    blocks: Vec<crate::diagnose::matching::BlockMatching>,
     gradients: Option<Vec<GroupNorm>>,
 }
 

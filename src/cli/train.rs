@@ -1,7 +1,7 @@
 //! `hnet train`: self-supervised training from a config, with flags that override it.
 use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
-use crate::data::source::{self, DataSource};
+use crate::train::source::{self, DataSource};
 use crate::train::checkpoint::resume_point;
 use crate::train::lock::lock_run_dir;
 use crate::train::{default_run_dir, install_interrupt_handler, train, TrainOptions, Trainer};

@@ -10,7 +10,6 @@ pub mod calib;
 pub mod cityscapes;
 pub mod kitti;
 pub mod pairs;
-pub mod source;
 pub mod spec;
 pub mod synthetic;
 

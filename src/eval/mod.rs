@@ -3,11 +3,9 @@ use anyhow::Result;
 use tch::Tensor;
 
 pub mod cityscapes;
-pub mod cross_view;
 pub mod disparity;
 pub mod disparity_gt;
 pub mod kitti;
-pub mod matching;
 pub mod metrics;
 pub mod post_process;
 pub mod protocol;

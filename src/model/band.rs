@@ -1,4 +1,4 @@
-//! Band-limited matching for a rectified pair (issue 8): a left pixel at x can only match right
+//! Band-limited matching for a rectified pair: a left pixel at x can only match right
 //! pixels at x − d with 0 ≤ d ≤ d_max, and a right pixel at x only left pixels at x + d. Matches
 //! outside the band get no weight in MEA's softmax (Eq. 2) or OT's plan (Eq. 4–5).
 use tch::{Device, Kind, Tensor};

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 
 /// The paper's ablation variants (Table 2/3), named as on the command line and in configs.
 /// `hnet-plan` goes beyond the paper: it reads a disparity out of a band-limited transport plan
-/// and lets the decoder refine it (docs/accuracy.md).
+/// and lets the decoder refine it (docs/hnet-plan.md).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Variant {
@@ -247,7 +247,7 @@ impl ModelConfig {
             // disparity that is refined on the 1/4 and 1/2 grids and on 5×5 image patches (±2 px
             // each, a 5×5 median after each grid, two sweeps of propagation with jumps of 32 … 2 px
             // before the image step, a left-right check after it), and then by the decoder, which
-            // sees it, instead of decoder blocks (docs/accuracy.md).
+            // sees it, instead of decoder blocks (docs/hnet-plan.md).
             // Gated fusion and zero-started attention: its read-out carries the second view.
             Variant::HnetPlan => ModelConfig {
                 fusion: Fusion::Gated,

@@ -221,7 +221,7 @@ impl HNet {
             }
             if patch > 0 {
                 px = upsample(&px, h, w);
-                // At inference only: trained with it, the demo scored no better (docs/accuracy.md §11)
+                // At inference only: trained with it, the demo scored no better (docs/experiments.md §11)
                 // and its steps took 1.8× as long.
                 let rounds = if train { 0 } else { stages.propagation_rounds };
                 px = time("propagation", || propagate_on_images(&x, &px, patch, &stages.propagation_jumps, rounds));
@@ -368,7 +368,7 @@ mod tests {
         // With gated fusion the heads see the backbone's features alone, so this is the heads'
         // own start; the paper's concatenating fusion feeds them features that move it.
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig { fusion: crate::config::Fusion::Gated, ..ModelConfig::preset(Variant::Hnet) });
+        let net = HNet::new(&vs.root(), &ModelConfig { fusion: crate::model::config::Fusion::Gated, ..ModelConfig::preset(Variant::Hnet) });
         let (l, r) = images(1, 64, 128);
         let (d, _) = net.predict_disp(&l, &r);
         let px = crate::model::depth::disp_to_pixels(&d, 128).mean(Kind::Float).double_value(&[]);
@@ -443,7 +443,7 @@ mod tests {
     fn fresh_gated_se_sd_computes_the_backbone() {
         tch::manual_seed(3);
         let vs = nn::VarStore::new(Device::Cpu);
-        let gated = ModelConfig { fusion: crate::config::Fusion::Gated, ..ModelConfig::preset(Variant::SeSd) };
+        let gated = ModelConfig { fusion: crate::model::config::Fusion::Gated, ..ModelConfig::preset(Variant::SeSd) };
         let se_sd = HNet::new(&vs.root(), &gated);
         let mut vb = nn::VarStore::new(Device::Cpu);
         let backbone = HNet::new(&vb.root(), &ModelConfig::preset(Variant::Backbone));

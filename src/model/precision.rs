@@ -1,4 +1,4 @@
-//! Compute precision of convolutions (issue 9): bf16 on CPUs with AMX or AVX512-BF16 (about five
+//! Compute precision of convolutions: bf16 on CPUs with AMX or AVX512-BF16 (about five
 //! times faster than fp32 there, with channels-last memory), fp32 elsewhere. Master weights, Adam's
 //! state, BatchNorm, the losses, view synthesis and Sinkhorn stay fp32; only [`Conv2d`]'s
 //! arithmetic changes, so the choice lives in one place.

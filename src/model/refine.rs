@@ -72,7 +72,7 @@ pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps:
 
 /// One round of [`propagate_on_images`]: the pixel's own disparity and its four neighbours' at
 /// distance `jump` (the 3×3 offsets with diagonals cost 1.8× as much and measured 0.004 worse on
-/// held-out pairs with jumps; docs/accuracy.md §12).
+/// held-out pairs with jumps; docs/experiments.md §12).
 fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, jump: i64) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (h, w) = (disp_px.size()[2], disp_px.size()[3]);

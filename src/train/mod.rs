@@ -3,8 +3,8 @@ pub mod adam;
 pub mod adapt;
 pub mod checkpoint;
 pub mod fit;
-pub mod gradient_norms;
 pub mod lock;
+pub mod source;
 pub mod trainer;
 pub mod validate;
 

@@ -1,13 +1,13 @@
 //! Opens a training data source ([`DataSource`]) as training and validation sets.
-use super::cache::Cached;
-use super::cityscapes::Cityscapes;
-use super::kitti::KittiRaw;
-use super::pairs::{PairsDataset, PairsOptions};
-use super::synthetic::{SyntheticConfig, SyntheticWorld};
-use super::{StereoDataset, StereoPair};
 use crate::config::TrainConfig;
+use crate::data::cache::Cached;
+use crate::data::cityscapes::Cityscapes;
+use crate::data::kitti::KittiRaw;
+use crate::data::pairs::{PairsDataset, PairsOptions};
+use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
+use crate::data::{StereoDataset, StereoPair};
 use anyhow::{Context, Result};
-pub use super::spec::{parse_data_source, DataSource};
+pub use crate::data::spec::{parse_data_source, DataSource};
 
 /// Seed offset of the held-out synthetic validation scenes (disjoint from the training seeds).
 pub const SYNTHETIC_VAL_SEED_OFFSET: u64 = 1_000_003;

@@ -2,7 +2,7 @@
 //! parameters (encoder, decoder, fusion convolutions and gates, each attention projection), beside
 //! the norm of the parameters themselves. A part whose gradient is orders of magnitude below the
 //! rest barely moves in training (`hnet diagnose --gradients`).
-use super::trainer::{loss_config, Batch};
+use crate::train::trainer::{loss_config, Batch};
 use crate::inference::LoadedModel;
 use crate::loss::stereo_loss;
 use anyhow::Result;

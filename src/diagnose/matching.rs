@@ -1,4 +1,4 @@
-//! Does the matching find the match, and does the disparity use it? (issue 8's diagnosis.) For
+//! Does the matching find the match, and does the disparity use it? For
 //! pairs with ground-truth depth, each MEA block's plan (l→r, per row) is compared with the true
 //! match: the fraction of pixels whose plan peaks within one feature pixel of it, how well the
 //! plan meets its row and column sums (Sinkhorn's marginals, Eq. 5), and how often the network's
