@@ -13,7 +13,11 @@ demo: build
 params: build
 	$(BIN) params
 
+# Formatting and lints first (fast to fail), then the suite. One test thread: several tests compare
+# numbers from `tch::manual_seed`, which seeds libtorch's one process-wide generator.
 test:
+	cargo fmt --check
+	$(CARGO) clippy --all-targets -- -D warnings
 	$(CARGO) test --all-targets -- --test-threads=1
 
 bench: build

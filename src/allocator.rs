@@ -14,7 +14,10 @@ pub fn keep_freed_memory() -> bool {
         const MMAP_THRESHOLD: libc::c_int = 32 << 20;
         // SAFETY: mallopt only changes malloc's tuning parameters; it is called before any
         // other thread exists.
-        unsafe { libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1 && libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1 }
+        unsafe {
+            libc::mallopt(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD) == 1
+                && libc::mallopt(libc::M_TRIM_THRESHOLD, libc::c_int::MAX) == 1
+        }
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     true

@@ -56,7 +56,8 @@ fn step_of(dir: &Path) -> Option<i64> {
 /// `step-*` folders under `root`, oldest first.
 pub(crate) fn step_dirs(root: &Path) -> Vec<(i64, PathBuf)> {
     let Ok(entries) = std::fs::read_dir(root) else { return vec![] };
-    let mut steps: Vec<(i64, PathBuf)> = entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).filter_map(|p| Some((step_of(&p)?, p))).collect();
+    let mut steps: Vec<(i64, PathBuf)> =
+        entries.flatten().map(|e| e.path()).filter(|p| p.is_dir()).filter_map(|p| Some((step_of(&p)?, p))).collect();
     steps.sort();
     steps
 }
@@ -98,7 +99,8 @@ pub fn resolve(path: &Path) -> Result<PathBuf> {
 pub fn load_meta(dir: &Path) -> Result<CheckpointMeta> {
     let p = dir.join(META_FILE);
     let text = std::fs::read_to_string(&p).with_context(|| format!("cannot read {}", p.display()))?;
-    let meta: CheckpointMeta = serde_json::from_str(&text).with_context(|| format!("{} is not a valid checkpoint sidecar", p.display()))?;
+    let meta: CheckpointMeta =
+        serde_json::from_str(&text).with_context(|| format!("{} is not a valid checkpoint sidecar", p.display()))?;
     meta.config.validate().with_context(|| format!("config stored in {}", p.display()))?;
     if meta.variant != meta.config.variant {
         bail!("{} names variant `{}` but its config is for `{}`", p.display(), meta.variant, meta.config.variant);

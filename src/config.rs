@@ -1,10 +1,10 @@
 //! Run configuration: a JSON file under `configs/` with a `variant` (one of the paper's ablation
 //! rows), and optional `model`, `train` and `data` sections whose keys override the variant's preset
 //! and the training defaults. Unknown keys are errors that name the key and the file.
+use crate::data::spec::DataSource;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
-use crate::data::spec::DataSource;
 use std::path::Path;
 
 pub use crate::model::config::{Fusion, Matching, ModelConfig, Scope, Variant};
@@ -146,7 +146,12 @@ pub struct RunConfig {
 impl RunConfig {
     /// A run of `variant` with default training settings.
     pub fn for_variant(variant: Variant) -> Self {
-        RunConfig { variant, model: ModelConfig::preset(variant), train: TrainConfig::default(), data: DataSource::Synthetic }
+        RunConfig {
+            variant,
+            model: ModelConfig::preset(variant),
+            train: TrainConfig::default(),
+            data: DataSource::Synthetic,
+        }
     }
 
     /// Parses a config from JSON text; `origin` names it in errors.
@@ -171,7 +176,11 @@ impl RunConfig {
             run.train = merged(&run.train, t).with_context(|| format!("{origin}: section `train`"))?;
         }
         if let Some(d) = obj.get("data") {
-            run.data = d.as_str().with_context(|| format!("{origin}: key `data` must be a string"))?.parse().with_context(|| format!("{origin}: key `data`"))?;
+            run.data = d
+                .as_str()
+                .with_context(|| format!("{origin}: key `data` must be a string"))?
+                .parse()
+                .with_context(|| format!("{origin}: key `data`"))?;
         }
         run.validate().with_context(|| format!("invalid config {origin}"))?;
         Ok(run)
@@ -202,13 +211,12 @@ impl RunConfig {
 }
 
 /// The files of `configs/`, built into the binary: (name, JSON).
-pub const BUILTIN_CONFIGS: [(&str, &str); 10] = [
+pub const BUILTIN_CONFIGS: [(&str, &str); 9] = [
     ("backbone", include_str!("../configs/backbone.json")),
     ("cpu-small", include_str!("../configs/cpu-small.json")),
     ("demo", include_str!("../configs/demo.json")),
     ("hnet", include_str!("../configs/hnet.json")),
     ("hnet-plan", include_str!("../configs/hnet-plan.json")),
-    ("hnet-synthetic", include_str!("../configs/hnet-synthetic.json")),
     ("se-sd", include_str!("../configs/se-sd.json")),
     ("se-sd-eg-mea", include_str!("../configs/se-sd-eg-mea.json")),
     ("se-sd-eg-mnl", include_str!("../configs/se-sd-eg-mnl.json")),
@@ -264,7 +272,10 @@ mod tests {
             if let Ok(v) = stem.parse::<Variant>() {
                 assert_eq!(run.variant, v);
                 assert_eq!(run.model, ModelConfig::preset(v));
-                assert_eq!((run.train.width, run.train.height, run.train.batch_size, run.train.epochs), (640, 192, 8, 20));
+                assert_eq!(
+                    (run.train.width, run.train.height, run.train.batch_size, run.train.epochs),
+                    (640, 192, 8, 20)
+                );
             }
             n += 1;
         }
@@ -283,7 +294,8 @@ mod tests {
 
     #[test]
     fn overrides_apply_and_bad_keys_are_named() {
-        let run = RunConfig::from_json(r#"{"variant":"hnet","model":{"sinkhorn_iters":3},"train":{"width":320}}"#, "t").unwrap();
+        let run = RunConfig::from_json(r#"{"variant":"hnet","model":{"sinkhorn_iters":3},"train":{"width":320}}"#, "t")
+            .unwrap();
         assert_eq!(run.model.sinkhorn_iters, 3);
         assert_eq!(run.train.width, 320);
         let err = |s: &str| format!("{:#}", RunConfig::from_json(s, "cfg.json").unwrap_err());

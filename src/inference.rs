@@ -27,10 +27,15 @@ impl std::str::FromStr for InputSize {
             "native" => Ok(InputSize::Native),
             "train" => Ok(InputSize::Train),
             _ => {
-                let parsed = s.split_once(['x', 'X']).and_then(|(w, h)| Some((w.parse::<i64>().ok()?, h.parse::<i64>().ok()?)));
+                let parsed =
+                    s.split_once(['x', 'X']).and_then(|(w, h)| Some((w.parse::<i64>().ok()?, h.parse::<i64>().ok()?)));
                 match parsed {
-                    Some((width, height)) if width >= MIN_INPUT_SIDE && height >= MIN_INPUT_SIDE => Ok(InputSize::Fixed { width, height }),
-                    _ => bail!("--size must be `native`, `train` or WIDTHxHEIGHT (each at least {MIN_INPUT_SIDE}), got `{s}`"),
+                    Some((width, height)) if width >= MIN_INPUT_SIDE && height >= MIN_INPUT_SIDE => {
+                        Ok(InputSize::Fixed { width, height })
+                    }
+                    _ => bail!(
+                        "--size must be `native`, `train` or WIDTHxHEIGHT (each at least {MIN_INPUT_SIDE}), got `{s}`"
+                    ),
                 }
             }
         }
@@ -51,8 +56,15 @@ pub struct LoadedModel {
 pub fn load_model(path: &Path, device: Device) -> Result<LoadedModel> {
     let dir = resolve(path)?;
     let meta = load_meta(&dir)?;
-    crate::model::memory::check_fits(&meta.config.model, 1, meta.height, meta.width, false, crate::model::memory::available_bytes())
-        .with_context(|| format!("checkpoint {}", dir.display()))?;
+    crate::model::memory::check_fits(
+        &meta.config.model,
+        1,
+        meta.height,
+        meta.width,
+        false,
+        crate::model::memory::available_bytes(),
+    )
+    .with_context(|| format!("checkpoint {}", dir.display()))?;
     let mut vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &meta.config.model);
     let weights = dir.join(MODEL_FILE);
@@ -98,7 +110,9 @@ impl LoadedModel {
         let (h, w) = self.input_size(left.size()[1], left.size()[2]);
         if (h, w) != (self.meta.height, self.meta.width) {
             crate::model::memory::check_fits(&self.net.cfg, 1, h, w, false, crate::model::memory::available_bytes())
-                .with_context(|| format!("checkpoint {} at {w}x{h} (try --size train or a smaller --size)", self.dir.display()))?;
+                .with_context(|| {
+                    format!("checkpoint {} at {w}x{h} (try --size train or a smaller --size)", self.dir.display())
+                })?;
         }
         let stages = self.net.cfg.for_width(self.meta.width, w);
         Ok(self.net.predict_pair_with(&stages, left, right, (h, w), self.vs.device()))
@@ -107,11 +121,21 @@ impl LoadedModel {
 
 impl LoadedModel {
     /// The matching matrices of every attention block for one pair (resized to the model's size).
-    pub fn attention_for_pair(&self, left: &Tensor, right: &Tensor) -> Result<Vec<crate::model::hnet::AttentionRecord>> {
+    pub fn attention_for_pair(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+    ) -> Result<Vec<crate::model::hnet::AttentionRecord>> {
         if !self.net.cfg.has_attention() {
-            bail!("checkpoint {} is variant `{}`, which has no attention blocks", self.dir.display(), self.meta.variant);
+            bail!(
+                "checkpoint {} is variant `{}`, which has no attention blocks",
+                self.dir.display(),
+                self.meta.variant
+            );
         }
-        let prep = |t: &Tensor| resize_bilinear(&t.to_device(self.vs.device()), self.meta.height, self.meta.width).unsqueeze(0);
+        let prep = |t: &Tensor| {
+            resize_bilinear(&t.to_device(self.vs.device()), self.meta.height, self.meta.width).unsqueeze(0)
+        };
         Ok(self.net.forward_with_attention(&prep(left), &prep(right)).1)
     }
 }

@@ -26,14 +26,29 @@ impl Progress {
 
     /// Neither drawn nor logged.
     pub fn hidden() -> Self {
-        Progress { bar: ProgressBar::hidden(), verb: String::new(), items: String::new(), log_lines: false, every: AtomicU64::new(0), started: Instant::now() }
+        Progress {
+            bar: ProgressBar::hidden(),
+            verb: String::new(),
+            items: String::new(),
+            log_lines: false,
+            every: AtomicU64::new(0),
+            started: Instant::now(),
+        }
     }
 
     fn with_terminal(verb: &str, len: usize, items: &str, terminal: bool) -> Self {
         let bar = if terminal { ProgressBar::new(len as u64) } else { ProgressBar::hidden() };
-        let template = format!("{verb} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {items} {{msg}} ({{eta}} left)");
+        let template =
+            format!("{verb} [{{elapsed_precise}}] {{bar:30}} {{pos}}/{{len}} {items} {{msg}} ({{eta}} left)");
         bar.set_style(ProgressStyle::with_template(&template).expect("a valid template"));
-        let p = Progress { bar, verb: verb.into(), items: items.into(), log_lines: !terminal, every: AtomicU64::new(0), started: Instant::now() };
+        let p = Progress {
+            bar,
+            verb: verb.into(),
+            items: items.into(),
+            log_lines: !terminal,
+            every: AtomicU64::new(0),
+            started: Instant::now(),
+        };
         p.set_len(len);
         p
     }
@@ -50,7 +65,7 @@ impl Progress {
         let pos = self.bar.position();
         let len = self.bar.length().unwrap_or(0);
         let every = self.every.load(Ordering::Relaxed);
-        let due = every > 0 && (pos % every == 0 || pos == len);
+        let due = every > 0 && (pos.is_multiple_of(every) || pos == len);
         if !self.bar.is_hidden() || due {
             let m = msg();
             if due {
@@ -87,7 +102,8 @@ mod tests {
 
     #[test]
     fn off_a_terminal_a_line_is_due_every_tenth_at_most_every_20() {
-        let every = |len, terminal| Progress::with_terminal("adapting", len, "steps", terminal).every.load(Ordering::Relaxed);
+        let every =
+            |len, terminal| Progress::with_terminal("adapting", len, "steps", terminal).every.load(Ordering::Relaxed);
         assert_eq!(every(200, false), 20);
         assert_eq!(every(12, false), 1);
         assert_eq!(every(50, false), 5);

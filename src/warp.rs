@@ -90,7 +90,8 @@ mod tests {
         for target in [Target::Left, Target::Right] {
             let d = Tensor::full([1, 1, 4, 10], 2.3, (Kind::Float, Device::Cpu)).set_requires_grad(true);
             reconstruct(&img, &d, target).sum(Kind::Float).backward();
-            let per_pixel = |t: &Tensor| reconstruct(&img, t, target).sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
+            let per_pixel =
+                |t: &Tensor| reconstruct(&img, t, target).sum_dim_intlist([1i64].as_slice(), true, Kind::Float);
             let numeric = tch::no_grad(|| (per_pixel(&(&d + 0.1)) - per_pixel(&(&d - 0.1))) / 0.2);
             // Columns whose samples stay inside the image (border padding is flat outside).
             let inside = match target {
@@ -99,7 +100,10 @@ mod tests {
             };
             let (g, n) = (d.grad().narrow(3, inside.0, inside.1), numeric.narrow(3, inside.0, inside.1));
             assert!(n.abs().min().double_value(&[]) > 1e-3, "a flat spot would make the check vacuous");
-            assert!((&g - &n).abs().max().double_value(&[]) < 1e-3, "{target:?}: autograd {g} vs central difference {n}");
+            assert!(
+                (&g - &n).abs().max().double_value(&[]) < 1e-3,
+                "{target:?}: autograd {g} vs central difference {n}"
+            );
         }
     }
 }

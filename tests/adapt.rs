@@ -14,7 +14,21 @@ fn json(p: &Path) -> serde_json::Value {
 fn adaptation_improves_the_pair_and_attention_finds_the_match() {
     let dir = tempfile::tempdir().unwrap();
     let pair = dir.path().join("pair");
-    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--seed", "7", "--width", "128", "--height", "64"]).status.success());
+    assert!(hnet(&[
+        "synth",
+        "--out",
+        pair.to_str().unwrap(),
+        "--count",
+        "1",
+        "--seed",
+        "7",
+        "--width",
+        "128",
+        "--height",
+        "64"
+    ])
+    .status
+    .success());
     let calib = json(&pair.join("calib.json"));
     let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
     let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
@@ -25,8 +39,24 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let run = dir.path().join("adapted");
     let o = hnet(&[
-        "adapt", "--from-scratch", "--variant", "hnet", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--steps", "30",
-        "--crop-height", "64", "--crop-width", "96", "--gt-disp-file", gt_path.to_str().unwrap(), "--out", run.to_str().unwrap(),
+        "adapt",
+        "--from-scratch",
+        "--variant",
+        "hnet",
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--steps",
+        "30",
+        "--crop-height",
+        "64",
+        "--crop-width",
+        "96",
+        "--gt-disp-file",
+        gt_path.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let m = json(&run.join("adapt_metrics.json"));
@@ -42,8 +72,17 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
     for (x, y) in pixels {
         let out = dir.path().join(format!("att_{x}_{y}"));
         let o = hnet(&[
-            "predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(),
-            "--out", out.to_str().unwrap(), "--attention", &format!("{x},{y}"),
+            "predict",
+            "--checkpoint",
+            run.to_str().unwrap(),
+            "--left",
+            l.to_str().unwrap(),
+            "--right",
+            r.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--attention",
+            &format!("{x},{y}"),
         ]);
         assert!(o.status.success(), "{}", text(&o));
         assert!(out.join("000000_attention.png").is_file());
@@ -65,7 +104,9 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
 fn adapt_rejects_bad_input() {
     let dir = tempfile::tempdir().unwrap();
     let pair = dir.path().join("pair");
-    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"]).status.success());
+    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"])
+        .status
+        .success());
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let out = dir.path().join("out");
     let small = dir.path().join("small.png");
@@ -77,11 +118,27 @@ fn adapt_rejects_bad_input() {
     };
     let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", small.to_str().unwrap()]);
     assert!(!o.status.success() && text(&o).contains("small.png"), "{}", text(&o));
-    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--gt-disp", "/no/gt.pfm"]);
+    let o = run(&[
+        "--from-scratch",
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--gt-disp",
+        "/no/gt.pfm",
+    ]);
     assert!(!o.status.success() && text(&o).contains("/no/gt.pfm"), "{}", text(&o));
     let wrong = dir.path().join("wrong.npy");
     tch::Tensor::zeros([8, 8], (Kind::Float, tch::Device::Cpu)).write_npy(&wrong).unwrap();
-    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--gt-disp", wrong.to_str().unwrap()]);
+    let o = run(&[
+        "--from-scratch",
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--gt-disp",
+        wrong.to_str().unwrap(),
+    ]);
     assert!(!o.status.success() && text(&o).contains("wrong.npy"), "{}", text(&o));
     let o = run(&["--left", l.to_str().unwrap(), "--right", r.to_str().unwrap()]);
     assert!(!o.status.success() && text(&o).contains("--checkpoint"), "{}", text(&o));

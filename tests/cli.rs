@@ -14,8 +14,20 @@ fn files_in(dir: &Path) -> Vec<PathBuf> {
 fn trained_run(dir: &Path) -> (PathBuf, PathBuf) {
     let run = dir.join("run");
     let o = hnet(&[
-        "train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1",
-        "--max-steps", "1", "--no-progress", "--run-dir", run.to_str().unwrap(),
+        "train",
+        "--variant",
+        "backbone",
+        "--height",
+        "64",
+        "--width",
+        "96",
+        "--batch-size",
+        "1",
+        "--max-steps",
+        "1",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("validation"), "{}", text(&o));
@@ -30,15 +42,28 @@ fn train_predict_and_eval_end_to_end() {
     let dir = tempfile::tempdir().unwrap();
     let (run, pairs) = trained_run(dir.path());
     assert!(run.join("checkpoints/latest").is_file() && run.join("metrics.jsonl").is_file());
-    let meta: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(
-        hnet::checkpoint::resolve(&run).unwrap().join("checkpoint.json")).unwrap()).unwrap();
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(hnet::checkpoint::resolve(&run).unwrap().join("checkpoint.json")).unwrap(),
+    )
+    .unwrap();
     assert_eq!(meta["step"], 1);
     assert_eq!(meta["variant"], "backbone");
 
     // One pair, both views.
     let out = dir.path().join("out");
     let (l, r) = (pairs.join("left/000000.png"), pairs.join("right/000000.png"));
-    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out.to_str().unwrap(), "--both"]);
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+        "--both",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     for name in ["000000_depth.png", "000000_depth16.png", "000000_depth.npy", "000000_right_depth.png"] {
         assert!(out.join(name).is_file(), "{name} missing");
@@ -62,23 +87,63 @@ fn train_predict_and_eval_end_to_end() {
     let rig = dir.path().join("rig.json");
     std::fs::write(&rig, r#"{"fx": 100.0, "baseline": 0.2, "doffs": 5.0}"#).unwrap();
     let out_rig = dir.path().join("out_rig");
-    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out_rig.to_str().unwrap(), "--calib", rig.to_str().unwrap(), "--fx", "50"]);
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--out",
+        out_rig.to_str().unwrap(),
+        "--calib",
+        rig.to_str().unwrap(),
+        "--fx",
+        "50",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let disp_px = depth.reciprocal() * (0.58 * 80.0 * 0.54);
     let expected = (disp_px + 5.0).reciprocal() * (50.0 * 0.2);
     let with_rig = Tensor::read_npy(out_rig.join("000000_depth.npy")).unwrap();
-    assert!(with_rig.allclose(&expected, 1e-4, 1e-6, false), "depth with doffs: max error {}", (&with_rig - &expected).abs().max().double_value(&[]));
-    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out_rig.to_str().unwrap(), "--baseline=-1"]);
+    assert!(
+        with_rig.allclose(&expected, 1e-4, 1e-6, false),
+        "depth with doffs: max error {}",
+        (&with_rig - &expected).abs().max().double_value(&[])
+    );
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--left",
+        l.to_str().unwrap(),
+        "--right",
+        r.to_str().unwrap(),
+        "--out",
+        out_rig.to_str().unwrap(),
+        "--baseline=-1",
+    ]);
     assert!(!o.status.success() && text(&o).contains("--baseline"), "{}", text(&o));
 
     // Two folders of pairs.
     let out2 = dir.path().join("out2");
-    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", pairs.join("left").to_str().unwrap(), "--right", pairs.join("right").to_str().unwrap(), "--out", out2.to_str().unwrap()]);
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--left",
+        pairs.join("left").to_str().unwrap(),
+        "--right",
+        pairs.join("right").to_str().unwrap(),
+        "--out",
+        out2.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(files_in(&out2).len(), 6);
 
     // Ground-truth disparity from the rendered depth: d = fx·B/Z.
-    let calib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
+    let calib: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
     let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
     let gt = dir.path().join("gt");
     std::fs::create_dir_all(&gt).unwrap();
@@ -88,7 +153,19 @@ fn train_predict_and_eval_end_to_end() {
         disp.to_kind(Kind::Float).write_npy(gt.join(format!("{i:06}.npy"))).unwrap();
     }
     let json = dir.path().join("pairs.json");
-    let o = hnet(&["eval", "--split", "pairs", "--data-path", pairs.to_str().unwrap(), "--gt-disp-dir", gt.to_str().unwrap(), "--checkpoint", run.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        "pairs",
+        "--data-path",
+        pairs.to_str().unwrap(),
+        "--gt-disp-dir",
+        gt.to_str().unwrap(),
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["n"], 2);
@@ -114,7 +191,17 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     let (run, pairs) = trained_run(dir.path());
     let out = dir.path().join("never");
     let predict = |l: &Path, r: &Path| {
-        hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", l.to_str().unwrap(), "--right", r.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        hnet(&[
+            "predict",
+            "--checkpoint",
+            run.to_str().unwrap(),
+            "--left",
+            l.to_str().unwrap(),
+            "--right",
+            r.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
     };
     let left = pairs.join("left/000000.png");
     let o = predict(&left, &dir.path().join("missing_right.png"));
@@ -135,7 +222,17 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     assert!(!o.status.success() && text(&o).contains("lonely.png"), "{}", text(&o));
     assert!(files_in(&out).is_empty(), "nothing may be written on bad input");
     // Missing checkpoint.
-    let o = hnet(&["predict", "--checkpoint", "/no/such/run", "--left", left.to_str().unwrap(), "--right", left.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        "/no/such/run",
+        "--left",
+        left.to_str().unwrap(),
+        "--right",
+        left.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
     assert!(!o.status.success() && text(&o).contains("/no/such/run"), "{}", text(&o));
 
     // Bad configs name the key and the file; exit non-zero without a panic.
@@ -148,8 +245,13 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
         ("{not json", "bad.json"),
     ] {
         std::fs::write(&cfg, body).unwrap();
-        let o = hnet(&["train", "--config", cfg.to_str().unwrap(), "--run-dir", dir.path().join("r").to_str().unwrap()]);
-        assert!(!o.status.success() && text(&o).contains(needle) && text(&o).contains("bad.json"), "{body}: {}", text(&o));
+        let o =
+            hnet(&["train", "--config", cfg.to_str().unwrap(), "--run-dir", dir.path().join("r").to_str().unwrap()]);
+        assert!(
+            !o.status.success() && text(&o).contains(needle) && text(&o).contains("bad.json"),
+            "{body}: {}",
+            text(&o)
+        );
         assert!(!text(&o).contains("panicked"));
     }
     let o = hnet(&["train", "--data", "nowhere:/x", "--max-steps", "1"]);
@@ -166,11 +268,28 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
 fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = dir.path().join("rig");
-    assert!(hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "3", "--width", "80", "--height", "48"]).status.success());
+    assert!(hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "3", "--width", "80", "--height", "48"])
+        .status
+        .success());
     let data = format!("pairs:{}", pairs.display());
     let train = |extra: &[&str]| {
         let run = dir.path().join("run");
-        let mut a = vec!["train", "--variant", "backbone", "--data", &data, "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "1", "--no-progress"];
+        let mut a = vec![
+            "train",
+            "--variant",
+            "backbone",
+            "--data",
+            &data,
+            "--height",
+            "64",
+            "--width",
+            "96",
+            "--batch-size",
+            "1",
+            "--max-steps",
+            "1",
+            "--no-progress",
+        ];
         a.extend_from_slice(extra);
         a.extend_from_slice(&["--run-dir", run.to_str().unwrap()]);
         hnet(&a)
@@ -182,7 +301,13 @@ fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
     assert!(!o.status.success() && text(&o).contains("1 bad pair(s)") && text(&o).contains("lonely"), "{}", text(&o));
     let o = train(&["--skip-bad"]);
     // The good pairs train; the one without a partner is counted and named, not used.
-    assert!(o.status.success() && text(&o).contains("skipping 1 bad pair(s)") && text(&o).contains("lonely.png has no partner"), "{}", text(&o));
+    assert!(
+        o.status.success()
+            && text(&o).contains("skipping 1 bad pair(s)")
+            && text(&o).contains("lonely.png has no partner"),
+        "{}",
+        text(&o)
+    );
 }
 
 #[test]
@@ -196,7 +321,22 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let mut child = Command::new(env!("CARGO_BIN_EXE_hnet"))
-        .args(["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "100000", "--no-progress", "--run-dir", run.to_str().unwrap()])
+        .args([
+            "train",
+            "--variant",
+            "backbone",
+            "--height",
+            "64",
+            "--width",
+            "96",
+            "--batch-size",
+            "1",
+            "--max-steps",
+            "100000",
+            "--no-progress",
+            "--run-dir",
+            run.to_str().unwrap(),
+        ])
         .env("HNET_LOG", "warn")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
@@ -221,7 +361,20 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
 fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("d.json");
-    let o = hnet(&["diagnose", "--from-scratch", "--variant", "hnet-plan", "--width", "96", "--height", "64", "--count", "2", "--json", json.to_str().unwrap()]);
+    let o = hnet(&[
+        "diagnose",
+        "--from-scratch",
+        "--variant",
+        "hnet-plan",
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--count",
+        "2",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     let blocks = report["blocks"].as_array().unwrap();
@@ -241,7 +394,20 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     assert!(cross["same_view_drop"].as_f64().unwrap() > 0.7, "{cross}");
     assert!(cross["shift_response_px"].as_f64().unwrap() > 2.0, "{cross}");
     // The backbone sees one view: neither probe moves it at all.
-    let o = hnet(&["diagnose", "--from-scratch", "--variant", "backbone", "--width", "96", "--height", "64", "--count", "1", "--json", json.to_str().unwrap()]);
+    let o = hnet(&[
+        "diagnose",
+        "--from-scratch",
+        "--variant",
+        "backbone",
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--count",
+        "1",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["cross_view"]["same_view_drop"].as_f64(), Some(0.0), "{report}");
@@ -253,7 +419,20 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
 fn a_size_that_cannot_fit_in_memory_is_refused_with_the_number() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("huge");
-    let o = hnet(&["train", "--variant", "se-sd-ot-mnl", "--height", "2048", "--width", "4096", "--batch-size", "1", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let o = hnet(&[
+        "train",
+        "--variant",
+        "se-sd-ot-mnl",
+        "--height",
+        "2048",
+        "--width",
+        "4096",
+        "--batch-size",
+        "1",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("GiB") && t.contains("4096×2048") && !t.contains("panicked"), "{t}");
     assert!(!run.exists(), "a refused run must not leave a folder");
@@ -270,7 +449,20 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
     std::fs::create_dir_all(empty.join("right")).unwrap();
     let run = dir.path().join("run");
     let data = format!("pairs:{}", empty.display());
-    let o = hnet(&["train", "--variant", "backbone", "--data", &data, "--height", "64", "--width", "96", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let o = hnet(&[
+        "train",
+        "--variant",
+        "backbone",
+        "--data",
+        &data,
+        "--height",
+        "64",
+        "--width",
+        "96",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("empty") && !t.contains("panicked"), "{t}");
     // Every pair broken: a left image without a partner and a corrupt pair.
@@ -281,15 +473,35 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
     std::fs::write(bad.join("right/a.png"), b"not a png either").unwrap();
     std::fs::write(bad.join("left/b.png"), b"alone").unwrap();
     let data = format!("pairs:{}", bad.display());
-    let o = hnet(&["train", "--variant", "backbone", "--data", &data, "--skip-bad", "--height", "64", "--width", "96", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let o = hnet(&[
+        "train",
+        "--variant",
+        "backbone",
+        "--data",
+        &data,
+        "--skip-bad",
+        "--height",
+        "64",
+        "--width",
+        "96",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("a.png") && !t.contains("panicked"), "{t}");
     // A file name that is not UTF-8.
     let odd = dir.path().join(std::ffi::OsStr::from_bytes(b"l\xffeft.png"));
     std::fs::write(&odd, b"not a png").unwrap();
     let o = Command::new(env!("CARGO_BIN_EXE_hnet"))
-        .args(["adapt", "--from-scratch", "--steps", "1", "--left"]).arg(&odd).arg("--right").arg(&odd).arg("--out").arg(dir.path().join("out"))
-        .output().unwrap();
+        .args(["adapt", "--from-scratch", "--steps", "1", "--left"])
+        .arg(&odd)
+        .arg("--right")
+        .arg(&odd)
+        .arg("--out")
+        .arg(dir.path().join("out"))
+        .output()
+        .unwrap();
     let t = text(&o);
     assert!(!o.status.success() && t.contains("eft.png") && !t.contains("panicked"), "{t}");
 }
@@ -309,27 +521,78 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
     let dir = tempfile::tempdir().unwrap();
     // A fresh hnet-plan (a stereo matcher before any training) saved at 320×96.
     let cfg = dir.path().join("plan.json");
-    std::fs::write(&cfg, r#"{"variant": "hnet-plan", "train": {"height": 96, "width": 320, "synthetic_train": 2, "synthetic_val": 1}}"#).unwrap();
+    std::fs::write(
+        &cfg,
+        r#"{"variant": "hnet-plan", "train": {"height": 96, "width": 320, "synthetic_train": 2, "synthetic_val": 1}}"#,
+    )
+    .unwrap();
     let run = dir.path().join("run");
-    let o = hnet(&["train", "--config", cfg.to_str().unwrap(), "--max-steps", "0", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let o = hnet(&[
+        "train",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--max-steps",
+        "0",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     // One 640×480 pair: 4:3 at five times the rows the checkpoint was trained on.
     let pairs = dir.path().join("pairs");
-    let o = hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "1", "--width", "640", "--height", "480", "--seed", "31"]);
+    let o = hnet(&[
+        "synth",
+        "--out",
+        pairs.to_str().unwrap(),
+        "--count",
+        "1",
+        "--width",
+        "640",
+        "--height",
+        "480",
+        "--seed",
+        "31",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
-    let calib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
+    let calib: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
     let (fx, baseline) = (calib["fx"].to_string(), calib["baseline"].to_string());
     let score = |size: &str| {
         let out = dir.path().join(format!("out-{size}"));
         let o = hnet(&[
-            "predict", "--checkpoint", run.to_str().unwrap(), "--left", pairs.join("left/000000.png").to_str().unwrap(),
-            "--right", pairs.join("right/000000.png").to_str().unwrap(), "--out", out.to_str().unwrap(), "--fx", &fx, "--baseline", &baseline, "--size", size,
+            "predict",
+            "--checkpoint",
+            run.to_str().unwrap(),
+            "--left",
+            pairs.join("left/000000.png").to_str().unwrap(),
+            "--right",
+            pairs.join("right/000000.png").to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--fx",
+            &fx,
+            "--baseline",
+            &baseline,
+            "--size",
+            size,
         ]);
         assert!(o.status.success(), "--size {size}: {}", text(&o));
         abs_rel(&out.join("000000_depth.npy"), &pairs.join("depth_left/000000.png"))
     };
     let (native, squashed) = (score("native"), score("train"));
     assert!(native < squashed, "native abs_rel {native:.4} is not below the squashed prediction's {squashed:.4}");
-    let o = hnet(&["predict", "--checkpoint", run.to_str().unwrap(), "--left", "x.png", "--right", "y.png", "--out", "o", "--size", "12x9000"]);
+    let o = hnet(&[
+        "predict",
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--left",
+        "x.png",
+        "--right",
+        "y.png",
+        "--out",
+        "o",
+        "--size",
+        "12x9000",
+    ]);
     assert!(!o.status.success() && text(&o).contains("--size") && !text(&o).contains("panicked"), "{}", text(&o));
 }

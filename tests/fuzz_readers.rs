@@ -1,5 +1,6 @@
 //! Every reader of outside files is fed random, truncated and bit-flipped versions of a
 //! valid file: each must return (an error or a value) without panicking and without hanging.
+use hnet::checkpoint::{load_meta, CheckpointMeta};
 use hnet::config::{RunConfig, Variant};
 use hnet::data::calib::RigCalib;
 use hnet::data::kitti::calib::CameraCalib;
@@ -7,7 +8,6 @@ use hnet::data::kitti::velodyne::{read_velodyne, write_velodyne};
 use hnet::eval::disparity_gt::{load_gt_disparity, write_pfm};
 use hnet::eval::protocol::load_pred_disps;
 use hnet::image_io::{load_rgb, save_rgb};
-use hnet::checkpoint::{load_meta, CheckpointMeta};
 use std::path::{Path, PathBuf};
 use std::sync::mpsc;
 use std::time::Duration;
@@ -144,7 +144,10 @@ fn checkpoint_sidecar_and_safetensors() {
     std::fs::write(&json, serde_json::to_string_pretty(&meta).unwrap()).unwrap();
     fuzz("checkpoint.json", &json, &std::fs::read(&json).unwrap(), |p| load_meta(p.parent().unwrap()).is_ok());
     let st = root.join("model.safetensors");
-    let named = [("encoder.conv1.weight", Tensor::rand([4, 3, 3, 3], (Kind::Float, Device::Cpu))), ("step", Tensor::from(3i64))];
+    let named = [
+        ("encoder.conv1.weight", Tensor::rand([4, 3, 3, 3], (Kind::Float, Device::Cpu))),
+        ("step", Tensor::from(3i64)),
+    ];
     Tensor::write_safetensors(&named, &st).unwrap();
     fuzz("safetensors", &st, &std::fs::read(&st).unwrap(), |p| Tensor::read_safetensors(p).is_ok());
 }

@@ -17,8 +17,10 @@ fn setup(factor: f64) -> (tempfile::TempDir, String, String) {
     write_fixture(&root, SPLIT, &[("2011_09_26", 1242, 375), ("2011_10_03", 1241, 376)]).unwrap();
     let split = dir.path().join("test_files.txt");
     std::fs::write(&split, SPLIT).unwrap();
-    let maps: Vec<Tensor> =
-        FRAMES.iter().map(|&f| Tensor::full([64, 200], 5.4 / (factor * wall_depth(f) as f64), (Kind::Float, Device::Cpu))).collect();
+    let maps: Vec<Tensor> = FRAMES
+        .iter()
+        .map(|&f| Tensor::full([64, 200], 5.4 / (factor * wall_depth(f) as f64), (Kind::Float, Device::Cpu)))
+        .collect();
     let npy = dir.path().join("disps.npy");
     Tensor::stack(&maps, 0).write_npy(&npy).unwrap();
     (dir, split.display().to_string(), root.display().to_string())
@@ -37,13 +39,25 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     assert!(cache.is_file(), "{}", text(&o));
     // With the cache in place eval needs no velodyne scans.
     for f in FRAMES {
-        let drive = if f == 2 { "2011_10_03/2011_10_03_drive_0047_sync" } else { "2011_09_26/2011_09_26_drive_0002_sync" };
+        let drive =
+            if f == 2 { "2011_10_03/2011_10_03_drive_0047_sync" } else { "2011_09_26/2011_09_26_drive_0002_sync" };
         std::fs::remove_file(Path::new(&root).join(drive).join(format!("velodyne_points/data/{f:010}.bin"))).unwrap();
     }
     let (json, per) = (dir.path().join("m.json"), dir.path().join("per.jsonl"));
     let npy = dir.path().join("disps.npy");
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(),
-                   "--json", json.to_str().unwrap(), "--per-image", per.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        npy.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+        "--per-image",
+        per.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("abs_rel") && text(&o).contains("3 images"), "{}", text(&o));
     let v = read_json(&json);
@@ -53,20 +67,43 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     for k in ["sq_rel", "rmse", "rmse_log", "a2", "a3"] {
         assert!(v[k].is_number(), "{k}");
     }
-    let lines: Vec<serde_json::Value> = std::fs::read_to_string(&per).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let lines: Vec<serde_json::Value> =
+        std::fs::read_to_string(&per).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
     assert_eq!(lines.len(), 3);
     assert!(lines[2]["name"].as_str().unwrap().contains("2011_10_03_drive_0047_sync 0000000002"));
     // Median scaling undoes the 1.1 and reports the ratio; CSV per-image output.
     let csv = dir.path().join("per.csv");
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(),
-                   "--median-scaling", "--json", json.to_str().unwrap(), "--per-image", csv.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        npy.to_str().unwrap(),
+        "--median-scaling",
+        "--json",
+        json.to_str().unwrap(),
+        "--per-image",
+        csv.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("median scaling ratio: mean 0.909"), "{}", text(&o));
     assert!(read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5);
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 4);
     // monodepth2's names: --eval-mono scales as --median-scaling does, --eval-stereo does not scale,
     // and asking for both is refused.
-    let base = ["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()];
+    let base = [
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        npy.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ];
     let o = hnet(&[&base[..], &["--eval-mono"]].concat());
     assert!(o.status.success() && read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5, "{}", text(&o));
     let o = hnet(&[&base[..], &["--eval-stereo"]].concat());
@@ -87,13 +124,25 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
     let maps = dir.path().join("gt_npy");
     std::fs::create_dir_all(&maps).unwrap();
     for (i, f) in FRAMES.iter().enumerate() {
-        Tensor::full([375, 1242], 2.0 * wall_depth(*f) as f64, (Kind::Float, Device::Cpu)).write_npy(maps.join(format!("{i:06}.npy"))).unwrap();
+        Tensor::full([375, 1242], 2.0 * wall_depth(*f) as f64, (Kind::Float, Device::Cpu))
+            .write_npy(maps.join(format!("{i:06}.npy")))
+            .unwrap();
     }
     let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
     assert!(o.status.success(), "{}", text(&o));
     let json = dir.path().join("m.json");
     let npy = dir.path().join("disps.npy");
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        npy.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!((read_json(&json)["abs_rel"].as_f64().unwrap() - 0.45).abs() < 1e-4, "{}", read_json(&json));
     // One map too many, or a missing one, is refused with the folder or the file named.
@@ -110,43 +159,114 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
 fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
     let (dir, split, root) = setup(1.0);
     let run = dir.path().join("run");
-    let o = hnet(&["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1", "--max-steps", "1", "--no-progress", "--run-dir", run.to_str().unwrap()]);
+    let o = hnet(&[
+        "train",
+        "--variant",
+        "backbone",
+        "--height",
+        "64",
+        "--width",
+        "96",
+        "--batch-size",
+        "1",
+        "--max-steps",
+        "1",
+        "--no-progress",
+        "--run-dir",
+        run.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let (saved, a, b) = (dir.path().join("pred.npy"), dir.path().join("a.json"), dir.path().join("b.json"));
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", run.to_str().unwrap(), "--save-pred-disps", saved.to_str().unwrap(), "--json", a.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--save-pred-disps",
+        saved.to_str().unwrap(),
+        "--json",
+        a.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     // monodepth2's layout: N×H×W at the network's input size, in split order.
     assert_eq!(Tensor::read_npy(&saved).unwrap().size(), vec![3, 64, 96]);
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", saved.to_str().unwrap(), "--json", b.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        saved.to_str().unwrap(),
+        "--json",
+        b.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     for k in ["abs_rel", "sq_rel", "rmse", "a1"] {
         let (x, y) = (read_json(&a)[k].as_f64().unwrap(), read_json(&b)[k].as_f64().unwrap());
-        assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{k}: {x} from the checkpoint, {y} from its saved disparities");
+        assert!(
+            (x - y).abs() <= 1e-6 * x.abs().max(1.0),
+            "{k}: {x} from the checkpoint, {y} from its saved disparities"
+        );
     }
     // --post-process: the last 5 % of the columns keep the direct estimate, the first ones take
     // the mirrored pair's, which differs.
     let pp = dir.path().join("pp.npy");
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", run.to_str().unwrap(), "--post-process", "--save-pred-disps", pp.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--checkpoint",
+        run.to_str().unwrap(),
+        "--post-process",
+        "--save-pred-disps",
+        pp.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let (plain, pp) = (Tensor::read_npy(&saved).unwrap(), Tensor::read_npy(&pp).unwrap());
     let cols = |t: &Tensor, from: i64, n: i64| t.narrow(2, from, n);
     let right_side = (cols(&plain, 91, 5) - cols(&pp, 91, 5)).abs().max().double_value(&[]);
     let left_side = (cols(&plain, 0, 5) - cols(&pp, 0, 5)).abs().max().double_value(&[]);
-    assert!(right_side < 1e-6 && left_side > 1e-6, "post-processing changed the right side by {right_side}, the left by {left_side}");
+    assert!(
+        right_side < 1e-6 && left_side > 1e-6,
+        "post-processing changed the right side by {right_side}, the left by {left_side}"
+    );
     // Saving needs a checkpoint to predict with.
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", saved.to_str().unwrap(), "--save-pred-disps", saved.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        &split,
+        "--data-path",
+        &root,
+        "--pred-disps",
+        saved.to_str().unwrap(),
+        "--save-pred-disps",
+        saved.to_str().unwrap(),
+    ]);
     assert!(!o.status.success() && text(&o).contains("--save-pred-disps"), "{}", text(&o));
 }
 
 #[test]
 fn missing_frames_fail_with_a_list_or_are_skipped() {
     let (dir, split, root) = setup(1.0);
-    std::fs::remove_file(Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000005.bin")).unwrap();
+    std::fs::remove_file(
+        Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000005.bin"),
+    )
+    .unwrap();
     let npy = dir.path().join("disps.npy");
     let base = ["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap()];
     let o = hnet(&base);
     assert!(!o.status.success());
-    assert!(text(&o).contains("1 of 3 test frames") && text(&o).contains("velodyne_points/data/0000000005.bin"), "{}", text(&o));
+    assert!(
+        text(&o).contains("1 of 3 test frames") && text(&o).contains("velodyne_points/data/0000000005.bin"),
+        "{}",
+        text(&o)
+    );
     let json = dir.path().join("m.json");
     let mut args = base.to_vec();
     args.extend(["--skip-missing", "--json", json.to_str().unwrap()]);
@@ -172,7 +292,17 @@ fn bad_inputs_fail_cleanly() {
     let npy = dir.path().join("disps.npy");
     let out = dir.path().join("m.json");
     let eval = |extra: &[&str], pred: &Path| {
-        let mut a = vec!["eval", "--split", &split, "--data-path", &root, "--pred-disps", pred.to_str().unwrap(), "--json", out.to_str().unwrap()];
+        let mut a = vec![
+            "eval",
+            "--split",
+            &split,
+            "--data-path",
+            &root,
+            "--pred-disps",
+            pred.to_str().unwrap(),
+            "--json",
+            out.to_str().unwrap(),
+        ];
         a.extend_from_slice(extra);
         hnet(&a)
     };
@@ -191,7 +321,11 @@ fn bad_inputs_fail_cleanly() {
     let good = std::fs::read(&scan).unwrap();
     std::fs::write(&scan, &good[..good.len() - 3]).unwrap();
     let o = eval(&[], &npy);
-    assert!(!o.status.success() && text(&o).contains("0000000001.bin") && text(&o).contains("multiple of 16"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("0000000001.bin") && text(&o).contains("multiple of 16"),
+        "{}",
+        text(&o)
+    );
     let o = hnet(&["export-gt", "--split", &split, "--data-path", &root]);
     assert!(!o.status.success() && text(&o).contains("multiple of 16"), "{}", text(&o));
     assert!(!Path::new(&root).join("gt_depths_test_files.safetensors").exists());
@@ -216,15 +350,35 @@ fn bad_inputs_fail_cleanly() {
 #[test]
 fn cityscapes_eval_from_npy() {
     let dir = tempfile::tempdir().unwrap();
-    hnet::data::cityscapes::write_fixture(dir.path(), "test", &[("bonn", "bonn_000001_000019", 12.0), ("mainz", "mainz_000000_000093", 40.0)], 64, 32).unwrap();
+    hnet::data::cityscapes::write_fixture(
+        dir.path(),
+        "test",
+        &[("bonn", "bonn_000001_000019", 12.0), ("mainz", "mainz_000000_000093", 40.0)],
+        64,
+        32,
+    )
+    .unwrap();
     // Network disparity for depth D at width 64: d = fx·B / (0.058 · 64 · D), fx scaled to 64 px.
     let fxb = 2262.52 * 64.0 / 2048.0 * 0.209313;
-    let maps: Vec<Tensor> = [12.0, 40.0].iter().map(|d| Tensor::full([16, 32], fxb / (0.058 * 64.0 * d), (Kind::Float, Device::Cpu))).collect();
+    let maps: Vec<Tensor> = [12.0, 40.0]
+        .iter()
+        .map(|d| Tensor::full([16, 32], fxb / (0.058 * 64.0 * d), (Kind::Float, Device::Cpu)))
+        .collect();
     let npy = dir.path().join("c.npy");
     Tensor::stack(&maps, 0).write_npy(&npy).unwrap();
     let json = dir.path().join("c.json");
     let root = dir.path().display().to_string();
-    let o = hnet(&["eval", "--split", "cityscapes", "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json", json.to_str().unwrap()]);
+    let o = hnet(&[
+        "eval",
+        "--split",
+        "cityscapes",
+        "--data-path",
+        &root,
+        "--pred-disps",
+        npy.to_str().unwrap(),
+        "--json",
+        json.to_str().unwrap(),
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let v = read_json(&json);
     // 16-bit disparity quantisation leaves a tiny error.
@@ -238,16 +392,39 @@ fn a_missing_calibration_file_or_nan_predictions_fail_cleanly() {
     let out = dir.path().join("m.json");
     let good = dir.path().join("good.npy");
     Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu)).write_npy(&good).unwrap();
-    let eval = |pred: &Path| hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", pred.to_str().unwrap(), "--json", out.to_str().unwrap()]);
+    let eval = |pred: &Path| {
+        hnet(&[
+            "eval",
+            "--split",
+            &split,
+            "--data-path",
+            &root,
+            "--pred-disps",
+            pred.to_str().unwrap(),
+            "--json",
+            out.to_str().unwrap(),
+        ])
+    };
     let nan = dir.path().join("nan.npy");
     let t = Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu));
     let _ = t.get(2).get(0).get(0).fill_(f64::NAN);
     t.write_npy(&nan).unwrap();
     let o = eval(&nan);
-    assert!(!o.status.success() && text(&o).contains("map 2") && text(&o).contains("nan.npy") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(
+        !o.status.success()
+            && text(&o).contains("map 2")
+            && text(&o).contains("nan.npy")
+            && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
     let calib = Path::new(&root).join("2011_09_26/calib_cam_to_cam.txt");
     std::fs::remove_file(&calib).unwrap();
     let o = eval(&good);
-    assert!(!o.status.success() && text(&o).contains("calib_cam_to_cam.txt") && !text(&o).contains("panicked"), "{}", text(&o));
+    assert!(
+        !o.status.success() && text(&o).contains("calib_cam_to_cam.txt") && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
     assert!(!out.exists(), "no output after a failure");
 }

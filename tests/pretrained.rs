@@ -58,7 +58,8 @@ fn fresh_batchnorm_is_one_and_zero_and_bad_files_error() {
     let err = format!("{:#}", pretrained::load_encoder(&vs, &bad).unwrap_err());
     assert!(err.contains("bad.safetensors"), "{err}");
     let partial = dir.path().join("partial.safetensors");
-    Tensor::write_safetensors(&[("conv1.weight", Tensor::zeros([64, 3, 7, 7], (Kind::Float, Device::Cpu)))], &partial).unwrap();
+    Tensor::write_safetensors(&[("conv1.weight", Tensor::zeros([64, 3, 7, 7], (Kind::Float, Device::Cpu)))], &partial)
+        .unwrap();
     let err = format!("{:#}", pretrained::load_encoder(&vs, &partial).unwrap_err());
     assert!(err.contains("missing"), "{err}");
 }

@@ -57,7 +57,11 @@ fn logged_step(run: &Path) -> i64 {
 /// The temporary folders of checkpoints being written (or left half-written by a kill) in `run`.
 fn checkpoint_temporaries(run: &Path) -> Vec<String> {
     std::fs::read_dir(run.join("checkpoints")).map_or(vec![], |entries| {
-        entries.flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.ends_with(".tmp")).collect()
+        entries
+            .flatten()
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.ends_with(".tmp"))
+            .collect()
     })
 }
 
@@ -95,7 +99,13 @@ fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
     assert!(out.status.success(), "unbroken run failed: {}", String::from_utf8_lossy(&out.stderr));
     // One step's time on this machine, as the run itself measured it (batch 1: pairs/s = steps/s).
     let log = std::fs::read_to_string(unbroken.join("metrics.jsonl")).unwrap();
-    let rate = log.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).filter_map(|v| v["pairs_per_s"].as_f64()).last().unwrap();
+    let rate = log
+        .lines()
+        .rev()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|v| v["pairs_per_s"].as_f64())
+        .next()
+        .unwrap();
     let step_time = Duration::from_secs_f64(1.0 / rate);
 
     // Kills cycle through start-up, mid-step and mid-write, at moments drawn from a fixed
@@ -131,7 +141,12 @@ fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
             let fresh = logged_step(&killed) >= from.unwrap_or(0) + 2;
             match kind {
                 Some(KillAt::MidStep) if aim.is_none() && fresh => aim = Some(Instant::now() + delay),
-                Some(KillAt::CheckpointWrite) if aim.is_none() && (fresh || checkpoint_temporaries(&killed).iter().any(|t| !stale.contains(t))) => aim = Some(Instant::now()),
+                Some(KillAt::CheckpointWrite)
+                    if aim.is_none()
+                        && (fresh || checkpoint_temporaries(&killed).iter().any(|t| !stale.contains(t))) =>
+                {
+                    aim = Some(Instant::now())
+                }
                 _ => {}
             }
             if aim.is_some_and(|t| Instant::now() >= t) {
@@ -155,7 +170,12 @@ fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
     for (name, t) in &a {
         assert!(t.equal(&b[name]), "`{name}` differs after kills {landed:?} and resumes");
     }
-    let leftovers: Vec<String> = std::fs::read_dir(killed.join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).filter(|n| n.starts_with('.')).collect();
+    let leftovers: Vec<String> = std::fs::read_dir(killed.join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
     assert!(leftovers.is_empty(), "temporaries left behind: {leftovers:?}");
     let latest = std::fs::read_to_string(killed.join("checkpoints/latest")).unwrap();
     assert_eq!(latest.trim(), format!("step-{STEPS:08}"));
@@ -174,12 +194,19 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
     let out = more.output().unwrap();
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     // One epoch of 4 steps: it stops at step 4 (not the config's 8), at the new learning rate.
-    let saved: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/step-00000004/checkpoint.json")).unwrap()).unwrap();
+    let saved: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("checkpoints/step-00000004/checkpoint.json")).unwrap())
+            .unwrap();
     assert_eq!(saved["config"]["train"]["epochs"], 1);
     assert_eq!(saved["config"]["train"]["lr"], 0.0005);
     assert!(!run.join(format!("checkpoints/step-{STEPS:08}")).exists());
     let log = std::fs::read_to_string(run.join("metrics.jsonl")).unwrap();
-    let steps: Vec<i64> = log.lines().filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok()).filter(|v| v.get("loss").is_some()).map(|v| v["step"].as_i64().unwrap()).collect();
+    let steps: Vec<i64> = log
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter(|v| v.get("loss").is_some())
+        .map(|v| v["step"].as_i64().unwrap())
+        .collect();
     assert_eq!(steps, vec![1, 2, 3, 4]);
     let mut resized = train(&cfg, &run, true);
     resized.args(["--width", "128"]);
@@ -190,8 +217,8 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
 
 #[test]
 fn a_failed_write_keeps_the_previous_checkpoint_and_latest() {
-    use hnet::config::{RunConfig, Variant};
     use hnet::checkpoint::{is_complete, resolve, CheckpointMeta};
+    use hnet::config::{RunConfig, Variant};
     use hnet::train::checkpoint::save;
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path();
@@ -228,15 +255,16 @@ fn an_unwritable_run_folder_is_a_clear_error() {
 
 #[test]
 fn a_checkpoint_whose_weights_or_sidecar_disagree_with_its_variant_is_refused() {
-    use hnet::config::{RunConfig, Variant};
     use hnet::checkpoint::CheckpointMeta;
+    use hnet::config::{RunConfig, Variant};
     use hnet::inference::load_model;
     use hnet::train::checkpoint::save;
     let dir = tempfile::tempdir().unwrap();
     // backbone weights under a sidecar that says hnet.
     let vs = tch::nn::VarStore::new(tch::Device::Cpu);
     let _net = hnet::model::HNet::new(&vs.root(), &RunConfig::for_variant(Variant::Backbone).model);
-    let saved = save(dir.path(), &vs, None, &CheckpointMeta::new(&RunConfig::for_variant(Variant::Hnet), 0, 1)).unwrap();
+    let saved =
+        save(dir.path(), &vs, None, &CheckpointMeta::new(&RunConfig::for_variant(Variant::Hnet), 0, 1)).unwrap();
     let err = format!("{:#}", load_model(&saved, tch::Device::Cpu).err().unwrap());
     assert!(err.contains("cannot load weights") && err.contains("model.safetensors"), "{err}");
     // A sidecar whose variant and config disagree.
@@ -261,10 +289,20 @@ fn two_trainers_on_one_run_folder_one_trains_and_the_other_names_its_pid() {
     let pids = [a.id(), b.id()];
     let outs = [a.wait_with_output().unwrap(), b.wait_with_output().unwrap()];
     let ok: Vec<usize> = (0..2).filter(|&i| outs[i].status.success()).collect();
-    assert_eq!(ok.len(), 1, "exactly one trainer must train: {:?}", outs.iter().map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).collect::<Vec<_>>());
+    assert_eq!(
+        ok.len(),
+        1,
+        "exactly one trainer must train: {:?}",
+        outs.iter().map(|o| String::from_utf8_lossy(&o.stderr).into_owned()).collect::<Vec<_>>()
+    );
     let (winner, loser) = (ok[0], 1 - ok[0]);
     let err = String::from_utf8_lossy(&outs[loser].stderr);
-    assert!(err.contains(&format!("PID {}", pids[winner])) && err.contains(&run.display().to_string()) && !err.contains("panicked"), "{err}");
+    assert!(
+        err.contains(&format!("PID {}", pids[winner]))
+            && err.contains(&run.display().to_string())
+            && !err.contains("panicked"),
+        "{err}"
+    );
     assert!(run.join(format!("checkpoints/step-{:08}/model.safetensors", 2)).is_file());
     // The lock died with its holder: a resume now trains.
     let mut more = train(&cfg, &run, true);

@@ -19,8 +19,10 @@ fn synth_writes_pairs_depths_and_calibration_deterministically() {
         assert!(run.status.success(), "hnet synth failed: {}", String::from_utf8_lossy(&run.stderr));
     }
     for sub in ["left", "right", "depth_left", "depth_right"] {
-        let mut names: Vec<String> =
-            std::fs::read_dir(a.join(sub)).unwrap().map(|e| e.unwrap().file_name().to_string_lossy().into_owned()).collect();
+        let mut names: Vec<String> = std::fs::read_dir(a.join(sub))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .collect();
         names.sort();
         assert_eq!(names, ["000000.png", "000001.png", "000002.png"], "files in {sub}");
     }
@@ -34,7 +36,8 @@ fn synth_writes_pairs_depths_and_calibration_deterministically() {
     let bottom_max = (0..64).map(|x| d.get_pixel(x, 31)[0]).max().unwrap();
     assert!(bottom_max > 0 && (bottom_max as f64) < 30.0 * 256.0, "bottom row depth x256 = {bottom_max}");
 
-    let calib: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(a.join("calib.json")).unwrap()).unwrap();
+    let calib: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(a.join("calib.json")).unwrap()).unwrap();
     for key in ["fx", "fy", "cx", "cy", "baseline", "width", "height"] {
         assert!(calib.get(key).is_some(), "calib.json lacks {key}: {calib}");
     }
@@ -86,7 +89,17 @@ fn synth_rejects_bad_arguments_clearly() {
 fn logs_to_a_pipe_carry_no_colour_codes() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_hnet"))
-        .args(["synth", "--out", dir.path().join("p").to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"])
+        .args([
+            "synth",
+            "--out",
+            dir.path().join("p").to_str().unwrap(),
+            "--count",
+            "1",
+            "--width",
+            "64",
+            "--height",
+            "32",
+        ])
         .env("HNET_LOG", "info")
         .output()
         .expect("hnet runs");
@@ -99,9 +112,12 @@ fn logs_to_a_pipe_carry_no_colour_codes() {
 #[test]
 fn quiet_hides_info_and_device_cuda_without_one_is_refused() {
     let dir = tempfile::tempdir().unwrap();
-    let run = |args: &[&str]| Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env_remove("HNET_LOG").output().expect("hnet runs");
+    let run = |args: &[&str]| {
+        Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env_remove("HNET_LOG").output().expect("hnet runs")
+    };
     let out_dir = dir.path().join("p");
-    let quiet = run(&["-q", "synth", "--out", out_dir.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"]);
+    let quiet =
+        run(&["-q", "synth", "--out", out_dir.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"]);
     assert!(quiet.status.success() && out_dir.join("calib.json").is_file());
     assert!(!String::from_utf8_lossy(&quiet.stderr).contains("INFO"), "{}", String::from_utf8_lossy(&quiet.stderr));
     if !tch::Cuda::is_available() {
@@ -120,17 +136,42 @@ fn json_means_the_same_in_every_subcommand() {
     let run = |args: &[&str]| Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).output().expect("hnet runs");
     let file = dir.path().join("params.json");
     let o = run(&["params", "--json", file.to_str().unwrap()]);
-    assert!(o.status.success() && String::from_utf8_lossy(&o.stdout).contains("Tab. 3"), "{}", String::from_utf8_lossy(&o.stdout));
+    assert!(
+        o.status.success() && String::from_utf8_lossy(&o.stdout).contains("Tab. 3"),
+        "{}",
+        String::from_utf8_lossy(&o.stdout)
+    );
     let in_file: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file).unwrap()).unwrap();
     let o = run(&["params", "--json"]);
     let on_stdout: serde_json::Value = serde_json::from_slice(&o.stdout).expect("only JSON on standard output");
-    assert!(o.status.success() && in_file == on_stdout && on_stdout.as_array().is_some_and(|a| !a.is_empty()), "{on_stdout}");
+    assert!(
+        o.status.success() && in_file == on_stdout && on_stdout.as_array().is_some_and(|a| !a.is_empty()),
+        "{on_stdout}"
+    );
 }
 
 #[test]
 fn bench_profiles_the_step_and_the_inference_by_component() {
     let o = Command::new(env!("CARGO_BIN_EXE_hnet"))
-        .args(["--threads", "1", "bench", "--variant", "hnet-plan", "--height", "64", "--width", "64", "--batch", "1", "--reps", "1", "--warmup", "0", "--profile", "--json"])
+        .args([
+            "--threads",
+            "1",
+            "bench",
+            "--variant",
+            "hnet-plan",
+            "--height",
+            "64",
+            "--width",
+            "64",
+            "--batch",
+            "1",
+            "--reps",
+            "1",
+            "--warmup",
+            "0",
+            "--profile",
+            "--json",
+        ])
         .output()
         .expect("hnet runs");
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));

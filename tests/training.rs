@@ -1,16 +1,16 @@
 //! End-to-end training behaviour on the synthetic world at a tiny size: learning on a fixed batch,
 //! exact save/load, exact resume, and a clear stop on a non-finite loss.
 use anyhow::Result;
+use hnet::checkpoint::CheckpointMeta;
 use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
-use hnet::train::source;
+use hnet::inference::load_model;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
-use hnet::checkpoint::CheckpointMeta;
-use hnet::inference::load_model;
 use hnet::train::checkpoint::resume_point;
+use hnet::train::source;
 use hnet::train::trainer::{loss_config, train_step};
 use hnet::train::{train, Batch, TrainOptions, Trainer};
 use tch::{nn, Device, Tensor};
@@ -80,7 +80,12 @@ fn resume_continues_exactly_and_checkpoints_reload_identically() {
     let dir = tempfile::tempdir().unwrap();
     let cfg = tiny(Variant::Hnet);
     let (train_set, _) = source::synthetic(&cfg.train);
-    let opts = |run: &str, max: i64| TrainOptions { run_dir: dir.path().join(run), max_steps: Some(max), max_minutes: None, progress: false };
+    let opts = |run: &str, max: i64| TrainOptions {
+        run_dir: dir.path().join(run),
+        max_steps: Some(max),
+        max_minutes: None,
+        progress: false,
+    };
     let fresh = || Trainer::new(&cfg, Device::Cpu).unwrap();
     let straight = train(&opts("straight", 4), &mut fresh(), train_set.as_ref(), None).unwrap();
     assert_eq!(straight.steps, 4);
@@ -124,7 +129,11 @@ fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
     let loaded = load_model(&saved, Device::Cpu).unwrap();
     let (before, _) = net.predict_disp(&l, &r);
     let (after, _) = loaded.net.predict_disp(&l, &r);
-    assert!(before.equal(&after), "reloaded prediction differs by {}", (&before - &after).abs().max().double_value(&[]));
+    assert!(
+        before.equal(&after),
+        "reloaded prediction differs by {}",
+        (&before - &after).abs().max().double_value(&[])
+    );
     // And the check can fail: a fresh network predicts something else.
     let other = nn::VarStore::new(Device::Cpu);
     let fresh = HNet::new(&other.root(), &cfg.model);
@@ -141,16 +150,26 @@ fn the_loop_decays_the_rate_validates_each_epoch_and_keeps_the_newest_checkpoint
     cfg.train.checkpoint_every = 1;
     let (train_set, val_set) = source::synthetic(&cfg.train);
     let opts = TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: None, max_minutes: None, progress: false };
-    let summary = train(&opts, &mut Trainer::new(&cfg, Device::Cpu).unwrap(), train_set.as_ref(), val_set.as_deref()).unwrap();
+    let summary =
+        train(&opts, &mut Trainer::new(&cfg, Device::Cpu).unwrap(), train_set.as_ref(), val_set.as_deref()).unwrap();
     assert_eq!((summary.steps, summary.epochs), (6, 3));
-    let log: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("metrics.jsonl")).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let log: Vec<serde_json::Value> = std::fs::read_to_string(dir.path().join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     let lrs: Vec<f64> = log.iter().filter_map(|v| v["lr"].as_f64()).collect();
     assert_eq!(lrs.len(), 6);
     assert!(lrs[..4].iter().all(|&lr| lr == 1e-3) && lrs[4..].iter().all(|&lr| (lr - 1e-4).abs() < 1e-12), "{lrs:?}");
-    let val_steps: Vec<i64> = log.iter().filter(|v| v["val"].is_object()).map(|v| v["step"].as_i64().unwrap()).collect();
+    let val_steps: Vec<i64> =
+        log.iter().filter(|v| v["val"].is_object()).map(|v| v["step"].as_i64().unwrap()).collect();
     assert_eq!(val_steps, [2, 4, 6], "one validation per epoch end");
     // A checkpoint every step, of which the two newest stay; `latest` names the last.
-    let mut kept: Vec<String> = std::fs::read_dir(dir.path().join("checkpoints")).unwrap().flatten().map(|e| e.file_name().to_string_lossy().into_owned()).collect();
+    let mut kept: Vec<String> = std::fs::read_dir(dir.path().join("checkpoints"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .collect();
     kept.sort();
     assert_eq!(kept, ["latest", "step-00000005", "step-00000006"]);
     assert_eq!(std::fs::read_to_string(dir.path().join("checkpoints/latest")).unwrap().trim(), "step-00000006");
@@ -164,7 +183,15 @@ impl StereoDataset for Poisoned {
     }
     fn get(&self, _: usize) -> Result<StereoPair> {
         let nan = Tensor::full([3, 64, 96], f64::NAN, (tch::Kind::Float, Device::Cpu));
-        Ok(StereoPair { left: nan.copy(), right: nan, depth_left: None, depth_right: None, fx: 50.0, baseline: 0.54, name: "nan".into() })
+        Ok(StereoPair {
+            left: nan.copy(),
+            right: nan,
+            depth_left: None,
+            depth_right: None,
+            fx: 50.0,
+            baseline: 0.54,
+            name: "nan".into(),
+        })
     }
     fn describe(&self) -> String {
         "poisoned".into()
@@ -174,7 +201,8 @@ impl StereoDataset for Poisoned {
 #[test]
 fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     let dir = tempfile::tempdir().unwrap();
-    let opts = TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: Some(2), max_minutes: None, progress: false };
+    let opts =
+        TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: Some(2), max_minutes: None, progress: false };
     let mut trainer = Trainer::new(&tiny(Variant::Backbone), Device::Cpu).unwrap();
     let err = format!("{:#}", train(&opts, &mut trainer, &Poisoned, None).err().expect("training on NaN must fail"));
     assert!(err.contains("non-finite loss") && err.contains("step 0"), "{err}");

@@ -1,15 +1,15 @@
 //! `hnet adapt`: fine-tunes a model on one rectified pair without labels (test-time adaptation),
 //! saves the adapted checkpoint, writes its depth maps, and scores before/after against a
 //! ground-truth disparity when one is given.
+use crate::checkpoint::CheckpointMeta;
 use crate::config::RunConfig;
 use crate::data::calib::RigCalib;
 use crate::eval::disparity::{score_network_disparity, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
 use crate::image_io::{load_rgb, require_file, write_bytes_atomic, write_depth_maps};
+use crate::inference::load_model;
 use crate::model::HNet;
 use crate::train::adapt::{adapt, pair_photometric_loss, AdaptOptions};
-use crate::checkpoint::CheckpointMeta;
-use crate::inference::load_model;
 use crate::train::checkpoint;
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -69,7 +69,13 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     require_file(&args.right, "right image")?;
     let (left, right) = (load_rgb(&args.left)?, load_rgb(&args.right)?);
     if left.size() != right.size() {
-        bail!("pair sizes differ: {} is {:?} but {} is {:?}", args.left.display(), left.size(), args.right.display(), right.size());
+        bail!(
+            "pair sizes differ: {} is {:?} but {} is {:?}",
+            args.left.display(),
+            left.size(),
+            args.right.display(),
+            right.size()
+        );
     }
     let gt = match &args.gt_disp {
         Some(p) => {
@@ -108,7 +114,14 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     };
     let (l, r) = (left.to_device(device), right.to_device(device));
     let loss_before = pair_photometric_loss(&net, &cfg, &l, &r);
-    let opts = AdaptOptions { steps: args.steps, lr: args.lr, crop: (args.crop_height, args.crop_width), batch: args.batch, seed: args.seed, progress: true };
+    let opts = AdaptOptions {
+        steps: args.steps,
+        lr: args.lr,
+        crop: (args.crop_height, args.crop_width),
+        batch: args.batch,
+        seed: args.seed,
+        progress: true,
+    };
     let losses = adapt(&vs, &net, &cfg, &l, &r, &opts)?;
     let loss_after = pair_photometric_loss(&net, &cfg, &l, &r);
     // The adapted network predicts at the pair's native size.

@@ -70,7 +70,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let mut cfg = RunConfig::for_variant(args.variant);
     cfg.train.proxy_weight = args.proxy_weight;
     cfg.validate()?;
-    crate::model::memory::check_fits(&cfg.model, args.batch, args.height, args.width, true, crate::model::memory::available_bytes())?;
+    crate::model::memory::check_fits(
+        &cfg.model,
+        args.batch,
+        args.height,
+        args.width,
+        true,
+        crate::model::memory::available_bytes(),
+    )?;
     let vs = nn::VarStore::new(device);
     let net = HNet::new(&vs.root(), &cfg.model);
     let mut opt = Adam::new(&vs, 1e-4);
@@ -103,11 +110,23 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let threads = tch::get_num_threads();
     let peak = peak_rss_bytes();
     if let Some(out) = &args.json.json {
-        let sections = |p: &[(&str, f64)]| -> serde_json::Map<String, serde_json::Value> { p.iter().map(|(n, s)| (n.to_string(), json!(s))).collect() };
+        let sections = |p: &[(&str, f64)]| -> serde_json::Map<String, serde_json::Value> {
+            p.iter().map(|(n, s)| (n.to_string(), json!(s))).collect()
+        };
         out.write(&json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections(&profile), "infer_profile_s": sections(&infer_profile)}))?;
     }
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
-        println!("{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:", args.variant, args.width, args.height, args.batch, device, threads, crate::model::precision::current(), args.reps);
+        println!(
+            "{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:",
+            args.variant,
+            args.width,
+            args.height,
+            args.batch,
+            device,
+            threads,
+            crate::model::precision::current(),
+            args.reps
+        );
         println!("  train step (forward + backward + Adam): {train_s:.3} s");
         println!("  inference (both views):                 {infer_s:.3} s");
         if let Some(p) = peak {

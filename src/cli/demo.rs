@@ -2,10 +2,10 @@
 //! network and the best constant prediction, trains H-Net for a few minutes on the CPU, measures
 //! again, and writes example depth maps, so a newcomer sees the network learn depth unsupervised.
 use crate::config::RunConfig;
-use crate::train::source;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};
+use crate::train::source;
 use crate::train::validate::{constant_median_baseline, predict_metric_depth};
 use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Result};
@@ -37,7 +37,8 @@ fn write_examples(dir: &Path, trainer: &Trainer, val: &dyn StereoDataset, count:
     let mut written = Vec::new();
     for i in 0..count.min(val.len()) {
         let pair = val.get(i)?;
-        let depth = predict_metric_depth(&trainer.net, trainer.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
+        let depth =
+            predict_metric_depth(&trainer.net, trainer.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let pred = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
         let mut rows = vec![pair.left.shallow_clone()];
         if let Some(gt) = &pair.depth_left {
@@ -65,11 +66,20 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let _lock = crate::train::lock::lock_run_dir(&run_dir)?;
     let (train_set, val_set) = source::synthetic(&cfg.train);
     let val_set = val_set.expect("synthetic data has a validation set");
-    println!("hnet demo: {} variant, {}x{}, batch {}, {} steps on {}", cfg.variant, cfg.train.width, cfg.train.height, cfg.train.batch_size, steps, train_set.describe());
+    println!(
+        "hnet demo: {} variant, {}x{}, batch {}, {} steps on {}",
+        cfg.variant,
+        cfg.train.width,
+        cfg.train.height,
+        cfg.train.batch_size,
+        steps,
+        train_set.describe()
+    );
     println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
     // One network in memory from start to end: measured untrained, trained, measured again.
     let mut trainer = Trainer::new(&cfg, crate::device::selected())?;
     let before = trainer.validate(val_set.as_ref())?;
+    let before_net = trainer.validate_network_only(val_set.as_ref())?;
     let constant = constant_median_baseline(val_set.as_ref())?;
     println!("untrained network:\n{}\n", before.table());
     println!("best constant prediction (median ground-truth depth everywhere):\n{}\n", constant.table());
@@ -85,11 +95,27 @@ pub fn run(args: DemoArgs) -> Result<()> {
         _ => trainer.validate(val_set.as_ref())?,
     };
     write_metrics(&run_dir.join("metrics_after.json"), &after)?;
+    let after_net = trainer.validate_network_only(val_set.as_ref())?;
+    write_metrics(&run_dir.join("metrics_before_network_only.json"), &before_net)?;
+    write_metrics(&run_dir.join("metrics_after_network_only.json"), &after_net)?;
     let examples = write_examples(&run_dir.join("examples"), &trainer, val_set.as_ref(), 4)?;
     let curves = run_dir.join("metrics.png");
-    save_rgb(&curves, &crate::viz::plot::plot(&crate::viz::plot::read_log(&run_dir.join("metrics.jsonl"))?).to_tensor())?;
+    save_rgb(
+        &curves,
+        &crate::viz::plot::plot(&crate::viz::plot::read_log(&run_dir.join("metrics.jsonl"))?).to_tensor(),
+    )?;
     println!("after {} training steps:\n{}\n", summary.steps, after.table());
-    println!("abs_rel: untrained {:.4} -> trained {:.4} (constant median {:.4})", before.abs_rel, after.abs_rel, constant.abs_rel);
+    println!(
+        "abs_rel: untrained {:.4} -> trained {:.4} (constant median {:.4})",
+        before.abs_rel, after.abs_rel, constant.abs_rel
+    );
+    if trainer.net.cfg.has_post_processing() {
+        println!("the network alone (--network-only, no post-processing):\n{}\n", after_net.table());
+        println!(
+            "abs_rel of the network alone: untrained {:.4} -> trained {:.4}",
+            before_net.abs_rel, after_net.abs_rel
+        );
+    }
     for e in &examples {
         println!("example depth map: {}", e.display());
     }
@@ -100,9 +126,18 @@ pub fn run(args: DemoArgs) -> Result<()> {
     }
     // A ground prior ("road near, sky far") already halves the untrained error; seeing the scene
     // in stereo must also halve the best constant prediction's.
-    if !(after.abs_rel <= 0.5 * constant.abs_rel) {
-        bail!("the demo did not learn enough: abs_rel {:.4} (needs <= {:.4}, half the constant prediction's)", after.abs_rel, 0.5 * constant.abs_rel);
+    // (Written so that a NaN abs_rel fails too.)
+    if after.abs_rel.is_nan() || after.abs_rel > 0.5 * constant.abs_rel {
+        bail!(
+            "the demo did not learn enough: abs_rel {:.4} (needs <= {:.4}, half the constant prediction's)",
+            after.abs_rel,
+            0.5 * constant.abs_rel
+        );
     }
-    println!("learned: abs_rel is {:.0}% of the untrained network's and {:.0}% of the constant prediction's", 100.0 * after.abs_rel / before.abs_rel, 100.0 * after.abs_rel / constant.abs_rel);
+    println!(
+        "learned: abs_rel is {:.0}% of the untrained network's and {:.0}% of the constant prediction's",
+        100.0 * after.abs_rel / before.abs_rel,
+        100.0 * after.abs_rel / constant.abs_rel
+    );
     Ok(())
 }

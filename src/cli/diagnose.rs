@@ -1,16 +1,16 @@
 //! `hnet diagnose`: does the network use the second view (the cross-view probe), does each
 //! attention block's plan find the true match on held-out synthetic pairs, does Sinkhorn meet its
 //! marginals, does the network's disparity follow the plan, and where does the gradient go?
+use crate::checkpoint::CheckpointMeta;
 use crate::config::RunConfig;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::data::StereoDataset;
 use crate::diagnose::cross_view::{cross_view, CrossView};
 use crate::diagnose::gradients::{gradient_norms, table as gradient_table, GroupNorm};
 use crate::diagnose::matching::{diagnose, table};
-use crate::train::Batch;
-use crate::model::HNet;
-use crate::checkpoint::CheckpointMeta;
 use crate::inference::{load_model, LoadedModel};
+use crate::model::HNet;
+use crate::train::Batch;
 use anyhow::{bail, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -62,28 +62,49 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
             tch::manual_seed(cfg.train.seed as i64);
             let vs = nn::VarStore::new(device);
             let net = HNet::new(&vs.root(), &cfg.model);
-            LoadedModel { vs, net, meta: CheckpointMeta::new(&cfg, 0, 0), dir: PathBuf::from(format!("(untrained {})", args.start.variant)), size: crate::inference::InputSize::Train }
+            LoadedModel {
+                vs,
+                net,
+                meta: CheckpointMeta::new(&cfg, 0, 0),
+                dir: PathBuf::from(format!("(untrained {})", args.start.variant)),
+                size: crate::inference::InputSize::Train,
+            }
         }
     };
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
     let model = if args.network_only.network_only { model.network_only() } else { model };
-    let world = SyntheticWorld::new(SyntheticConfig { width: model.meta.width, height: model.meta.height, seed: args.seed, count: args.count });
+    let world = SyntheticWorld::new(SyntheticConfig {
+        width: model.meta.width,
+        height: model.meta.height,
+        seed: args.seed,
+        count: args.count,
+    });
     let cross = cross_view(&model, &world, args.shift)?;
     // Attention diagnostics need MEA blocks; other variants get the cross-view probe alone.
     let blocks = if model.net.cfg.has_attention() { diagnose(&model, &world)? } else { vec![] };
     let gradients = match args.gradients {
         true => {
             let pairs: Vec<_> = (0..args.count.min(4)).map(|i| world.get(i)).collect::<Result<_>>()?;
-            let stack = |f: fn(&crate::data::StereoPair) -> &tch::Tensor| tch::Tensor::stack(&pairs.iter().map(|p| f(p).to_device(device)).collect::<Vec<_>>(), 0);
+            let stack = |f: fn(&crate::data::StereoPair) -> &tch::Tensor| {
+                tch::Tensor::stack(&pairs.iter().map(|p| f(p).to_device(device)).collect::<Vec<_>>(), 0)
+            };
             Some(gradient_norms(&model, &Batch::plain(&stack(|p| &p.left), &stack(|p| &p.right)))?)
         }
         false => None,
     };
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
         let only = if args.network_only.network_only { ", network only" } else { "" };
-        println!("{} at step {}{only}: {} held-out synthetic pairs (seed {}), {}x{}", model.dir.display(), model.meta.step, args.count, args.seed, model.meta.width, model.meta.height);
+        println!(
+            "{} at step {}{only}: {} held-out synthetic pairs (seed {}), {}x{}",
+            model.dir.display(),
+            model.meta.step,
+            args.count,
+            args.seed,
+            model.meta.width,
+            model.meta.height
+        );
         print!("{}", cross.report());
         if !blocks.is_empty() {
             print!("{}", table(&blocks));

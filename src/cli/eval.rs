@@ -1,16 +1,16 @@
 //! `hnet eval`: depth evaluation on KITTI (Eigen split, improved benchmark GT, or a split file)
 //! and Cityscapes, from a checkpoint or a `.npy` of predicted disparities (see docs/kitti.md).
-use crate::inference::{InputSize, PredictorOptions};
 use crate::data::cityscapes::Cityscapes;
 use crate::data::kitti::gt::{compute_ground_truth, default_cache_path, GroundTruth, GtKind};
 use crate::data::kitti::KittiRaw;
 use crate::eval::protocol::{load_pred_disps, EvalReport, Protocol};
 use crate::eval::DisparityPredictor;
+use crate::inference::{InputSize, PredictorOptions};
 use anyhow::{bail, Context, Result};
-use tch::{Device, Kind, Tensor};
 use clap::{ArgGroup, Args};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use tch::{Device, Kind, Tensor};
 
 /// The evaluation split: a named protocol or a KITTI split file (evaluated like `eigen`).
 #[derive(Clone, Debug, PartialEq)]
@@ -75,7 +75,9 @@ fn parse_eval_split(s: &str) -> Result<EvalSplit, String> {
         "pairs" => EvalSplit::Pairs,
         other if crate::data::kitti::split::builtin_split(other).is_some() => EvalSplit::Kitti(other.to_string()),
         other if Path::new(other).is_file() => EvalSplit::File(PathBuf::from(other)),
-        other => return Err(format!("{other:?} is not eigen, eigen_benchmark, cityscapes, pairs or an existing split file")),
+        other => {
+            return Err(format!("{other:?} is not eigen, eigen_benchmark, cityscapes, pairs or an existing split file"))
+        }
     })
 }
 
@@ -138,7 +140,11 @@ pub struct EvalArgs {
 impl EvalArgs {
     /// How the checkpoint runs, with `size` unless `--size` is given.
     fn predictor_options(&self, size: InputSize) -> PredictorOptions {
-        PredictorOptions { post_process: self.post_process, network_only: self.network_only.network_only, size: self.size.size.unwrap_or(size) }
+        PredictorOptions {
+            post_process: self.post_process,
+            network_only: self.network_only.network_only,
+            size: self.size.size.unwrap_or(size),
+        }
     }
 }
 
@@ -151,7 +157,10 @@ pub fn run(args: EvalArgs) -> Result<()> {
     }
     let root = args.data_path.clone().context("--data-path is required for this split")?;
     let mut source = match (&args.checkpoint, &args.pred_disps) {
-        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(path, args.predictor_options(InputSize::Train))?))),
+        (Some(path), _) => Source::Predictor(Box::new(WithProgress::new(crate::inference::load_predictor(
+            path,
+            args.predictor_options(InputSize::Train),
+        )?))),
         (None, Some(npy)) => Source::Npy(npy.clone()),
         (None, None) => bail!("give --checkpoint or --pred-disps"),
     };
@@ -187,10 +196,17 @@ pub fn run(args: EvalArgs) -> Result<()> {
             source.expect(ds.entries().len());
             let gt = kitti_ground_truth(&ds, &name, args.gt_cache.as_deref(), args.skip_missing)?;
             let r = match &mut source {
-                Source::Npy(npy) => crate::eval::kitti::evaluate_npy(&ds, &gt, &load_pred_disps(npy, ds.entries().len())?, &protocol)?,
-                Source::Predictor(p) => {
-                    crate::eval::kitti::evaluate_predictor(&ds, &gt, p.as_mut(), &protocol, args.skip_missing, args.save_pred_disps.is_some())?
+                Source::Npy(npy) => {
+                    crate::eval::kitti::evaluate_npy(&ds, &gt, &load_pred_disps(npy, ds.entries().len())?, &protocol)?
                 }
+                Source::Predictor(p) => crate::eval::kitti::evaluate_predictor(
+                    &ds,
+                    &gt,
+                    p.as_mut(),
+                    &protocol,
+                    args.skip_missing,
+                    args.save_pred_disps.is_some(),
+                )?,
             };
             (format!("kitti {name}"), r, ds.entries().len())
         }
@@ -205,7 +221,9 @@ pub fn run(args: EvalArgs) -> Result<()> {
 /// The evaluated disparities as one `N×h×w` array in split order (zeros where a frame was not
 /// evaluated), written atomically.
 fn save_pred_disps(path: &Path, report: &EvalReport, n: usize) -> Result<()> {
-    let Some((_, first)) = report.disparities.first() else { bail!("no frame was predicted; nothing to write to {}", path.display()) };
+    let Some((_, first)) = report.disparities.first() else {
+        bail!("no frame was predicted; nothing to write to {}", path.display())
+    };
     let (h, w) = first.size2().context("predicted disparity must be [H, W]")?;
     let all = Tensor::zeros([n as i64, h, w], (Kind::Float, Device::Cpu));
     for (i, d) in &report.disparities {
@@ -231,7 +249,10 @@ fn kitti_ground_truth(ds: &KittiRaw, split: &str, cache: Option<&Path>, skip_mis
     };
     let missing = gt.maps.iter().filter(|m| m.is_none()).count();
     if missing > 0 && !skip_missing {
-        bail!("ground-truth cache {} records {missing} frames as missing; pass --skip-missing to evaluate the rest", path.display());
+        bail!(
+            "ground-truth cache {} records {missing} frames as missing; pass --skip-missing to evaluate the rest",
+            path.display()
+        );
     }
     Ok(gt)
 }
@@ -262,7 +283,12 @@ fn run_pairs(args: &EvalArgs) -> Result<()> {
 }
 
 /// Prints the table and writes the optional JSON and per-image files.
-pub fn report_results(label: &str, r: &EvalReport, json: Option<&super::JsonOut>, per_image: Option<&Path>) -> Result<()> {
+pub fn report_results(
+    label: &str,
+    r: &EvalReport,
+    json: Option<&super::JsonOut>,
+    per_image: Option<&Path>,
+) -> Result<()> {
     if !json.is_some_and(|o| o.replaces_text()) {
         println!("{label}: {} images evaluated", r.frames.len());
         if !r.skipped.is_empty() {
@@ -292,7 +318,15 @@ pub fn report_results(label: &str, r: &EvalReport, json: Option<&super::JsonOut>
         for f in &r.frames {
             if csv {
                 let vals: Vec<String> = f.metrics.values().iter().map(|v| format!("{v}")).collect();
-                writeln!(out, "{},{},{},{},{}", f.index, f.name, vals.join(","), f.ratio.map(|x| x.to_string()).unwrap_or_default(), f.pixels)?;
+                writeln!(
+                    out,
+                    "{},{},{},{},{}",
+                    f.index,
+                    f.name,
+                    vals.join(","),
+                    f.ratio.map(|x| x.to_string()).unwrap_or_default(),
+                    f.pixels
+                )?;
             } else {
                 writeln!(out, "{}", serde_json::to_string(f)?)?;
             }

@@ -36,7 +36,13 @@ pub fn run(args: ExportGtArgs) -> Result<()> {
     };
     let out = args.out.unwrap_or_else(|| default_cache_path(&args.data_path, &args.split));
     gt.save(&out)?;
-    println!("wrote ground truth for {} of {} frames of split {} to {}", gt.maps.len() - skipped.len(), gt.maps.len(), args.split, out.display());
+    println!(
+        "wrote ground truth for {} of {} frames of split {} to {}",
+        gt.maps.len() - skipped.len(),
+        gt.maps.len(),
+        args.split,
+        out.display()
+    );
     if !skipped.is_empty() {
         println!("skipped {} frames with missing files", skipped.len());
     }

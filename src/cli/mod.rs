@@ -6,14 +6,14 @@ mod adapt;
 mod bench;
 mod demo;
 mod diagnose;
+mod eval;
+mod export_gt;
 mod params;
 mod plot;
 mod predict;
 mod start;
 mod synth;
 pub mod train;
-mod eval;
-mod export_gt;
 
 /// Where `--json [FILE]` sends its JSON, the same in every subcommand: to FILE (the text report
 /// still goes to standard output), or, given alone or as `-`, to standard output instead of the text.

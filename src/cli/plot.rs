@@ -15,7 +15,11 @@ pub struct PlotArgs {
 }
 
 pub fn run(args: PlotArgs) -> Result<()> {
-    let (log_path, dir) = if args.run.is_dir() { (args.run.join("metrics.jsonl"), args.run.clone()) } else { (args.run.clone(), args.run.parent().map(|p| p.to_path_buf()).unwrap_or_default()) };
+    let (log_path, dir) = if args.run.is_dir() {
+        (args.run.join("metrics.jsonl"), args.run.clone())
+    } else {
+        (args.run.clone(), args.run.parent().map(|p| p.to_path_buf()).unwrap_or_default())
+    };
     let log = read_log(&log_path)?;
     let out = args.out.unwrap_or_else(|| dir.join("metrics.png"));
     save_rgb(&out, &plot(&log).to_tensor())?;

@@ -1,11 +1,11 @@
 //! `hnet predict`: depth maps for one pair or two folders of pairs, as a colour-mapped PNG
 //! (magma, near = bright), a 16-bit PNG (metres × 256, KITTI's format) and a float32 `.npy`.
-use crate::image_io::{colorize_inverse, load_rgb, require_file, save_rgb, write_bytes_atomic, write_depth_maps};
-use crate::viz::attention::{attention_picture, attention_rows};
-use crate::data::pairs::is_image;
 use crate::data::calib::RigCalib;
+use crate::data::pairs::is_image;
+use crate::image_io::{colorize_inverse, load_rgb, require_file, save_rgb, write_bytes_atomic, write_depth_maps};
 use crate::inference::{load_model, InputSize};
 use crate::progress::Progress;
+use crate::viz::attention::{attention_picture, attention_rows};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -58,7 +58,6 @@ fn parse_pixel(s: &str) -> Result<(f64, f64), String> {
     Ok((num(x)?, num(y)?))
 }
 
-
 /// (left, right) files: the pair itself, or folders matched by file name. Checks every file
 /// exists and that both images of a pair have the same size before anything is written.
 pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)>> {
@@ -76,11 +75,26 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
         if lefts.is_empty() {
             bail!("no images in {}", left.display());
         }
-        let missing: Vec<String> = lefts.iter().filter(|l| !right.join(l.file_name().unwrap()).is_file()).map(|l| l.display().to_string()).collect();
+        let missing: Vec<String> = lefts
+            .iter()
+            .filter(|l| !right.join(l.file_name().unwrap()).is_file())
+            .map(|l| l.display().to_string())
+            .collect();
         if !missing.is_empty() {
-            bail!("{} left images have no partner of the same name in {}: {}", missing.len(), right.display(), missing[..missing.len().min(5)].join(", "));
+            bail!(
+                "{} left images have no partner of the same name in {}: {}",
+                missing.len(),
+                right.display(),
+                missing[..missing.len().min(5)].join(", ")
+            );
         }
-        lefts.into_iter().map(|l| { let r = right.join(l.file_name().unwrap()); (l, r) }).collect()
+        lefts
+            .into_iter()
+            .map(|l| {
+                let r = right.join(l.file_name().unwrap());
+                (l, r)
+            })
+            .collect()
     } else {
         require_file(left, "left image")?;
         require_file(right, "right image")?;
@@ -113,7 +127,8 @@ fn rig_calib(args: &PredictArgs) -> Result<RigCalib> {
 pub fn run(args: PredictArgs) -> Result<()> {
     let pairs = collect_pairs(&args.left, &args.right)?;
     let calib = rig_calib(&args)?;
-    let model = load_model(&args.checkpoint, crate::device::selected())?.at_size(args.size.size.unwrap_or(InputSize::Native));
+    let model =
+        load_model(&args.checkpoint, crate::device::selected())?.at_size(args.size.size.unwrap_or(InputSize::Native));
     let model = if args.network_only.network_only { model.network_only() } else { model };
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // A bar for folders; each pair's line is printed above it.
@@ -121,7 +136,9 @@ pub fn run(args: PredictArgs) -> Result<()> {
     for (l, r) in &pairs {
         let (left, right) = (load_rgb(l)?, load_rgb(r)?);
         let w = left.size()[2];
+        let started = std::time::Instant::now();
         let (dl, dr) = model.predict_pair(&left, &right)?;
+        let seconds = started.elapsed().as_secs_f64();
         let stem = l.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_else(|| "pair".into());
         let depth = calib.metric_depth(&dl, w);
         write_depth_maps(&args.out, &stem, &depth)?;
@@ -132,14 +149,21 @@ pub fn run(args: PredictArgs) -> Result<()> {
             }
             let rows = attention_rows(&model.attention_for_pair(&left, &right)?, x, y, w, h);
             let colour = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
-            save_rgb(&args.out.join(format!("{stem}_attention.png")), &attention_picture(&left, &right, &colour, &rows, x, y))?;
+            save_rgb(
+                &args.out.join(format!("{stem}_attention.png")),
+                &attention_picture(&left, &right, &colour, &rows, x, y),
+            )?;
             let text = serde_json::to_string_pretty(&serde_json::json!({"x": x, "y": y, "levels": rows}))?;
             write_bytes_atomic(&args.out.join(format!("{stem}_attention.json")), text)?;
         }
         if args.both {
             write_depth_maps(&args.out, &format!("{stem}_right"), &calib.metric_depth(&dr, w))?;
         }
-        bar.println(&format!("{} -> {}", l.display(), args.out.join(format!("{stem}_depth.png")).display()));
+        bar.println(&format!(
+            "{} -> {} ({seconds:.2} s)",
+            l.display(),
+            args.out.join(format!("{stem}_depth.png")).display()
+        ));
         bar.inc(String::new);
     }
     bar.finish();

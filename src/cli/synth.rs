@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use crate::data::synthetic::{write_dataset, SyntheticConfig};
 
 /// `hnet synth --help`'s description.
-pub const LONG_ABOUT: &str = "Render synthetic rectified stereo pairs with ground-truth depth (KITTI-like rig: scaled KITTI \
+pub const LONG_ABOUT: &str =
+    "Render synthetic rectified stereo pairs with ground-truth depth (KITTI-like rig: scaled KITTI \
 intrinsics, 0.54 m baseline, camera 1.65 m above the road).
 
 Writes OUT/left/000000.png, OUT/right/000000.png (8-bit RGB), OUT/depth_left/000000.png, \
@@ -38,7 +39,8 @@ pub fn run(args: SynthArgs) -> Result<()> {
     let cfg = SyntheticConfig { width: args.width, height: args.height, seed: args.seed, count: args.count };
     cfg.validate()?;
     let start = std::time::Instant::now();
-    write_dataset(&args.out, &cfg).with_context(|| format!("cannot write the synthetic dataset to {}", args.out.display()))?;
+    write_dataset(&args.out, &cfg)
+        .with_context(|| format!("cannot write the synthetic dataset to {}", args.out.display()))?;
     tracing::info!(
         "wrote {} synthetic pairs ({}x{}, seed {}) to {} in {:.1} s",
         cfg.count,

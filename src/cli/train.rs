@@ -1,9 +1,9 @@
 //! `hnet train`: self-supervised training from a config, with flags that override it.
 use crate::config::{RunConfig, Variant};
 use crate::data::pairs::PairsOptions;
-use crate::train::source::{self, DataSource};
 use crate::train::checkpoint::resume_point;
 use crate::train::lock::lock_run_dir;
+use crate::train::source::{self, DataSource};
 use crate::train::{default_run_dir, install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Context, Result};
 use clap::Args;
@@ -128,7 +128,11 @@ pub fn run(args: TrainArgs) -> Result<()> {
         (Some(r), _) => {
             let (dir, meta) = resume_point(r)?;
             if let Some(v) = args.variant.filter(|v| *v != meta.variant) {
-                bail!("--resume {}: the run trains `{}`; --variant {v} cannot change mid-run", dir.display(), meta.variant);
+                bail!(
+                    "--resume {}: the run trains `{}`; --variant {v} cannot change mid-run",
+                    dir.display(),
+                    meta.variant
+                );
             }
             let cfg = if args.config.is_some() { args.run_config()? } else { args.overridden(meta.config.clone())? };
             let trainer = Trainer::resume(&cfg, &dir, &meta, device)?;
@@ -136,10 +140,19 @@ pub fn run(args: TrainArgs) -> Result<()> {
         }
         (None, None) => unreachable!("a fresh run has its config"),
     };
-    let pairs = PairsOptions { skip_bad: args.skip_bad, left_glob: args.left_glob.clone(), right_glob: args.right_glob.clone() };
+    let pairs = PairsOptions {
+        skip_bad: args.skip_bad,
+        left_glob: args.left_glob.clone(),
+        right_glob: args.right_glob.clone(),
+    };
     let (train_set, val_set) = source::open(&cfg.data, &cfg.train, &args.split, &pairs)?;
     install_interrupt_handler();
-    let opts = TrainOptions { run_dir: run_dir.clone(), max_steps: args.max_steps, max_minutes: args.max_minutes, progress: !args.no_progress };
+    let opts = TrainOptions {
+        run_dir: run_dir.clone(),
+        max_steps: args.max_steps,
+        max_minutes: args.max_minutes,
+        progress: !args.no_progress,
+    };
     let summary = train(&opts, &mut trainer, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);

@@ -11,29 +11,43 @@ pub struct Augmentation {
     pub color_jitter: f64,
 }
 
-/// One training sample: the loss's targets and the (jittered) network inputs, each `[3, H, W]`.
-pub struct Augmented {
+/// Training pairs: the images the loss compares (`left`, `right`) and the network's inputs
+/// (`left_in`, `right_in`), which colour augmentation alone changes (§4.1); each `[3, H, W]` for
+/// one sample or `[B, 3, H, W]` for a batch.
+pub struct Batch {
     pub left: Tensor,
     pub right: Tensor,
     pub left_in: Tensor,
     pub right_in: Tensor,
 }
 
+impl Batch {
+    /// Inputs that are the images the loss compares (no colour augmentation).
+    pub fn plain(left: &Tensor, right: &Tensor) -> Self {
+        Batch {
+            left: left.shallow_clone(),
+            right: right.shallow_clone(),
+            left_in: left.shallow_clone(),
+            right_in: right.shallow_clone(),
+        }
+    }
+}
+
 impl Augmentation {
-    pub fn apply(&self, left: &Tensor, right: &Tensor, rng: &mut Rng) -> Augmented {
+    pub fn apply(&self, left: &Tensor, right: &Tensor, rng: &mut Rng) -> Batch {
         let (left, right) = if rng.chance(self.flip_prob) {
             (right.flip([2]), left.flip([2]))
         } else {
             (left.shallow_clone(), right.shallow_clone())
         };
         if self.color_jitter <= 0.0 {
-            return Augmented { left_in: left.shallow_clone(), right_in: right.shallow_clone(), left, right };
+            return Batch { left_in: left.shallow_clone(), right_in: right.shallow_clone(), left, right };
         }
         let j = self.color_jitter;
         let (b, c, s) = (rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j));
         // The same jitter for both views keeps them photometrically consistent.
         let jitter = |x: &Tensor| color_jitter(x, b, c, s);
-        Augmented { left_in: jitter(&left), right_in: jitter(&right), left, right }
+        Batch { left_in: jitter(&left), right_in: jitter(&right), left, right }
     }
 }
 

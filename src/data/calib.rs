@@ -27,7 +27,8 @@ impl RigCalib {
     /// Reads `calib.json`: a JSON object with numeric `fx`, `baseline`, optional `doffs`; the keys
     /// `fy`, `cx`, `cy`, `width`, `height` are ignored and any other key is an error naming it.
     pub fn load(path: &Path) -> Result<RigCalib> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read calibration {}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("cannot read calibration {}", path.display()))?;
         let value: serde_json::Value =
             serde_json::from_str(&text).with_context(|| format!("calibration {} is not valid JSON", path.display()))?;
         let Some(obj) = value.as_object() else {
@@ -36,9 +37,9 @@ impl RigCalib {
         let mut calib = RigCalib::default();
         for (key, v) in obj {
             let number = || -> Result<f64> {
-                let x = v
-                    .as_f64()
-                    .with_context(|| format!("key \"{key}\" in calibration {} must be a number, got {v}", path.display()))?;
+                let x = v.as_f64().with_context(|| {
+                    format!("key \"{key}\" in calibration {} must be a number, got {v}", path.display())
+                })?;
                 if !x.is_finite() {
                     bail!("key \"{key}\" in calibration {} must be finite", path.display());
                 }
@@ -49,11 +50,13 @@ impl RigCalib {
                 "baseline" => calib.baseline = Some(number()?),
                 "doffs" => calib.doffs = number()?,
                 k if IGNORED_KEYS.contains(&k) => {}
-                other => bail!(
-                    "unknown key \"{other}\" in calibration {} (allowed: fx, baseline, doffs; ignored: {})",
-                    path.display(),
-                    IGNORED_KEYS.join(", ")
-                ),
+                other => {
+                    bail!(
+                        "unknown key \"{other}\" in calibration {} (allowed: fx, baseline, doffs; ignored: {})",
+                        path.display(),
+                        IGNORED_KEYS.join(", ")
+                    )
+                }
             }
         }
         if let Some(fx) = calib.fx {
@@ -82,7 +85,13 @@ impl RigCalib {
     /// The metric depth `[…]` of network disparities `disp` for an image `width` pixels wide:
     /// fx·B/(d + doffs), with the defaults where fx or the baseline was not calibrated.
     pub fn metric_depth(&self, disp: &tch::Tensor, width: i64) -> tch::Tensor {
-        crate::model::depth::disp_to_metric_depth(disp, width, self.fx_or_default(width), self.baseline_or_default(), self.doffs)
+        crate::model::depth::disp_to_metric_depth(
+            disp,
+            width,
+            self.fx_or_default(width),
+            self.baseline_or_default(),
+            self.doffs,
+        )
     }
 
     /// `fx · baseline` when both were calibrated: what metric depth from disparity needs.
@@ -104,7 +113,10 @@ mod tests {
     #[test]
     fn reads_known_keys_and_ignores_synthetic_extras() {
         let dir = tempfile::tempdir().unwrap();
-        let p = write(dir.path(), r#"{"fx": 994.978, "baseline": 0.193001, "doffs": 31.086, "fy": 1.0, "cx": 2, "cy": 3, "width": 741, "height": 500}"#);
+        let p = write(
+            dir.path(),
+            r#"{"fx": 994.978, "baseline": 0.193001, "doffs": 31.086, "fy": 1.0, "cx": 2, "cy": 3, "width": 741, "height": 500}"#,
+        );
         let c = RigCalib::load(&p).unwrap();
         assert_eq!(c, RigCalib { fx: Some(994.978), baseline: Some(0.193001), doffs: 31.086 });
         assert!((c.focal_baseline().unwrap() - 994.978 * 0.193001).abs() < 1e-12);

@@ -23,9 +23,13 @@ pub struct Cityscapes {
 /// The camera's focal length (px) and stereo baseline (m) from `<name>_camera.json`.
 pub fn read_camera(path: &Path) -> Result<(f64, f64)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read camera file {}", path.display()))?;
-    let v: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("camera file {} is not JSON", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("camera file {} is not JSON", path.display()))?;
     let get = |a: &str, b: &str| -> Result<f64> {
-        v.get(a).and_then(|x| x.get(b)).and_then(|x| x.as_f64()).with_context(|| format!("camera file {} has no number {a}.{b}", path.display()))
+        v.get(a)
+            .and_then(|x| x.get(b))
+            .and_then(|x| x.as_f64())
+            .with_context(|| format!("camera file {} has no number {a}.{b}", path.display()))
     };
     let (fx, baseline) = (get("intrinsic", "fx")?, get("extrinsic", "baseline")?);
     if !(fx > 0.0 && baseline > 0.0) {
@@ -46,7 +50,8 @@ impl Cityscapes {
     /// Lists `leftImg8bit/<subset>/*/*_leftImg8bit.png` under `root`.
     pub fn open(root: &Path, subset: &str) -> Result<Self> {
         let dir = root.join("leftImg8bit").join(subset);
-        let cities = std::fs::read_dir(&dir).with_context(|| format!("cannot list Cityscapes folder {}", dir.display()))?;
+        let cities =
+            std::fs::read_dir(&dir).with_context(|| format!("cannot list Cityscapes folder {}", dir.display()))?;
         let mut frames = Vec::new();
         for city in cities {
             let city = city.with_context(|| format!("cannot list {}", dir.display()))?;
@@ -102,7 +107,10 @@ impl StereoDataset for Cityscapes {
     }
 
     fn get(&self, index: usize) -> Result<StereoPair> {
-        let f = self.frames.get(index).with_context(|| format!("Cityscapes index {index} out of range ({} frames)", self.frames.len()))?;
+        let f = self
+            .frames
+            .get(index)
+            .with_context(|| format!("Cityscapes index {index} out of range ({} frames)", self.frames.len()))?;
         let left = crate::image_io::load_rgb(&self.path(f, "leftImg8bit", "leftImg8bit.png"))?;
         let right = crate::image_io::load_rgb(&self.path(f, "rightImg8bit", "rightImg8bit.png"))?;
         if left.size() != right.size() {
@@ -129,15 +137,19 @@ pub fn write_fixture(root: &Path, subset: &str, frames: &[(&str, &str, f64)], w:
             let a = (u * 0.37).sin() + (u * 0.061).sin() + (u * u * 0.0013).sin();
             image::Rgb([(a * 40.0 + 128.0) as u8, (v * 7 % 255) as u8, 90])
         };
-        for (kind, suffix, s) in [("leftImg8bit", "leftImg8bit.png", 0.0), ("rightImg8bit", "rightImg8bit.png", shift)] {
+        for (kind, suffix, s) in [("leftImg8bit", "leftImg8bit.png", 0.0), ("rightImg8bit", "rightImg8bit.png", shift)]
+        {
             let img = image::RgbImage::from_fn(w, h, |u, v| tex(u as f64 + s, v));
             let path = p(kind, suffix);
-            std::fs::create_dir_all(path.parent().unwrap()).with_context(|| format!("cannot create {}", path.display()))?;
+            std::fs::create_dir_all(path.parent().unwrap())
+                .with_context(|| format!("cannot create {}", path.display()))?;
             img.save(&path).with_context(|| format!("cannot write {}", path.display()))?;
         }
         // GT disparity is at the camera's resolution (fx is for 2048 px); the fixture scales fx to w.
         let fx_w = fx * w as f64 / 2048.0;
-        let raw = Tensor::full([h as i64, w as i64], fx_w * baseline / depth, (tch::Kind::Float, tch::Device::Cpu)) * 256.0 + 1.0;
+        let raw = Tensor::full([h as i64, w as i64], fx_w * baseline / depth, (tch::Kind::Float, tch::Device::Cpu))
+            * 256.0
+            + 1.0;
         crate::image_io::save_png16(&p("disparity", "disparity.png"), &raw, 1.0)?;
         let cam = serde_json::json!({"extrinsic": {"baseline": baseline, "pitch": 0.05, "roll": 0.0, "x": 1.7, "y": 0.1, "yaw": 0.007, "z": 1.18},
                                       "intrinsic": {"fx": fx_w, "fy": fx_w, "u0": w as f64 / 2.0, "v0": h as f64 / 2.0}});
@@ -155,7 +167,14 @@ mod tests {
     #[test]
     fn loads_pairs_with_depth_from_disparity_and_camera() {
         let dir = tempfile::tempdir().unwrap();
-        write_fixture(dir.path(), "test", &[("bonn", "bonn_000001_000019", 12.0), ("aachen", "aachen_000000_000019", 30.0)], 64, 32).unwrap();
+        write_fixture(
+            dir.path(),
+            "test",
+            &[("bonn", "bonn_000001_000019", 12.0), ("aachen", "aachen_000000_000019", 30.0)],
+            64,
+            32,
+        )
+        .unwrap();
         let ds = Cityscapes::open(dir.path(), "test").unwrap();
         assert_eq!(ds.len(), 2);
         assert_eq!(ds.frames()[0].city, "aachen");

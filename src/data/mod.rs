@@ -55,7 +55,8 @@ pub fn check_missing(what: &str, missing: &[Vec<std::path::PathBuf>], skip: bool
     if bad.is_empty() || skip {
         return Ok(bad);
     }
-    let first: Vec<String> = bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
+    let first: Vec<String> =
+        bad.iter().flat_map(|&i| missing[i].iter()).take(5).map(|p| format!("  {}", p.display())).collect();
     anyhow::bail!(
         "{} of {} {what} have missing files (pass --skip-missing to evaluate the rest); first missing:\n{}",
         bad.len(),

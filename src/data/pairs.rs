@@ -151,9 +151,8 @@ impl PairsDataset {
                 problems.push(format!("{} has no partner {}", left.display(), right_pat.path(dir, key).display()));
                 continue;
             };
-            let header = |p: &Path| {
-                image::image_dimensions(p).map_err(|e| format!("cannot read image {}: {e}", p.display()))
-            };
+            let header =
+                |p: &Path| image::image_dimensions(p).map_err(|e| format!("cannot read image {}: {e}", p.display()));
             let (l, r) = match (header(left), header(right)) {
                 (Ok(l), Ok(r)) => (l, r),
                 (l, r) => {
@@ -173,7 +172,8 @@ impl PairsDataset {
                 ));
                 continue;
             }
-            let mut files = PairFiles { left: left.clone(), right: right.clone(), depth_left: None, width: l.0, height: l.1 };
+            let mut files =
+                PairFiles { left: left.clone(), right: right.clone(), depth_left: None, width: l.0, height: l.1 };
             let depth = depth_dir.join(format!("{}.png", files.stem()));
             files.depth_left = depth.is_file().then_some(depth);
             pairs.push(files);
@@ -192,7 +192,12 @@ impl PairsDataset {
                     problem_list(&problems)
                 );
             }
-            tracing::warn!("skipping {} bad pair(s) in {}:\n{}", problems.len(), dir.display(), problem_list(&problems));
+            tracing::warn!(
+                "skipping {} bad pair(s) in {}:\n{}",
+                problems.len(),
+                dir.display(),
+                problem_list(&problems)
+            );
         }
         if pairs.is_empty() {
             bail!(

@@ -53,7 +53,8 @@ fn greyscale_is_replicated_and_calib_and_depth_are_read() {
     let d = dir.path();
     grey(&d.join("left/f.png"), 5, 3, 51);
     grey(&d.join("right/f.png"), 5, 3, 102);
-    std::fs::write(d.join("calib.json"), r#"{"fx": 700.0, "baseline": 0.12, "doffs": 2.5, "width": 5, "height": 3}"#).unwrap();
+    std::fs::write(d.join("calib.json"), r#"{"fx": 700.0, "baseline": 0.12, "doffs": 2.5, "width": 5, "height": 3}"#)
+        .unwrap();
     let depth = Tensor::full([3, 5], 2.0, (tch::Kind::Float, tch::Device::Cpu));
     image_io::save_png16(&d.join("depth_left/f.png"), &depth, 256.0).unwrap();
     let ds = open(d).unwrap();
@@ -129,11 +130,13 @@ fn patterns_find_partners_by_substitution() {
     rgb(&d.join("cam/0001_R.png"), 4, 3, 0);
     rgb(&d.join("cam/0002_L.png"), 4, 3, 0);
     rgb(&d.join("cam/0002_R.png"), 4, 3, 0);
-    let opts = PairsOptions { skip_bad: false, left_glob: Some("cam/*_L.png".into()), right_glob: Some("cam/*_R.png".into()) };
+    let opts =
+        PairsOptions { skip_bad: false, left_glob: Some("cam/*_L.png".into()), right_glob: Some("cam/*_R.png".into()) };
     let ds = PairsDataset::open(d, &opts).unwrap();
     assert_eq!(ds.len(), 2);
     assert!(ds.files()[1].right.ends_with("cam/0002_R.png"));
-    let bad = PairsOptions { left_glob: Some("cam/*_*.png".into()), right_glob: Some("cam/*".into()), ..Default::default() };
+    let bad =
+        PairsOptions { left_glob: Some("cam/*_*.png".into()), right_glob: Some("cam/*".into()), ..Default::default() };
     assert!(err_text(PairsDataset::open(d, &bad)).contains("exactly one `*`"));
     let half = PairsOptions { left_glob: Some("cam/*_L.png".into()), ..Default::default() };
     assert!(err_text(PairsDataset::open(d, &half)).contains("or neither"));

@@ -26,7 +26,9 @@ impl std::str::FromStr for DataSource {
             "kitti" => DataSource::Kitti,
             "cityscapes" => DataSource::Cityscapes,
             "pairs" => DataSource::Pairs,
-            other => bail!("unknown data source `{other}` (expected synthetic, kitti:ROOT, cityscapes:ROOT or pairs:DIR)"),
+            other => {
+                bail!("unknown data source `{other}` (expected synthetic, kitti:ROOT, cityscapes:ROOT or pairs:DIR)")
+            }
         };
         if root.is_empty() {
             bail!("data source `{kind}` needs a folder, e.g. {kind}:/path/to/data");

@@ -43,7 +43,9 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
     if !(1..w / 4).contains(&shift) {
         bail!("the cross-view shift must be in 1..{} px for a {w} px wide model, got {shift}", w / 4);
     }
-    let left_px = |l: &Tensor, r: &Tensor| -> Result<Tensor> { Ok(disp_to_pixels(&model.predict_pair_at_model_size(l, r)?.0, w)) };
+    let left_px = |l: &Tensor, r: &Tensor| -> Result<Tensor> {
+        Ok(disp_to_pixels(&model.predict_pair_at_model_size(l, r)?.0, w))
+    };
     let median = |t: &Tensor| t.median().double_value(&[]);
     let (mut med, mut same, mut drop, mut response) = (0.0, 0.0, 0.0, 0.0);
     for i in 0..data.len() {
@@ -60,7 +62,14 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         response += moved.narrow(1, w / 4, w - w / 4).mean(Kind::Float).double_value(&[]);
     }
     let n = data.len() as f64;
-    Ok(CrossView { pairs: data.len(), median_px: med / n, same_view_median_px: same / n, same_view_drop: drop / n, shift_px: shift, shift_response_px: response / n })
+    Ok(CrossView {
+        pairs: data.len(),
+        median_px: med / n,
+        same_view_median_px: same / n,
+        same_view_drop: drop / n,
+        shift_px: shift,
+        shift_response_px: response / n,
+    })
 }
 
 impl CrossView {

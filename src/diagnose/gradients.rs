@@ -2,9 +2,9 @@
 //! parameters (encoder, decoder, fusion convolutions and gates, each attention projection), beside
 //! the norm of the parameters themselves. A part whose gradient is orders of magnitude below the
 //! rest barely moves in training (`hnet diagnose --gradients`).
-use crate::train::trainer::{loss_config, Batch};
 use crate::inference::LoadedModel;
 use crate::loss::stereo_loss;
+use crate::train::trainer::{loss_config, Batch};
 use anyhow::Result;
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -32,9 +32,10 @@ fn group_of(name: &str) -> String {
 /// Gradient and weight norms per group for one loss evaluation of `model` on `batch`.
 pub fn gradient_norms(model: &LoadedModel, batch: &Batch) -> Result<Vec<GroupNorm>> {
     let loss_cfg = loss_config(&model.meta.config);
-    let out = model.net.forward_t(&batch.left_in, &batch.right_in, true);
+    let out = model.net.forward_t(&batch.left_in, &batch.right_in, crate::model::Mode::Train);
     let terms = stereo_loss(&loss_cfg, &out.loss_disps(loss_cfg.scales), &batch.left, &batch.right);
-    let vars: Vec<(String, tch::Tensor)> = model.vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
+    let vars: Vec<(String, tch::Tensor)> =
+        model.vs.variables().into_iter().filter(|(_, t)| t.requires_grad()).collect();
     let tensors: Vec<&tch::Tensor> = vars.iter().map(|(_, t)| t).collect();
     let grads = tch::Tensor::run_backward(&[&terms.total], &tensors, false, false);
     let mut groups: BTreeMap<String, (usize, f64, f64)> = BTreeMap::new();
@@ -46,14 +47,25 @@ pub fn gradient_norms(model: &LoadedModel, batch: &Batch) -> Result<Vec<GroupNor
         }
         e.2 += w.square().sum(tch::Kind::Double).double_value(&[]);
     }
-    Ok(groups.into_iter().map(|(group, (n, g, w))| GroupNorm { group, tensors: n, gradient: g.sqrt(), weights: w.sqrt() }).collect())
+    Ok(groups
+        .into_iter()
+        .map(|(group, (n, g, w))| GroupNorm { group, tensors: n, gradient: g.sqrt(), weights: w.sqrt() })
+        .collect())
 }
 
 /// The table `hnet diagnose --gradients` prints.
 pub fn table(groups: &[GroupNorm]) -> String {
-    let mut s = format!("{:<28} {:>7} {:>12} {:>12} {:>12}\n", "parameters", "tensors", "|gradient|", "|weights|", "ratio");
+    let mut s =
+        format!("{:<28} {:>7} {:>12} {:>12} {:>12}\n", "parameters", "tensors", "|gradient|", "|weights|", "ratio");
     for g in groups {
-        s += &format!("{:<28} {:>7} {:>12.3e} {:>12.3e} {:>12.3e}\n", g.group, g.tensors, g.gradient, g.weights, g.gradient / g.weights.max(1e-30));
+        s += &format!(
+            "{:<28} {:>7} {:>12.3e} {:>12.3e} {:>12.3e}\n",
+            g.group,
+            g.tensors,
+            g.gradient,
+            g.weights,
+            g.gradient / g.weights.max(1e-30)
+        );
     }
     s
 }

@@ -7,8 +7,8 @@
 use crate::config::Scope;
 use crate::data::StereoDataset;
 use crate::image_io::to_vec_f32;
-use crate::model::depth::disp_to_pixels;
 use crate::inference::LoadedModel;
+use crate::model::depth::disp_to_pixels;
 use anyhow::{bail, Result};
 use serde::Serialize;
 use tch::Kind;
@@ -42,7 +42,12 @@ pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<Blo
         let Some(gt) = &pair.depth_left else { continue };
         let (h, w) = gt.size2()?;
         if (h, w) != (model.meta.height, model.meta.width) {
-            bail!("pair {} is {w}x{h}; diagnose needs pairs at the model's size {}x{}", pair.name, model.meta.width, model.meta.height);
+            bail!(
+                "pair {} is {w}x{h}; diagnose needs pairs at the model's size {}x{}",
+                pair.name,
+                model.meta.width,
+                model.meta.height
+            );
         }
         let records = model.attention_for_pair(&pair.left, &pair.right)?;
         let (disp, _) = model.predict_pair(&pair.left, &pair.right)?;
@@ -100,11 +105,21 @@ pub fn diagnose(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Vec<Blo
 
 /// The table `hnet diagnose` prints.
 pub fn table(blocks: &[BlockMatching]) -> String {
-    let mut s = format!("{:<28} {:>8} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}\n", "block (MEA, l→r)", "pixels", "peak ±1", "output ±1", "out≈peak", "out ±1 px", "row err", "col err");
+    let mut s = format!(
+        "{:<28} {:>8} {:>10} {:>10} {:>10} {:>10} {:>9} {:>9}\n",
+        "block (MEA, l→r)", "pixels", "peak ±1", "output ±1", "out≈peak", "out ±1 px", "row err", "col err"
+    );
     for b in blocks {
         s += &format!(
             "{:<28} {:>8} {:>9.1}% {:>9.1}% {:>9.1}% {:>9.1}% {:>9.4} {:>9.4}\n",
-            b.place, b.pixels, 100.0 * b.peak_within_1px, 100.0 * b.output_within_1px, 100.0 * b.output_agrees_with_peak, 100.0 * b.output_within_1_image_px, b.row_sum_error, b.col_sum_error
+            b.place,
+            b.pixels,
+            100.0 * b.peak_within_1px,
+            100.0 * b.output_within_1px,
+            100.0 * b.output_agrees_with_peak,
+            100.0 * b.output_within_1_image_px,
+            b.row_sum_error,
+            b.col_sum_error
         );
     }
     s

@@ -16,14 +16,24 @@ pub enum Predictions<'a> {
 /// Evaluates Cityscapes frames; frames with missing files are an error listing them, or
 /// skipped with `skip_missing`.
 /// `keep` keeps the disparities in the report.
-pub fn evaluate(ds: &Cityscapes, preds: Predictions<'_>, p: &Protocol, skip_missing: bool, keep: bool) -> Result<EvalReport> {
+pub fn evaluate(
+    ds: &Cityscapes,
+    preds: Predictions<'_>,
+    p: &Protocol,
+    skip_missing: bool,
+    keep: bool,
+) -> Result<EvalReport> {
     let frames = ds.frames();
     let need_images = matches!(preds, Predictions::Predictor(_));
     let missing: Vec<_> = frames.iter().map(|f| ds.missing_files(f, need_images)).collect();
     let bad = crate::data::check_missing("Cityscapes frames", &missing, skip_missing)?;
     if let Predictions::Array(a) = &preds {
         if a.dim() != 3 || a.size()[0] as usize != frames.len() {
-            bail!("predicted disparities have shape {:?}; expected {}×H×W (frames sorted by city, then name)", a.size(), frames.len());
+            bail!(
+                "predicted disparities have shape {:?}; expected {}×H×W (frames sorted by city, then name)",
+                a.size(),
+                frames.len()
+            );
         }
     }
     let mut gts = Vec::with_capacity(frames.len());
@@ -61,7 +71,14 @@ mod tests {
     #[test]
     fn oracle_scores_zero_and_bonnet_rows_are_ignored() {
         let dir = tempfile::tempdir().unwrap();
-        write_fixture(dir.path(), "test", &[("bonn", "bonn_000001_000019", 12.0), ("bonn", "bonn_000002_000019", 25.0)], 64, 32).unwrap();
+        write_fixture(
+            dir.path(),
+            "test",
+            &[("bonn", "bonn_000001_000019", 12.0), ("bonn", "bonn_000002_000019", 25.0)],
+            64,
+            32,
+        )
+        .unwrap();
         let ds = Cityscapes::open(dir.path(), "test").unwrap();
         // Network disparity whose metric depth through each frame's own rig is the GT; the
         // bottom quarter is garbage that the protocol must not see.
@@ -72,15 +89,22 @@ mod tests {
             let _ = d.narrow(0, 24, 8).fill_(1e-4);
             maps.push(d);
         }
-        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::cityscapes(), false, false).unwrap();
+        let r =
+            evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::cityscapes(), false, false).unwrap();
         assert!(r.mean.abs_rel < 1e-5 && r.mean.a1 == 1.0, "{:?}", r.mean);
         assert_eq!(r.frames[0].pixels, 24 * 64);
-        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::eigen_benchmark(), false, false).unwrap();
+        let r = evaluate(&ds, Predictions::Array(Tensor::stack(&maps, 0)), &Protocol::eigen_benchmark(), false, false)
+            .unwrap();
         assert!(r.mean.abs_rel > 0.1, "without the crop the bonnet rows count");
         // Missing files and a wrong count.
         std::fs::remove_file(dir.path().join("camera/test/bonn/bonn_000002_000019_camera.json")).unwrap();
         let ones = Tensor::ones([2, 8, 16], (Kind::Float, Device::Cpu));
-        let msg = format!("{:#}", evaluate(&ds, Predictions::Array(ones.shallow_clone()), &Protocol::cityscapes(), false, false).err().unwrap());
+        let msg = format!(
+            "{:#}",
+            evaluate(&ds, Predictions::Array(ones.shallow_clone()), &Protocol::cityscapes(), false, false)
+                .err()
+                .unwrap()
+        );
         assert!(msg.contains("1 of 2") && msg.contains("bonn_000002_000019_camera.json"), "{msg}");
         let r = evaluate(&ds, Predictions::Array(ones), &Protocol::cityscapes(), true, false).unwrap();
         assert_eq!((r.frames.len(), r.skipped.len()), (1, 1));
@@ -91,7 +115,14 @@ mod tests {
     #[test]
     fn predictor_path_uses_each_frames_rig() {
         let dir = tempfile::tempdir().unwrap();
-        write_fixture(dir.path(), "val", &[("bonn", "bonn_000001_000019", 12.0), ("ulm", "ulm_000003_000019", 30.0)], 256, 16).unwrap();
+        write_fixture(
+            dir.path(),
+            "val",
+            &[("bonn", "bonn_000001_000019", 12.0), ("ulm", "ulm_000003_000019", 30.0)],
+            256,
+            16,
+        )
+        .unwrap();
         let ds = Cityscapes::open(dir.path(), "val").unwrap();
         /// Stand-in: finds the integer shift between left and right and converts it to network units.
         struct Shift;
@@ -99,7 +130,15 @@ mod tests {
             fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
                 let (_, h, w) = left.size3()?;
                 let best = (1..20)
-                    .map(|s| (s, (left.narrow(2, s, w - s) - right.narrow(2, 0, w - s)).abs().mean(Kind::Float).double_value(&[])))
+                    .map(|s| {
+                        (
+                            s,
+                            (left.narrow(2, s, w - s) - right.narrow(2, 0, w - s))
+                                .abs()
+                                .mean(Kind::Float)
+                                .double_value(&[]),
+                        )
+                    })
                     .min_by(|a, b| a.1.total_cmp(&b.1))
                     .unwrap()
                     .0;

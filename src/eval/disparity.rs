@@ -162,7 +162,11 @@ pub fn find_gt_file(gt_dir: &Path, stem: &str) -> Result<Option<PathBuf>> {
 /// the network disparity is resized (bilinear) to the ground truth's size and converted to its
 /// pixels with [`disp_to_pixels`]. Missing ground truth is reported for all pairs before any
 /// prediction runs.
-pub fn evaluate_pairs(data: &PairsDataset, gt_dir: &Path, predictor: &mut dyn DisparityPredictor) -> Result<PairsReport> {
+pub fn evaluate_pairs(
+    data: &PairsDataset,
+    gt_dir: &Path,
+    predictor: &mut dyn DisparityPredictor,
+) -> Result<PairsReport> {
     if !gt_dir.is_dir() {
         bail!("ground-truth folder {} does not exist or is not a folder", gt_dir.display());
     }
@@ -182,7 +186,12 @@ pub fn evaluate_pairs(data: &PairsDataset, gt_dir: &Path, predictor: &mut dyn Di
         }
     }
     if !problems.is_empty() {
-        bail!("{} pair(s) without usable ground truth in {}:\n{}", problems.len(), gt_dir.display(), problem_list(&problems));
+        bail!(
+            "{} pair(s) without usable ground truth in {}:\n{}",
+            problems.len(),
+            gt_dir.display(),
+            problem_list(&problems)
+        );
     }
     let mut per_image = Vec::new();
     for (index, gt_path) in gt_paths.into_iter().enumerate() {
@@ -200,7 +209,8 @@ pub fn evaluate_pairs(data: &PairsDataset, gt_dir: &Path, predictor: &mut dyn Di
         let disp = predictor
             .predict_left(&pair.left, &pair.right)
             .with_context(|| format!("prediction failed for pair {}", pair.name))?;
-        let scored = score_network_disparity(&disp, &gt, Some(data.calib())).with_context(|| format!("prediction for pair {}", pair.name))?;
+        let scored = score_network_disparity(&disp, &gt, Some(data.calib()))
+            .with_context(|| format!("prediction for pair {}", pair.name))?;
         match scored {
             Some(metrics) => per_image.push(ImageResult { name: pair.name, gt_path, metrics }),
             None => tracing::warn!("ground truth {} has no valid pixel; pair left out", gt_path.display()),
@@ -213,7 +223,11 @@ pub fn evaluate_pairs(data: &PairsDataset, gt_dir: &Path, predictor: &mut dyn Di
 /// Scores a network disparity (d = 1/D_net, any size) against a ground-truth disparity `[H, W]` in
 /// pixels (NaN = invalid): resized to the GT size, converted with [`disp_to_pixels`], then
 /// [`disparity_metrics`]. None when the GT has no valid pixel.
-pub fn score_network_disparity(disp: &Tensor, gt: &Tensor, calib: Option<&RigCalib>) -> Result<Option<DisparityMetrics>> {
+pub fn score_network_disparity(
+    disp: &Tensor,
+    gt: &Tensor,
+    calib: Option<&RigCalib>,
+) -> Result<Option<DisparityMetrics>> {
     let (gh, gw) = gt.size2().context("ground-truth disparity must be [H, W]")?;
     let disp = resize_bilinear(disp, gh, gw)?;
     Ok(disparity_metrics(&to_vec_f32(gt)?, &to_vec_f32(&disp_to_pixels(&disp, gw))?, calib))

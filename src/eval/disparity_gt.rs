@@ -137,10 +137,7 @@ fn read_npy_disparity(path: &Path) -> Result<Tensor> {
 fn read_npz_disparity(path: &Path) -> Result<Tensor> {
     check_zip(path)?;
     let arrays = Tensor::read_npz(path).with_context(|| format!("cannot read .npz {}", path.display()))?;
-    let index = arrays
-        .iter()
-        .position(|(name, _)| NPZ_NAMES.contains(&name.as_str()))
-        .unwrap_or(0);
+    let index = arrays.iter().position(|(name, _)| NPZ_NAMES.contains(&name.as_str())).unwrap_or(0);
     let Some((name, t)) = arrays.into_iter().nth(index) else {
         bail!(".npz archive holds no arrays");
     };
@@ -150,9 +147,11 @@ fn read_npz_disparity(path: &Path) -> Result<Tensor> {
 /// Opens every entry of a zip archive: tch's `read_npz` panics on an entry it cannot open.
 fn check_zip(path: &Path) -> Result<()> {
     let file = std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file)).with_context(|| format!("cannot read .npz {}: not a zip archive", path.display()))?;
+    let mut zip = zip::ZipArchive::new(std::io::BufReader::new(file))
+        .with_context(|| format!("cannot read .npz {}: not a zip archive", path.display()))?;
     for i in 0..zip.len() {
-        zip.by_index(i).with_context(|| format!("cannot read .npz {}: entry {i} of the archive is damaged", path.display()))?;
+        zip.by_index(i)
+            .with_context(|| format!("cannot read .npz {}: entry {i} of the archive is damaged", path.display()))?;
     }
     Ok(())
 }
@@ -187,7 +186,8 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let (v, valid) = gt_with_holes();
         let t = Tensor::from_slice(&v).view([3, 4]);
-        let zeroed = Tensor::from_slice(&v.iter().map(|x| if x.is_finite() { *x } else { 0.0 }).collect::<Vec<_>>()).view([3, 4]);
+        let zeroed = Tensor::from_slice(&v.iter().map(|x| if x.is_finite() { *x } else { 0.0 }).collect::<Vec<_>>())
+            .view([3, 4]);
         let p = |n: &str| dir.path().join(n);
         write_pfm(&p("a.pfm"), &t).unwrap();
         crate::image_io::save_png16(&p("a16.png"), &zeroed, 256.0).unwrap();

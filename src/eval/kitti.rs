@@ -2,8 +2,8 @@
 //! predictions from a `.npy` (split order) or any [`DisparityPredictor`]; depth = 5.4 / d.
 use super::protocol::{evaluate_frames, DispToDepth, EvalReport, Protocol, KITTI_STEREO_SCALE};
 use super::DisparityPredictor;
-use crate::data::kitti::gt::GroundTruth;
 use crate::data::check_missing;
+use crate::data::kitti::gt::GroundTruth;
 use crate::data::kitti::KittiRaw;
 use crate::data::StereoDataset;
 use anyhow::{bail, Result};
@@ -16,17 +16,39 @@ pub fn evaluate_npy(ds: &KittiRaw, gt: &GroundTruth, disps: &Tensor, p: &Protoco
         bail!("predicted disparities have shape {:?}; expected {n}×H×W (one per split frame)", disps.size());
     }
     let names: Vec<String> = ds.entries().iter().map(|e| e.name()).collect();
-    evaluate_frames(&gt.maps, &names, &mut |i| Ok(disps.get(i as i64)), &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE), p, false)
+    evaluate_frames(
+        &gt.maps,
+        &names,
+        &mut |i| Ok(disps.get(i as i64)),
+        &|_| DispToDepth::StereoScale(KITTI_STEREO_SCALE),
+        p,
+        false,
+    )
 }
 
 /// Runs `predictor` on every frame that has GT and evaluates it. Frames whose images are missing
 /// are an error listing them, or skipped with `skip_missing`. `keep` keeps the disparities.
-pub fn evaluate_predictor(ds: &KittiRaw, gt: &GroundTruth, predictor: &mut dyn DisparityPredictor, p: &Protocol, skip_missing: bool, keep: bool) -> Result<EvalReport> {
+pub fn evaluate_predictor(
+    ds: &KittiRaw,
+    gt: &GroundTruth,
+    predictor: &mut dyn DisparityPredictor,
+    p: &Protocol,
+    skip_missing: bool,
+    keep: bool,
+) -> Result<EvalReport> {
     let entries = ds.entries();
-    let missing: Vec<_> = entries.iter().enumerate().map(|(i, e)| if gt.maps[i].is_some() { ds.missing_files(e, true, false) } else { vec![] }).collect();
+    let missing: Vec<_> = entries
+        .iter()
+        .enumerate()
+        .map(|(i, e)| if gt.maps[i].is_some() { ds.missing_files(e, true, false) } else { vec![] })
+        .collect();
     let skipped = check_missing("test frames", &missing, skip_missing)?;
-    let maps: Vec<Option<Tensor>> =
-        gt.maps.iter().enumerate().map(|(i, m)| if skipped.contains(&i) { None } else { m.as_ref().map(|t| t.shallow_clone()) }).collect();
+    let maps: Vec<Option<Tensor>> = gt
+        .maps
+        .iter()
+        .enumerate()
+        .map(|(i, m)| if skipped.contains(&i) { None } else { m.as_ref().map(|t| t.shallow_clone()) })
+        .collect();
     let names: Vec<String> = entries.iter().map(|e| e.name()).collect();
     let mut disp_for = |i: usize| -> Result<Tensor> {
         let pair = ds.get(i)?;
@@ -51,7 +73,8 @@ mod tests {
 
     fn setup() -> (tempfile::TempDir, KittiRaw, GroundTruth) {
         let dir = tempfile::tempdir().unwrap();
-        let entries = write_fixture(dir.path(), SPLIT, &[("2011_09_26", 1242, 375), ("2011_10_03", 1241, 376)]).unwrap();
+        let entries =
+            write_fixture(dir.path(), SPLIT, &[("2011_09_26", 1242, 375), ("2011_10_03", 1241, 376)]).unwrap();
         let ds = KittiRaw::new(dir.path(), entries).unwrap();
         let (gt, _) = compute_ground_truth(&ds, GtKind::Velodyne, false).unwrap();
         (dir, ds, gt)
@@ -119,14 +142,19 @@ mod tests {
             // Eigen crop and valid ground truth, as the protocol defines them.
             let (r0, r1) = ((0.40810811 * h as f64) as i64, (0.99189189 * h as f64) as i64);
             let (c0, c1) = ((0.03594771 * w as f64) as i64, (0.96405229 * w as f64) as i64);
-            let (g, p) = (g.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0), pred.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0));
+            let (g, p) =
+                (g.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0), pred.narrow(0, r0, r1 - r0).narrow(1, c0, c1 - c0));
             let valid = g.gt(1e-3).logical_and(&g.lt(80.0));
             let rel = (&p - &g).abs() / g.clamp_min(1e-3);
             expected += rel.masked_select(&valid).mean(Kind::Double).double_value(&[]) / 3.0;
         }
         let r = evaluate_npy(&ds, &gt, &Tensor::stack(&coarse, 0), &Protocol::eigen()).unwrap();
         assert!(expected > 0.01, "the ramp must matter: {expected}");
-        assert!((r.mean.abs_rel - expected).abs() < 1e-5 * expected, "eval {} vs bilinear by hand {expected}", r.mean.abs_rel);
+        assert!(
+            (r.mean.abs_rel - expected).abs() < 1e-5 * expected,
+            "eval {} vs bilinear by hand {expected}",
+            r.mean.abs_rel
+        );
     }
 
     #[test]
@@ -140,7 +168,12 @@ mod tests {
             let g = m.as_ref().unwrap();
             let (h, w) = g.size2().unwrap();
             let gv = to_vec_f32(g).unwrap();
-            let dv: Vec<f32> = gv.iter().map(|&x| if rng.chance(0.05) { 100.0 } else { 5.4 / (x.max(1.0) * (0.7 + 0.6 * rng.uniform() as f32)) }).collect();
+            let dv: Vec<f32> = gv
+                .iter()
+                .map(
+                    |&x| if rng.chance(0.05) { 100.0 } else { 5.4 / (x.max(1.0) * (0.7 + 0.6 * rng.uniform() as f32)) },
+                )
+                .collect();
             // Direct: crop, mask, clamp, metrics.
             let (r0, r1) = ((0.40810811 * h as f64) as usize, (0.99189189 * h as f64) as usize);
             let (c0, c1) = ((0.03594771 * w as f64) as usize, (0.96405229 * w as f64) as usize);
@@ -215,8 +248,12 @@ mod tests {
         let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).unwrap();
         // Integer-pixel matching of a 0.27 m-offset wall: within a few percent.
         assert!(r.mean.abs_rel < 0.05 && r.mean.a1 == 1.0, "{:?}", r.mean);
-        std::fs::remove_file(dir.path().join("2011_10_03/2011_10_03_drive_0047_sync/image_03/data/0000000007.png")).unwrap();
-        let msg = format!("{:#}", evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).err().unwrap());
+        std::fs::remove_file(dir.path().join("2011_10_03/2011_10_03_drive_0047_sync/image_03/data/0000000007.png"))
+            .unwrap();
+        let msg = format!(
+            "{:#}",
+            evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), false, false).err().unwrap()
+        );
         assert!(msg.contains("1 of 3") && msg.contains("image_03/data/0000000007.png"), "{msg}");
         let r = evaluate_predictor(&ds, &gt, &mut BlockMatch, &Protocol::eigen(), true, false).unwrap();
         assert_eq!((r.frames.len(), r.skipped.len()), (2, 1));

@@ -8,7 +8,11 @@ use tch::{Kind, Tensor};
 
 /// The post-processed left-view disparity of a pair `[3, H, W]`, from `predict_pair(left, right)
 /// → (left view's, right view's disparity)`, run on the pair and on its mirror image.
-pub fn post_processed_left(left: &Tensor, right: &Tensor, predict_pair: impl Fn(&Tensor, &Tensor) -> Result<(Tensor, Tensor)>) -> Result<Tensor> {
+pub fn post_processed_left(
+    left: &Tensor,
+    right: &Tensor,
+    predict_pair: impl Fn(&Tensor, &Tensor) -> Result<(Tensor, Tensor)>,
+) -> Result<Tensor> {
     let (d, _) = predict_pair(left, right)?;
     let (_, mirrored) = predict_pair(&right.flip([2]), &left.flip([2]))?;
     let w = mirrored.dim() as i64 - 1;
@@ -39,7 +43,11 @@ mod tests {
         // then give the ramp back everywhere; taking the mirrored pair's left-view output, or
         // not mirroring it back, would not.
         let (h, w) = (3, 40);
-        let ramp = Tensor::arange(w, (Kind::Float, Device::Cpu)).square().view([1, 1, w]).expand([3, h, w], false).contiguous();
+        let ramp = Tensor::arange(w, (Kind::Float, Device::Cpu))
+            .square()
+            .view([1, 1, w])
+            .expand([3, h, w], false)
+            .contiguous();
         let other = Tensor::full([3, h, w], 7.0, (Kind::Float, Device::Cpu));
         let read = |l: &Tensor, r: &Tensor| Ok((l.get(0), r.get(0)));
         let d = post_processed_left(&ramp, &other, read).unwrap();

@@ -110,7 +110,12 @@ pub fn eval_window(p: &Protocol, h: usize, w: usize) -> (std::ops::Range<usize>,
 
 /// Evaluates one disparity map `[H', W']` (any size) against a GT depth map `[H, W]`.
 /// Returns None when the GT has no valid pixel inside the window.
-pub fn evaluate_frame(gt: &Tensor, disp: &Tensor, conv: DispToDepth, p: &Protocol) -> Result<Option<(DepthMetrics, Option<f64>, usize)>> {
+pub fn evaluate_frame(
+    gt: &Tensor,
+    disp: &Tensor,
+    conv: DispToDepth,
+    p: &Protocol,
+) -> Result<Option<(DepthMetrics, Option<f64>, usize)>> {
     let (h, w) = gt.size2().context("ground truth must be [H, W]")?;
     let disp = match disp.dim() {
         2 => disp.shallow_clone(),
@@ -173,7 +178,9 @@ pub fn evaluate_frames(
             disparities.push((i, disp));
         }
         match result {
-            Some((metrics, ratio, pixels)) => frames.push(FrameResult { index: i, name: names[i].clone(), metrics, ratio, pixels }),
+            Some((metrics, ratio, pixels)) => {
+                frames.push(FrameResult { index: i, name: names[i].clone(), metrics, ratio, pixels })
+            }
             None => tracing::warn!("{}: no valid ground-truth pixel in the evaluation window; left out", names[i]),
         }
     }
@@ -191,7 +198,8 @@ pub fn evaluate_frames(
 /// Reads an `N×H×W` float `.npy` of disparities and checks N.
 pub fn load_pred_disps(path: &Path, expected: usize) -> Result<Tensor> {
     crate::image_io::require_file(path, "predicted disparities")?;
-    let t = Tensor::read_npy(path).with_context(|| format!("cannot read predicted disparities {} as .npy", path.display()))?;
+    let t = Tensor::read_npy(path)
+        .with_context(|| format!("cannot read predicted disparities {} as .npy", path.display()))?;
     if t.dim() != 3 {
         bail!("predicted disparities {} have shape {:?}; expected N×H×W", path.display(), t.size());
     }
@@ -200,7 +208,10 @@ pub fn load_pred_disps(path: &Path, expected: usize) -> Result<Tensor> {
     }
     let n = t.size()[0] as usize;
     if n != expected {
-        bail!("predicted disparities {} hold {n} maps but the split has {expected} frames (they must be in split order)", path.display());
+        bail!(
+            "predicted disparities {} hold {n} maps but the split has {expected} frames (they must be in split order)",
+            path.display()
+        );
     }
     let t = t.to_kind(Kind::Float);
     let finite = t.isfinite().view([n as i64, -1]).all_dim(1, false);

@@ -17,7 +17,8 @@ pub fn colorize_inverse(inv: &Tensor) -> Result<Tensor> {
     let mut sorted: Vec<f32> = v.iter().copied().filter(|x| x.is_finite()).collect();
     sorted.sort_by(f32::total_cmp);
     let lo = sorted.first().copied().unwrap_or(0.0);
-    let hi = sorted.get(((sorted.len() as f32 * 0.95) as usize).min(sorted.len().saturating_sub(1))).copied().unwrap_or(1.0);
+    let hi =
+        sorted.get(((sorted.len() as f32 * 0.95) as usize).min(sorted.len().saturating_sub(1))).copied().unwrap_or(1.0);
     let span = (hi - lo).max(1e-12);
     let mut rgb = Vec::with_capacity(v.len() * 3);
     for x in &v {
@@ -35,7 +36,9 @@ mod tests {
     fn magma_is_matplotlibs_table() {
         // matplotlib 3.11's _magma_data rows 0, 64, 128, 191 and 255, × 255 and rounded (the old
         // 6-anchor approximation was 18 units off at some of them).
-        for (k, rgb) in [(0, [0, 0, 4]), (64, [81, 18, 124]), (128, [183, 55, 121]), (191, [251, 135, 97]), (255, [252, 253, 191])] {
+        for (k, rgb) in
+            [(0, [0, 0, 4]), (64, [81, 18, 124]), (128, [183, 55, 121]), (191, [251, 135, 97]), (255, [252, 253, 191])]
+        {
             let got = magma(k as f32 / 255.0);
             let off = got.iter().zip(rgb).map(|(&a, b)| (a as i32 - b).abs()).max().unwrap();
             assert!(off <= 1, "row {k}: {got:?}, matplotlib {rgb:?}");

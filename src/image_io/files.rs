@@ -11,7 +11,9 @@ pub fn temp_path(path: &Path) -> PathBuf {
 
 /// Flushes a file, or a folder's entries (after a rename), to the disk.
 pub fn sync_path(path: &Path) -> Result<()> {
-    std::fs::File::open(path).and_then(|f| f.sync_all()).with_context(|| format!("cannot sync {} to disk", path.display()))
+    std::fs::File::open(path)
+        .and_then(|f| f.sync_all())
+        .with_context(|| format!("cannot sync {} to disk", path.display()))
 }
 
 /// The folder holding `path` ("." for a bare file name).

@@ -10,8 +10,8 @@
 //!
 //! The maths is that of [`super::photometric::photometric_error`] after
 //! [`crate::warp::reconstruct`]: bilinear sampling along the row with border padding, SSIM over
-//! 3×3 means of a reflection-padded image (C1 = 0.01², C2 = 0.03²), `γ·clamp((1 − SSIM)/2, 0, 1)
-//! + (1 − γ)·|I − I*|` averaged over channels and pixels; tests check value and gradient against
+//! 3×3 means of a reflection-padded image (C1 = 0.01², C2 = 0.03²),
+//! `γ·clamp((1 − SSIM)/2, 0, 1) + (1 − γ)·|I − I*|` averaged over channels and pixels; tests check value and gradient against
 //! libtorch's autograd. The images are data: no gradient reaches them.
 use super::photometric::{C1, C2};
 use crate::cpu_kernel::{parallel_map, with_avx2, Scratch};
@@ -129,7 +129,13 @@ fn sample_row(s: &[f32], shift: &[f32], y: &mut [f32], dy: &mut [f32]) {
         // grid_sample's border padding clips the coordinate; at and beyond the border the
         // gradient is zero (libtorch's clip_coordinates_set_grad).
         let u = j as f32 + d;
-        let (u, inside) = if u <= 0.0 { (0.0, false) } else if u >= last { (last, false) } else { (u, true) };
+        let (u, inside) = if u <= 0.0 {
+            (0.0, false)
+        } else if u >= last {
+            (last, false)
+        } else {
+            (u, true)
+        };
         let x0 = (u as usize).min(w - 1);
         let f = u - x0 as f32;
         let (a, b) = (s[x0], s[(x0 + 1).min(w - 1)]);
@@ -205,7 +211,16 @@ fn row_sums(y: &[f32], x: &[f32], prod: &mut [f32], slot: &mut [f32]) {
 /// The forward sweep of one plane: `x`, `mu`, `sigma` of the target, `s` of the source, the
 /// image's `shift`; `scale` = (γ/C, (1 − γ)/C).
 #[inline(always)]
-fn plane_forward_body(x: &[f32], mu: &[f32], sigma: &[f32], s: &[f32], shift: &[f32], h: usize, w: usize, scale: (f32, f32)) -> PlaneForward {
+fn plane_forward_body(
+    x: &[f32],
+    mu: &[f32],
+    sigma: &[f32],
+    s: &[f32],
+    shift: &[f32],
+    h: usize,
+    w: usize,
+    scale: (f32, f32),
+) -> PlaneForward {
     let n = h * w;
     let buf = || Scratch::new(n);
     let mut out = PlaneForward { y: buf(), dy: buf(), error: buf(), d_mu: buf(), d_yy: buf(), d_xy: buf() };
@@ -225,8 +240,23 @@ fn plane_forward_body(x: &[f32], mu: &[f32], sigma: &[f32], s: &[f32], shift: &[
         let at = |r: usize, k: usize| &sums[ring(r, w)][k * w..(k + 1) * w];
         let window = |k: usize| [at(up, k), at(i, k), at(down, k)];
         let row = i * w..(i + 1) * w;
-        let input = SsimRow { x: &x[row.clone()], mu: &mu[row.clone()], sigma: &sigma[row.clone()], y: &out.y[row.clone()], y_sums: window(0), yy_sums: window(1), xy_sums: window(2) };
-        ssim_row(&input, scale, &mut out.error[row.clone()], &mut out.d_mu[row.clone()], &mut out.d_yy[row.clone()], &mut out.d_xy[row]);
+        let input = SsimRow {
+            x: &x[row.clone()],
+            mu: &mu[row.clone()],
+            sigma: &sigma[row.clone()],
+            y: &out.y[row.clone()],
+            y_sums: window(0),
+            yy_sums: window(1),
+            xy_sums: window(2),
+        };
+        ssim_row(
+            &input,
+            scale,
+            &mut out.error[row.clone()],
+            &mut out.d_mu[row.clone()],
+            &mut out.d_yy[row.clone()],
+            &mut out.d_xy[row],
+        );
     }
     out
 }
@@ -252,7 +282,13 @@ fn grad_row(r: &GradRow, l1_scale: f32, grad: &mut [f32]) {
     for j in 0..w {
         let diff = x[j] - y[j];
         // d|x − y|/dy = −sign(x − y).
-        let l1 = if diff > 0.0 { -1.0 } else if diff < 0.0 { 1.0 } else { 0.0 };
+        let l1 = if diff > 0.0 {
+            -1.0
+        } else if diff < 0.0 {
+            1.0
+        } else {
+            0.0
+        };
         let d_y = m(&gm, j) + 2.0 * y[j] * m(&gyy, j) + x[j] * m(&gxy, j) + weight[j] * l1_scale * l1;
         grad[j] = d_y * dy[j];
     }
@@ -297,7 +333,13 @@ fn plane_backward_body(f: &PlaneForward, x: &[f32], weight: &[f32], h: usize, w:
             [up, at(i, k), down, top_fold, bottom_fold].map(|s| &s[..w])
         };
         let row = i * w..(i + 1) * w;
-        let input = GradRow { x: &x[row.clone()], y: &f.y[row.clone()], dy: &f.dy[row.clone()], weight: &weight[row.clone()], pooled: [part(0), part(1), part(2)] };
+        let input = GradRow {
+            x: &x[row.clone()],
+            y: &f.y[row.clone()],
+            dy: &f.dy[row.clone()],
+            weight: &weight[row.clone()],
+            pooled: [part(0), part(1), part(2)],
+        };
         grad_row(&input, l1_scale, &mut grad[row]);
     }
     grad
@@ -310,7 +352,12 @@ with_avx2!(plane_backward, plane_backward_avx2, plane_backward_body, (f: &PlaneF
 /// against its source sampled at `shift [B, 1, H, W]` pixels (I*(x) = source(x + shift)), and its
 /// gradient with respect to `shift`. With `floor [B, 1, H, W]` (auto-masking), the per-pixel
 /// error is its minimum with `floor`, and pixels where `floor` wins get no gradient.
-pub fn photometric_mean_and_grad(view: &FusedView, shift: &Tensor, ssim_weight: f64, floor: Option<&Tensor>) -> (f64, Tensor) {
+pub fn photometric_mean_and_grad(
+    view: &FusedView,
+    shift: &Tensor,
+    ssim_weight: f64,
+    floor: Option<&Tensor>,
+) -> (f64, Tensor) {
     let [b, c, h, w] = view.dims;
     assert_eq!(shift.size(), vec![b as i64, 1, h as i64, w as i64], "shift must be [B, 1, H, W]");
     let plane = h * w;
@@ -320,7 +367,16 @@ pub fn photometric_mean_and_grad(view: &FusedView, shift: &Tensor, ssim_weight: 
     let scale = (alpha / c as f32, (1.0 - alpha) / c as f32);
     let at = |p: usize| p * plane..(p + 1) * plane;
     let forward = parallel_map((0..b * c).collect(), |p| {
-        plane_forward(&view.x[at(p)], &view.mu[at(p)], &view.sigma[at(p)], &view.source[at(p)], &shift[at(p / c)], h, w, scale)
+        plane_forward(
+            &view.x[at(p)],
+            &view.mu[at(p)],
+            &view.sigma[at(p)],
+            &view.source[at(p)],
+            &shift[at(p / c)],
+            h,
+            w,
+            scale,
+        )
     });
     // Per pixel: the error summed over channels, its floor, and the pixel's weight in the mean.
     let mut sum = 0f64;
@@ -342,7 +398,9 @@ pub fn photometric_mean_and_grad(view: &FusedView, shift: &Tensor, ssim_weight: 
         sum += error.iter().map(|&e| e as f64).sum::<f64>();
     }
     let mean = sum / (b * plane) as f64;
-    let grads = parallel_map(forward.iter().enumerate().collect(), |(p, f)| plane_backward(f, &view.x[at(p)], &weight[at(p / c)], h, w, scale.1));
+    let grads = parallel_map(forward.iter().enumerate().collect(), |(p, f)| {
+        plane_backward(f, &view.x[at(p)], &weight[at(p / c)], h, w, scale.1)
+    });
     let mut grad = Scratch::filled(b * plane, 0.0);
     for (p, g) in grads.iter().enumerate() {
         grad[at(p / c)].iter_mut().zip(g.iter()).for_each(|(a, v)| *a += v);
@@ -363,9 +421,18 @@ mod tests {
     use tch::{Device, Kind, Tensor};
 
     /// The loss and its gradients with respect to every disparity map, by `path`.
-    fn loss_and_grads(path: PhotometricPath, cfg: &LossConfig, disps: &[Tensor], l: &Tensor, r: &Tensor) -> (f64, Vec<Tensor>) {
+    fn loss_and_grads(
+        path: PhotometricPath,
+        cfg: &LossConfig,
+        disps: &[Tensor],
+        l: &Tensor,
+        r: &Tensor,
+    ) -> (f64, Vec<Tensor>) {
         let leaves: Vec<Tensor> = disps.iter().map(|d| d.detach().set_requires_grad(true)).collect();
-        let pairs: Vec<(Tensor, Tensor)> = leaves.iter().map(|d| (d.narrow(0, 0, d.size()[0] / 2), d.narrow(0, d.size()[0] / 2, d.size()[0] / 2))).collect();
+        let pairs: Vec<(Tensor, Tensor)> = leaves
+            .iter()
+            .map(|d| (d.narrow(0, 0, d.size()[0] / 2), d.narrow(0, d.size()[0] / 2, d.size()[0] / 2)))
+            .collect();
         tch::manual_seed(11); // the same tie-breaking noise for both paths
         let terms = stereo_loss_by(path, cfg, &pairs, l, r);
         let refs: Vec<&Tensor> = leaves.iter().collect();
@@ -383,10 +450,21 @@ mod tests {
                 tch::manual_seed(seed as i64);
                 let (l, r) = (Tensor::rand([2, 3, h, w], o), Tensor::rand([2, 3, h, w], o));
                 let scales = if h >= 8 { 3 } else { 1 };
-                let cfg = LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales, automask, disparity_width: None, proxy: None };
+                let cfg = LossConfig {
+                    ssim_weight: 0.85,
+                    smoothness: 1e-3,
+                    scales,
+                    automask,
+                    disparity_width: None,
+                    proxy: None,
+                };
                 // Network disparities whose pixels span −0.3 w … 1.3 w: some samples fall off each side.
                 let unit = crate::model::depth::disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
-                let disps: Vec<Tensor> = (0..scales).map(|s| (Tensor::rand([4, 1, (h >> s).max(1), (w >> s).max(1)], o) * 1.6 - 0.3) * (w as f64 / unit)).collect();
+                let disps: Vec<Tensor> = (0..scales)
+                    .map(|s| {
+                        (Tensor::rand([4, 1, (h >> s).max(1), (w >> s).max(1)], o) * 1.6 - 0.3) * (w as f64 / unit)
+                    })
+                    .collect();
                 let (a, ga) = loss_and_grads(PhotometricPath::Autograd, &cfg, &disps, &l, &r);
                 let (f, gf) = loss_and_grads(PhotometricPath::Fused, &cfg, &disps, &l, &r);
                 assert!((a - f).abs() <= 1e-5 * a.abs(), "{h}×{w} automask {automask}: loss {f} fused vs {a}");
@@ -394,7 +472,10 @@ mod tests {
                     let scale = ga.abs().max().double_value(&[]);
                     let diff = (ga - gf).abs().max().double_value(&[]);
                     assert!(scale > 0.0, "{h}×{w} scale {s}: no gradient");
-                    assert!(diff <= 1e-4 * scale, "{h}×{w} automask {automask} scale {s}: gradients differ by {diff} (largest {scale})");
+                    assert!(
+                        diff <= 1e-4 * scale,
+                        "{h}×{w} automask {automask} scale {s}: gradients differ by {diff} (largest {scale})"
+                    );
                 }
             }
         }
@@ -406,6 +487,9 @@ mod tests {
         let (l, r) = (Tensor::rand([1, 3, 4, 4], o), Tensor::rand([1, 3, 4, 4], o));
         assert_eq!(PhotometricPath::for_images(&l, &r), PhotometricPath::Fused);
         assert_eq!(PhotometricPath::for_images(&l.set_requires_grad(true), &r), PhotometricPath::Autograd);
-        assert_eq!(PhotometricPath::for_images(&l.to_kind(Kind::Double), &r.to_kind(Kind::Double)), PhotometricPath::Autograd);
+        assert_eq!(
+            PhotometricPath::for_images(&l.to_kind(Kind::Double), &r.to_kind(Kind::Double)),
+            PhotometricPath::Autograd
+        );
     }
 }

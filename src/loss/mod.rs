@@ -73,7 +73,13 @@ pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, 
 }
 
 /// [`stereo_loss`] with the photometric error computed by `path`.
-pub fn stereo_loss_by(path: PhotometricPath, cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, right: &Tensor) -> LossTerms {
+pub fn stereo_loss_by(
+    path: PhotometricPath,
+    cfg: &LossConfig,
+    disps: &[(Tensor, Tensor)],
+    left: &Tensor,
+    right: &Tensor,
+) -> LossTerms {
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
@@ -83,7 +89,10 @@ pub fn stereo_loss_by(path: PhotometricPath, cfg: &LossConfig, disps: &[(Tensor,
         let ssim = (path == PhotometricPath::Autograd || cfg.automask).then(|| SsimTarget::new(target));
         // Pixels the unwarped source already explains (static scene, no parallax) are masked by
         // taking the minimum with the identity error.
-        let identity = ssim.as_ref().filter(|_| cfg.automask).map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
+        let identity = ssim
+            .as_ref()
+            .filter(|_| cfg.automask)
+            .map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
         let stats = match path {
             PhotometricPath::Autograd => ViewStats::Autograd(ssim.expect("built for the autograd path")),
             PhotometricPath::Fused => ViewStats::Fused(FusedView::new(target, source)),
@@ -105,7 +114,9 @@ pub fn stereo_loss_by(path: PhotometricPath, cfg: &LossConfig, disps: &[(Tensor,
                     }
                     .mean(Kind::Float)
                 }
-                ViewStats::Fused(view) => photometric_term(view, &(px * which.shift_sign()), cfg.ssim_weight, floor.as_ref()),
+                ViewStats::Fused(view) => {
+                    photometric_term(view, &(px * which.shift_sign()), cfg.ssim_weight, floor.as_ref())
+                }
             };
             // Smoothness at the head's own resolution, against the image shrunk to it (antialiased),
             // scaled by 1/2^s (the shrink factor) as monodepth2 does so coarse scales do not dominate.
@@ -126,7 +137,14 @@ mod tests {
     use tch::Device;
 
     fn cfg() -> LossConfig {
-        LossConfig { ssim_weight: 0.85, smoothness: 1e-3, scales: 4, automask: false, disparity_width: None, proxy: None }
+        LossConfig {
+            ssim_weight: 0.85,
+            smoothness: 1e-3,
+            scales: 4,
+            automask: false,
+            disparity_width: None,
+            proxy: None,
+        }
     }
 
     /// A textured pair with a constant true pixel disparity `d` (right = left shifted by d).
@@ -172,9 +190,12 @@ mod tests {
         assert!((&dl - &dr).abs().max().double_value(&[]) > 0.5 / unit, "the two views' disparities should differ");
         let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
         let one = LossConfig { scales: 1, ..cfg() };
-        let at = |a: &Tensor, b: &Tensor| stereo_loss(&one, &[(a.shallow_clone(), b.shallow_clone())], &l, &r).photometric;
+        let at =
+            |a: &Tensor, b: &Tensor| stereo_loss(&one, &[(a.shallow_clone(), b.shallow_clone())], &l, &r).photometric;
         let truth = at(&dl, &dr);
-        for (what, loss) in [("swapped", at(&dr, &dl)), ("left halved", at(&(&dl * 0.5), &dr)), ("right halved", at(&dl, &(&dr * 0.5)))] {
+        for (what, loss) in
+            [("swapped", at(&dr, &dl)), ("left halved", at(&(&dl * 0.5), &dr)), ("right halved", at(&dl, &(&dr * 0.5)))]
+        {
             assert!(loss > truth * 1.02, "{what}: {loss} vs truth {truth}");
         }
     }

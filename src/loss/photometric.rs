@@ -53,7 +53,8 @@ pub fn ssim(x: &Tensor, y: &Tensor) -> Tensor {
 /// target, γ = `ssim_weight`.
 pub fn photometric_error(target: &SsimTarget, reconstructed: &Tensor, ssim_weight: f64) -> Tensor {
     let l1 = (&target.x - reconstructed).abs().mean_dim(1i64, true, Kind::Float);
-    let dssim = ((ssim_against(target, reconstructed).neg() + 1.0) / 2.0).clamp(0.0, 1.0).mean_dim(1i64, true, Kind::Float);
+    let dssim =
+        ((ssim_against(target, reconstructed).neg() + 1.0) / 2.0).clamp(0.0, 1.0).mean_dim(1i64, true, Kind::Float);
     dssim * ssim_weight + l1 * (1.0 - ssim_weight)
 }
 

@@ -49,7 +49,7 @@ impl Proxy {
         let mut total = Tensor::zeros([], (Kind::Float, self.disp.device()));
         for (l, r) in outputs {
             let d = Tensor::cat(&[l, r], 0).upsample_bilinear2d([h, w], false, None, None);
-            total = total + (disp_to_pixels(&(d - &self.disp).abs(), self.width) * &self.mask).sum(Kind::Float) / &pixels;
+            total += (disp_to_pixels(&(d - &self.disp).abs(), self.width) * &self.mask).sum(Kind::Float) / &pixels;
         }
         total / outputs.len().max(1) as f64
     }

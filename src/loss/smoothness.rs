@@ -25,12 +25,14 @@ mod tests {
         let img = Tensor::zeros([1, 3, 4, 4], o);
         assert_eq!(edge_aware_smoothness(&Tensor::full([1, 1, 4, 4], 0.3, o), &img).double_value(&[]), 0.0);
         // A vertical step in disparity between columns 1 and 2: mean d = 1.5, d* ∈ {2/3, 4/3}.
-        let step = Tensor::from_slice(&[1.0f32, 1.0, 2.0, 2.0]).view([1, 1, 1, 4]).expand([1, 1, 4, 4], false).contiguous();
+        let step =
+            Tensor::from_slice(&[1.0f32, 1.0, 2.0, 2.0]).view([1, 1, 1, 4]).expand([1, 1, 4, 4], false).contiguous();
         let flat = edge_aware_smoothness(&step, &img).double_value(&[]);
         let expect = (2.0 / 3.0) * 4.0 / 12.0; // one non-zero column of |∂x| out of 3, 4 rows
         assert!((flat - expect).abs() < 1e-5, "{flat} vs {expect}");
         // The same step on an image edge at the same place costs e^{−1} as much.
-        let edge = Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]).view([1, 1, 1, 4]).expand([1, 3, 4, 4], false).contiguous();
+        let edge =
+            Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]).view([1, 1, 1, 4]).expand([1, 3, 4, 4], false).contiguous();
         let discounted = edge_aware_smoothness(&step, &edge).double_value(&[]);
         assert!((discounted - expect * (-1.0f64).exp()).abs() < 1e-5);
     }

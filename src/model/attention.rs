@@ -12,9 +12,9 @@
 //! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
 use super::band::{band_pixels, mask_outside, outside_band};
+use super::config::{Matching, ModelConfig, Scope};
 use super::layers::{conv1x1, conv1x1_const, fused_1x1, swap_views, Conv2d};
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
-use super::config::{Matching, ModelConfig, Scope};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
@@ -124,8 +124,13 @@ impl MutualAttention {
             key,
             value: conv1x1(&vs / "value", channels, inner),
             mass,
-            out: if cfg.zero_start { conv1x1_const(&vs / "out", inner, channels, 0.0) } else { conv1x1(&vs / "out", inner, channels) },
-            bin_similarity: (cfg.matching == Matching::Ot && cfg.occlusion_bin).then(|| vs.var("bin_similarity", &[], nn::Init::Const(BIN_SIMILARITY_INIT))),
+            out: if cfg.zero_start {
+                conv1x1_const(&vs / "out", inner, channels, 0.0)
+            } else {
+                conv1x1(&vs / "out", inner, channels)
+            },
+            bin_similarity: (cfg.matching == Matching::Ot && cfg.occlusion_bin)
+                .then(|| vs.var("bin_similarity", &[], nn::Init::Const(BIN_SIMILARITY_INIT))),
         }
     }
 
@@ -146,7 +151,14 @@ impl MutualAttention {
     }
 
     /// Φ from view 1's C₁ and view 2's C₂ (and, for OT, both views' Θ pre-activations).
-    fn plan(&self, query1: &Tensor, key2: &Tensor, mass1: Option<&Tensor>, mass2: Option<&Tensor>, outside: Option<&Tensor>) -> Tensor {
+    fn plan(
+        &self,
+        query1: &Tensor,
+        key2: &Tensor,
+        mass1: Option<&Tensor>,
+        mass2: Option<&Tensor>,
+        outside: Option<&Tensor>,
+    ) -> Tensor {
         let scope = self.cfg.scope;
         match self.cfg.matching {
             Matching::Eg => {
@@ -177,7 +189,14 @@ impl MutualAttention {
                 let theta = |m: Option<&Tensor>| self.masses(m.expect("OT projections have Θ"));
                 let (mu, nu) = (theta(mass1), theta(mass2));
                 match &self.bin_similarity {
-                    Some(s) => sinkhorn_with_bin(&cost, &mu, &nu, &(s.neg() + 1.0).exp(), self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
+                    Some(s) => sinkhorn_with_bin(
+                        &cost,
+                        &mu,
+                        &nu,
+                        &(s.neg() + 1.0).exp(),
+                        self.cfg.sinkhorn_eps,
+                        self.cfg.sinkhorn_iters,
+                    ),
                     None => sinkhorn_log(&cost, &mu, &nu, self.cfg.sinkhorn_eps, self.cfg.sinkhorn_iters),
                 }
             }
@@ -207,7 +226,8 @@ impl MutualAttention {
     pub fn forward_pair_with_matching(&self, x: &Tensor) -> (Tensor, Tensor) {
         let (n, _, h, w) = x.size4().expect("4-d feature map");
         let outside = match self.cfg.scope {
-            Scope::Mea => band_pixels(self.cfg.disparity_band, w - 2 * self.cfg.side_cells).map(|d| outside_band(w, d, x.device())),
+            Scope::Mea => band_pixels(self.cfg.disparity_band, w - 2 * self.cfg.side_cells)
+                .map(|d| outside_band(w, d, x.device())),
             Scope::Mnl => None,
         };
         let p = self.project(x);
@@ -233,7 +253,17 @@ mod tests {
     use tch::{Device, Kind};
 
     fn block(vs: &nn::VarStore, matching: Matching, scope: Scope, c: i64) -> MutualAttention {
-        let cfg = AttentionConfig { matching, scope, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.0, side_cells: 0, occlusion_bin: false, zero_start: true };
+        let cfg = AttentionConfig {
+            matching,
+            scope,
+            reduction: 2,
+            sinkhorn_iters: 10,
+            sinkhorn_eps: 0.1,
+            disparity_band: 0.0,
+            side_cells: 0,
+            occlusion_bin: false,
+            zero_start: true,
+        };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
 
@@ -294,7 +324,17 @@ mod tests {
         tch::manual_seed(9);
         for matching in [Matching::Eg, Matching::Ot] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 2, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, side_cells: 0, occlusion_bin: false, zero_start: true };
+            let cfg = AttentionConfig {
+                matching,
+                scope: Scope::Mea,
+                reduction: 2,
+                sinkhorn_iters: 10,
+                sinkhorn_eps: 0.1,
+                disparity_band: 0.3,
+                side_cells: 0,
+                occlusion_bin: false,
+                zero_start: true,
+            };
             let b = MutualAttention::new(vs.root() / "att", 8, cfg);
             let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10
             let (_, m) = b.forward_pair_with_matching(&x); // [2·3, 10, 10]
@@ -306,7 +346,11 @@ mod tests {
                         // Groups 0..3 are l→r (j left, k right: d = j − k), 3..6 are r→l (d = k − j).
                         let d = if g < 3 { j - k } else { k - j };
                         let v = m.double_value(&[g, j, k]);
-                        if (0..=d_max).contains(&d) { inside += v } else { outside += v.abs() }
+                        if (0..=d_max).contains(&d) {
+                            inside += v
+                        } else {
+                            outside += v.abs()
+                        }
                     }
                 }
             }

@@ -26,7 +26,15 @@ pub enum Variant {
 }
 
 impl Variant {
-    pub const ALL: [Variant; 7] = [Variant::Backbone, Variant::SeSd, Variant::SeSdEgMnl, Variant::SeSdEgMea, Variant::SeSdOtMnl, Variant::Hnet, Variant::HnetPlan];
+    pub const ALL: [Variant; 7] = [
+        Variant::Backbone,
+        Variant::SeSd,
+        Variant::SeSdEgMnl,
+        Variant::SeSdEgMea,
+        Variant::SeSdOtMnl,
+        Variant::Hnet,
+        Variant::HnetPlan,
+    ];
 
     /// The name used on the command line, in configs and checkpoints.
     pub fn name(self) -> &'static str {
@@ -200,8 +208,11 @@ impl ModelConfig {
     pub fn preset(variant: Variant) -> Self {
         let base = ModelConfig {
             siamese: true,
-            fusion: Fusion::Concat,
-            zero_start_attention: false,
+            // A gated start (monocular at step 0); the paper's concatenating fusion with random
+            // attention outputs collapsed to about zero disparity within 200 steps on the
+            // synthetic world (docs/experiments.md, section 13).
+            fusion: Fusion::Gated,
+            zero_start_attention: true,
             matching: Matching::None,
             scope: Scope::Mea,
             encoder_attention: vec![],
@@ -248,10 +259,7 @@ impl ModelConfig {
             // each, a 5×5 median after each grid, two sweeps of propagation with jumps of 32 … 2 px
             // before the image step, a left-right check after it), and then by the decoder, which
             // sees it, instead of decoder blocks (docs/hnet-plan.md).
-            // Gated fusion and zero-started attention: its read-out carries the second view.
             Variant::HnetPlan => ModelConfig {
-                fusion: Fusion::Gated,
-                zero_start_attention: true,
                 disparity_band: 0.2,
                 plan_readout: Some(2),
                 refine_radius: 2,
@@ -325,8 +333,14 @@ impl ModelConfig {
         if !(0..=8).contains(&self.propagation_rounds) {
             bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
         }
-        if self.propagation_jumps.is_empty() || self.propagation_jumps.len() > 8 || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j)) {
-            bail!("model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}", self.propagation_jumps);
+        if self.propagation_jumps.is_empty()
+            || self.propagation_jumps.len() > 8
+            || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j))
+        {
+            bail!(
+                "model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}",
+                self.propagation_jumps
+            );
         }
         if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
             bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
@@ -367,7 +381,14 @@ impl ModelConfig {
     /// border fill. What remains is learned: the encoder, the attention plans and their
     /// read-out, its refinement on the learned feature grids, and the decoder.
     pub fn network_only(&self) -> Self {
-        ModelConfig { refine_image_patch: 0, propagation_rounds: 0, lr_check: 0.0, median_filter: 0, border_fill: false, ..self.clone() }
+        ModelConfig {
+            refine_image_patch: 0,
+            propagation_rounds: 0,
+            lr_check: 0.0,
+            median_filter: 0,
+            border_fill: false,
+            ..self.clone()
+        }
     }
 
     /// This config for images `width` pixels wide when it was trained at `trained_width`: the
@@ -379,9 +400,23 @@ impl ModelConfig {
             return self.clone();
         }
         let k = width as f64 / trained_width as f64;
-        let side_padding = if self.side_padding == 0 { 0 } else { (((self.side_padding as f64 * k) / 32.0).round().max(1.0) as i64 * 32).min(256) };
-        let propagation_jumps = self.propagation_jumps.iter().map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64)).collect();
+        let side_padding = if self.side_padding == 0 {
+            0
+        } else {
+            (((self.side_padding as f64 * k) / 32.0).round().max(1.0) as i64 * 32).min(256)
+        };
+        let propagation_jumps =
+            self.propagation_jumps.iter().map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64)).collect();
         ModelConfig { side_padding, propagation_jumps, ..self.clone() }
+    }
+
+    /// True when any stage without trained weights post-processes the network's output.
+    pub fn has_post_processing(&self) -> bool {
+        self.refine_image_patch > 0
+            || self.propagation_rounds > 0
+            || self.lr_check > 0.0
+            || self.median_filter > 0
+            || self.border_fill
     }
 
     /// True when attention blocks are built.

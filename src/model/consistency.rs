@@ -72,7 +72,9 @@ mod tests {
         // view the box sits 6 px further left (x 6..12), and the background it hides in the left
         // view (right x 12..15, pixels only the right camera sees) reads 2 px.
         let w = 24;
-        let row = |f: &dyn Fn(i64) -> f64| Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w]);
+        let row = |f: &dyn Fn(i64) -> f64| {
+            Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w])
+        };
         let true_left = row(&|x| if (12..18).contains(&x) { 6.0 } else { 2.0 });
         let right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 });
         // The network's left map: the box's disparity spread 3 px onto the background (x 9..12),

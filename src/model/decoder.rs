@@ -46,7 +46,14 @@ impl DepthDecoder {
     /// Up-block `i` (4 first … 0 last): conv, ×2 nearest upsampling to the skip's size (or to
     /// `full` for block 0), concatenation with the encoder skip at level `i − 1` (and with the
     /// `guide` map, bilinearly resized), conv.
-    pub fn up_block(&self, i: usize, x: &Tensor, skip: Option<&Tensor>, full: (i64, i64), guide: Option<&Tensor>) -> Tensor {
+    pub fn up_block(
+        &self,
+        i: usize,
+        x: &Tensor,
+        skip: Option<&Tensor>,
+        full: (i64, i64),
+        guide: Option<&Tensor>,
+    ) -> Tensor {
         let (c0, c1) = &self.up[i];
         let y = c0.forward(x);
         let (h, w) = match skip {

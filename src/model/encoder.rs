@@ -10,7 +10,8 @@ pub const ENCODER_CHANNELS: [i64; 5] = [64, 64, 128, 256, 512];
 
 /// BatchNorm as PyTorch initialises it: weight 1, bias 0 (tch's default draws the weight).
 pub fn batch_norm(vs: nn::Path, c: i64) -> nn::BatchNorm {
-    let cfg = nn::BatchNormConfig { ws_init: nn::Init::Const(1.0), bs_init: nn::Init::Const(0.0), ..Default::default() };
+    let cfg =
+        nn::BatchNormConfig { ws_init: nn::Init::Const(1.0), bs_init: nn::Init::Const(0.0), ..Default::default() };
     nn::batch_norm2d(vs, c, cfg)
 }
 
@@ -72,7 +73,8 @@ impl ResnetEncoder {
         for (i, &c_out) in ENCODER_CHANNELS[1..].iter().enumerate() {
             let stride = if i == 0 { 1 } else { 2 };
             let p = &vs / format!("layer{}", i + 1);
-            layers.push(vec![BasicBlock::new(&p / "0", c_in, c_out, stride), BasicBlock::new(&p / "1", c_out, c_out, 1)]);
+            layers
+                .push(vec![BasicBlock::new(&p / "0", c_in, c_out, stride), BasicBlock::new(&p / "1", c_out, c_out, 1)]);
             c_in = c_out;
         }
         ResnetEncoder { conv1: conv(&vs / "conv1", 3, 64, 7, 2, 3), bn1: batch_norm(&vs / "bn1", 64), layers }

@@ -24,7 +24,8 @@ impl StereoFusion {
         StereoFusion {
             left: ReflectConv3x3::new(&vs / "left", 2 * channels, channels),
             right: ReflectConv3x3::new(&vs / "right", 2 * channels, channels),
-            gates: (form == Fusion::Gated).then(|| (vs.zeros("gate_left", &[1, channels, 1, 1]), vs.zeros("gate_right", &[1, channels, 1, 1]))),
+            gates: (form == Fusion::Gated)
+                .then(|| (vs.zeros("gate_left", &[1, channels, 1, 1]), vs.zeros("gate_right", &[1, channels, 1, 1]))),
         }
     }
 }

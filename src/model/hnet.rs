@@ -5,20 +5,20 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
+use super::band::band_pixels;
+use super::config::ModelConfig;
+use super::consistency::fill_inconsistent;
+use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
-use super::decoder::DECODER_CHANNELS;
-use super::band::band_pixels;
 use super::layers::split_views;
-use super::consistency::fill_inconsistent;
 use super::median::median_filter;
 use super::occlusion::fill_border_occlusions;
 use super::padding::SidePadding;
 use super::readout::plan_disparity;
 use super::refine::{propagate_on_images, refine, refine_on_images};
-use super::config::ModelConfig;
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
@@ -71,17 +71,94 @@ impl HNetOutput {
     }
 }
 
+/// Training or inference: BatchNorm's statistics, and whether post-processing runs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Mode {
+    Train,
+    Infer,
+}
+
+/// What a forward pass records besides its output.
+enum Recording<'a> {
+    /// Every attention block's matching matrix (for pictures).
+    Attention(&'a mut Vec<AttentionRecord>),
+    /// The teacher of proxy supervision.
+    Teacher(&'a mut Option<Tensor>),
+}
+
+/// Network disparity units on the padded input: d = 1/D of an image `disparity_width` wide.
+struct Units {
+    padded_w: i64,
+    disparity_width: i64,
+}
+
+impl Units {
+    /// Network disparity per pixel of a grid `fw` pixels wide over the padded input.
+    fn per_pixel(&self, fw: i64) -> f64 {
+        pixels_to_disp(self.padded_w as f64 / fw as f64, self.disparity_width)
+    }
+}
+
+/// A disparity in pixels of one grid, upsampled to `fh`×`fw` (and rescaled to its pixels).
+fn upsample_px(px: &Tensor, fh: i64, fw: i64) -> Tensor {
+    px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64)
+}
+
+/// Runs attention blocks, recording their matching matrices when asked.
+struct Attend<'a, 'r> {
+    sides: &'a SidePadding,
+    batch: i64,
+    record: Option<&'r mut Vec<AttentionRecord>>,
+}
+
+impl Attend<'_, '_> {
+    fn run(&mut self, att: &MutualAttention, f: &Tensor, place: String) -> (Tensor, Tensor) {
+        let (y, m) = time("attention", || att.forward_pair_with_matching(f));
+        if let Some(rec) = self.record.as_deref_mut() {
+            // The first image's l→r groups: its h rows (MEA) or its one image (MNL), with the
+            // padded columns cropped (padding is MEA-only).
+            let groups = m.size()[0] / (2 * self.batch);
+            let (h, fw) = (f.size()[2], f.size()[3]);
+            let sides = self.sides;
+            let matching = sides.crop(sides.crop(m.narrow(0, 0, groups)).transpose(1, 2)).transpose(1, 2);
+            rec.push(AttentionRecord {
+                place,
+                scope: att.scope(),
+                height: h,
+                width: sides.real_columns(fw).1.min(fw),
+                matching,
+            });
+        }
+        (y, m)
+    }
+}
+
 impl HNet {
     pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
         // A block on a grid of stride 2^k sees side_padding >> k padded columns on each side.
         let block = |path: nn::Path, on: bool, c: i64, k: usize| {
-            (on && cfg.has_attention()).then(|| MutualAttention::new(path, c, AttentionConfig::for_model(cfg, cfg.side_padding >> k)))
+            (on && cfg.has_attention())
+                .then(|| MutualAttention::new(path, c, AttentionConfig::for_model(cfg, cfg.side_padding >> k)))
         };
         let encoder_attention = (0..5)
-            .map(|l| block(vs / "attention" / format!("encoder{l}"), cfg.encoder_attention.contains(&l), ENCODER_CHANNELS[l], l + 1))
+            .map(|l| {
+                block(
+                    vs / "attention" / format!("encoder{l}"),
+                    cfg.encoder_attention.contains(&l),
+                    ENCODER_CHANNELS[l],
+                    l + 1,
+                )
+            })
             .collect();
         let decoder_attention = (0..5)
-            .map(|i| block(vs / "attention" / format!("decoder{i}"), cfg.decoder_attention.contains(&i), DECODER_CHANNELS[i], i))
+            .map(|i| {
+                block(
+                    vs / "attention" / format!("decoder{i}"),
+                    cfg.decoder_attention.contains(&i),
+                    DECODER_CHANNELS[i],
+                    i,
+                )
+            })
             .collect();
         let fusion = if cfg.siamese {
             (0..5).map(|l| StereoFusion::new(vs / "fusion" / l.to_string(), ENCODER_CHANNELS[l], cfg.fusion)).collect()
@@ -105,181 +182,269 @@ impl HNet {
     /// Rejects a pair `[3, H, W]` the network cannot take, naming the problem (smaller than
     /// 64×64 is fine: [`Self::predict_pair_with`] pads it).
     pub fn check_pair(left: &Tensor, right: &Tensor) -> Result<()> {
-        let (ls, rs) = (left.size(), right.size());
-        if ls.len() != 3 || ls[0] != 3 {
-            bail!("expected an image as [3, H, W], got {ls:?}");
-        }
-        if ls != rs {
-            bail!("left and right images differ in size: {ls:?} vs {rs:?}");
-        }
-        Ok(())
+        Self::check_shapes(&left.size(), &right.size(), 3).map(|_| ())
     }
 
-    /// Rejects inputs the network cannot take, naming the problem.
+    /// Rejects a batch `[B, 3, H, W]` the network cannot take (training, `forward_t`), naming the
+    /// problem.
     pub fn check_input(left: &Tensor, right: &Tensor) -> Result<()> {
-        let (ls, rs) = (left.size(), right.size());
-        if ls.len() != 4 || ls[1] != 3 {
-            bail!("expected images as [B, 3, H, W], got {ls:?}");
-        }
-        if ls != rs {
-            bail!("left and right batches differ in size: {ls:?} vs {rs:?}");
-        }
+        let ls = Self::check_shapes(&left.size(), &right.size(), 4)?;
         if ls[2] < MIN_INPUT_SIDE || ls[3] < MIN_INPUT_SIDE {
             bail!("images must be at least {MIN_INPUT_SIDE}×{MIN_INPUT_SIDE} pixels, got {}×{}", ls[3], ls[2]);
         }
         Ok(())
     }
 
+    /// The one size check: `dims`-d RGB images (channels third from the end) of equal sizes.
+    fn check_shapes(ls: &[i64], rs: &[i64], dims: usize) -> Result<Vec<i64>> {
+        let layout = if dims == 3 { "[3, H, W]" } else { "[B, 3, H, W]" };
+        if ls.len() != dims || ls[dims - 3] != 3 {
+            bail!("expected images as {layout}, got {ls:?}");
+        }
+        if ls != rs {
+            bail!("left and right images differ in size: {ls:?} vs {rs:?}");
+        }
+        Ok(ls.to_vec())
+    }
+
     /// Disparity maps for both views at all scales. Sizes need not be multiples of 32.
-    pub fn forward_t(&self, left: &Tensor, right: &Tensor, train: bool) -> HNetOutput {
-        self.forward_inner(&self.cfg, left, right, train, left.size()[3], None)
+    pub fn forward_t(&self, left: &Tensor, right: &Tensor, mode: Mode) -> HNetOutput {
+        self.forward_inner(&self.cfg, left, right, mode, left.size()[3], None)
     }
 
     /// [`Self::forward_t`] for crops of a wider image: disparities keep the units of an image
     /// `disparity_width` pixels wide (what the loss converts them to pixels with).
-    pub fn forward_crop(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64) -> HNetOutput {
-        self.forward_inner(&self.cfg, left, right, train, disparity_width, None)
+    pub fn forward_crop(&self, left: &Tensor, right: &Tensor, mode: Mode, disparity_width: i64) -> HNetOutput {
+        self.forward_inner(&self.cfg, left, right, mode, disparity_width, None)
     }
 
-    /// [`Self::forward_crop`] with only the stages that have trained weights
-    /// ([`ModelConfig::network_only`]), whatever this network's config says.
-    pub fn forward_network_only(&self, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64) -> HNetOutput {
-        self.forward_inner(&self.cfg.network_only(), left, right, train, disparity_width, None)
-    }
-
-    /// The teacher of proxy supervision (`loss/proxy.rs`): the full pipeline at inference, without
-    /// its left-right fill (the loss checks the views itself); the read-out at full resolution,
-    /// before the decoder's residual, `[2B, 1, H, W]` in network units.
-    pub fn forward_teacher(&self, left: &Tensor, right: &Tensor, disparity_width: i64) -> Tensor {
-        let stages = ModelConfig { lr_check: 0.0, ..self.cfg.clone() };
-        let out = self.forward_inner(&stages, left, right, false, disparity_width, None);
-        let readout = out.readout.expect("proxy supervision needs plan_readout (checked with the config)");
-        readout.upsample_bilinear2d([left.size()[2], left.size()[3]], false, None, None)
+    /// A training forward that also returns the teacher of proxy supervision (`loss/proxy.rs`):
+    /// the network's own full-resolution disparity, post-processed as at inference without the
+    /// left-right fill (the loss checks the views itself), computed without a graph.
+    pub fn forward_with_teacher(&self, left: &Tensor, right: &Tensor, disparity_width: i64) -> (HNetOutput, Tensor) {
+        let mut teacher = None;
+        let out = self.forward_inner(
+            &self.cfg,
+            left,
+            right,
+            Mode::Train,
+            disparity_width,
+            Some(Recording::Teacher(&mut teacher)),
+        );
+        (out, teacher.expect("proxy supervision needs post-processing stages (checked with the config)"))
     }
 
     /// Inference that also returns every attention block's matching matrix (for pictures).
     pub fn forward_with_attention(&self, left: &Tensor, right: &Tensor) -> (HNetOutput, Vec<AttentionRecord>) {
         let mut records = Vec::new();
-        let out = tch::no_grad(|| self.forward_inner(&self.cfg, left, right, false, left.size()[3], Some(&mut records)));
+        let out = tch::no_grad(|| {
+            self.forward_inner(
+                &self.cfg,
+                left,
+                right,
+                Mode::Infer,
+                left.size()[3],
+                Some(Recording::Attention(&mut records)),
+            )
+        });
         (out, records)
     }
 
-    fn forward_inner(&self, stages: &ModelConfig, left: &Tensor, right: &Tensor, train: bool, disparity_width: i64, mut record: Option<&mut Vec<AttentionRecord>>) -> HNetOutput {
+    /// The network (§3.1, and `hnet-plan`'s read-out), then at inference the post-processing
+    /// `stages` enable. `stages` is this network's config or one derived from it
+    /// ([`ModelConfig::network_only`], [`ModelConfig::for_width`]).
+    fn forward_inner(
+        &self,
+        stages: &ModelConfig,
+        left: &Tensor,
+        right: &Tensor,
+        mode: Mode,
+        disparity_width: i64,
+        mut record: Option<Recording>,
+    ) -> HNetOutput {
         let (batch, image_w) = (left.size()[0], left.size()[3]);
         let sides = SidePadding { pad: stages.side_padding, image_w };
         let x = sides.apply(&Tensor::cat(&[left, right], 0));
-        let (h, w) = (x.size()[2], x.size()[3]);
-        // Network disparity per pixel of a grid `fw` pixels wide over the (padded) input, in units
-        // of `disparity_width`.
-        let per_pixel = |fw: i64| pixels_to_disp(w as f64 / fw as f64, disparity_width);
-        let mut attend = |att: &MutualAttention, f: &Tensor, place: String| -> (Tensor, Tensor) {
-            let (y, m) = time("attention", || att.forward_pair_with_matching(f));
-            if let Some(rec) = record.as_deref_mut() {
-                // The first image's l→r groups: its h rows (MEA) or its one image (MNL), with the
-                // padded columns cropped (padding is MEA-only).
-                let groups = m.size()[0] / (2 * batch);
-                let (h, fw) = (f.size()[2], f.size()[3]);
-                let matching = sides.crop(sides.crop(m.narrow(0, 0, groups)).transpose(1, 2)).transpose(1, 2);
-                rec.push(AttentionRecord { place, scope: att.scope(), height: h, width: sides.real_columns(fw).1.min(fw), matching });
-            }
-            (y, m)
+        let units = Units { padded_w: x.size()[3], disparity_width };
+        let attention = match &mut record {
+            Some(Recording::Attention(r)) => Some(&mut **r),
+            _ => None,
         };
-        let mut feats = vec![time("encoder", || self.encoder.stem(&x, train))];
-        let mut readout = None;
+        let mut attend = Attend { sides: &sides, batch, record: attention };
+        let (feats, plan_px) = self.encode(&x, mode, stages, &mut attend);
+        let readout = plan_px.map(|px| {
+            let px = self.refine_on_features(&feats, px, stages.refine_radius);
+            let unit = units.per_pixel(px.size()[3]);
+            px * unit
+        });
+        let feats = match self.cfg.siamese {
+            true => time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect()),
+            false => feats,
+        };
+        let mut disps =
+            self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
+        if let Some(Recording::Teacher(t)) = &mut record {
+            let teacher_stages = ModelConfig { lr_check: 0.0, ..stages.clone() };
+            **t = stages.has_post_processing().then(|| {
+                sides.crop(tch::no_grad(|| self.post_process(&x, &disps[0].detach(), &teacher_stages, &sides, &units)))
+            });
+        }
+        if mode == Mode::Infer && stages.has_post_processing() {
+            disps[0] = self.post_process(&x, &disps[0], stages, &sides, &units);
+        }
+        HNetOutput {
+            disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
+            readout: readout.map(|r| sides.crop(r)),
+        }
+    }
+
+    /// The Siamese encoder with its attention blocks; `hnet-plan` also reads the disparity out of
+    /// one block's plan (pixels of that block's grid).
+    fn encode(
+        &self,
+        x: &Tensor,
+        mode: Mode,
+        stages: &ModelConfig,
+        attend: &mut Attend,
+    ) -> (Vec<Tensor>, Option<Tensor>) {
+        let train = mode == Mode::Train;
+        let mut feats = vec![time("encoder", || self.encoder.stem(x, train))];
+        let mut plan_px = None;
         for level in 1..=4 {
             let mut f = time("encoder", || self.encoder.stage(level, &feats[level - 1], train));
             if let Some(att) = &self.encoder_attention[level] {
-                let (y, m) = attend(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
+                let (y, m) = attend.run(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
                 if stages.plan_readout == Some(level) {
-                    readout = Some(time("read-out", || plan_disparity(&m, 2 * batch, f.size()[2]))); // pixels of this grid
+                    plan_px = Some(time("read-out", || plan_disparity(&m, x.size()[0], f.size()[2])));
                 }
                 f = y;
             }
             feats.push(f);
         }
-        // The read-out, refined coarse-to-fine on every finer encoder level's grid down to 1/2 and,
-        // with `refine_image_patch`, on the image's own grid after `propagation_rounds` of
-        // propagation (edge pixels without a match filled from inside at each grid, at the real
-        // image's sides, and median-filtered), then in network units.
-        let fill = |px: Tensor| match (stages.border_fill, band_pixels(stages.disparity_band, sides.real_columns(px.size()[3]).1)) {
-            (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
-            _ => px,
-        };
-        // After each grid: edge pixels filled, then isolated wrong matches removed by the median.
-        let clean = |px: Tensor| match stages.median_filter {
-            0 => fill(px),
-            k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
-        };
-        let readout = readout.map(|px| {
-            let mut px = time("read-out", || clean(px));
-            let (radius, patch) = (stages.refine_radius, stages.refine_image_patch);
-            let upsample = |px: &Tensor, fh: i64, fw: i64| px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64);
-            if radius > 0 {
-                for f in feats[..stages.plan_readout.unwrap_or(0)].iter().rev() {
-                    px = time("refinement", || clean(refine(f, &upsample(&px, f.size()[2], f.size()[3]), radius)));
-                }
+        (feats, plan_px)
+    }
+
+    /// The read-out refined coarse-to-fine on every finer encoder level's grid down to 1/2, by
+    /// the cosine of the learned features (`model/refine.rs`); pixels of the 1/2 grid.
+    fn refine_on_features(&self, feats: &[Tensor], mut px: Tensor, radius: i64) -> Tensor {
+        if radius > 0 {
+            for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+                px = time("refinement", || refine(f, &upsample_px(&px, f.size()[2], f.size()[3]), radius));
             }
-            if patch > 0 {
-                px = upsample(&px, h, w);
-                // At inference only: trained with it, the demo scored no better (docs/experiments.md §11)
-                // and its steps took 1.8× as long.
-                let rounds = if train { 0 } else { stages.propagation_rounds };
-                px = time("propagation", || propagate_on_images(&x, &px, patch, &stages.propagation_jumps, rounds));
-                px = time("refinement", || clean(refine_on_images(&x, &px, radius, patch)));
-            }
-            // At inference only, like propagation: the finest map checked against the other view's.
-            if !train && stages.lr_check > 0.0 {
-                px = time("left-right check", || clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, stages.lr_check))));
-            }
-            let fw = px.size()[3];
-            px * per_pixel(fw)
-        });
-        if stages.siamese {
-            feats = time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect());
         }
+        px
+    }
+
+    /// The Siamese decoder and its heads: sigmoid disparities (§3.1), or for `hnet-plan` the
+    /// read-out plus a bounded residual. Scales 0 … 3, on the padded grid.
+    #[allow(clippy::too_many_arguments)]
+    fn decode(
+        &self,
+        feats: &[Tensor],
+        readout: Option<&Tensor>,
+        full: (i64, i64),
+        image_w: i64,
+        stages: &ModelConfig,
+        units: &Units,
+        attend: &mut Attend,
+    ) -> Vec<Tensor> {
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
-        let guide = readout.as_ref().map(|d| d * (10.0 / (image_w as f64 * per_pixel(w))));
+        let guide = readout.map(|d| d * (10.0 / (image_w as f64 * units.per_pixel(units.padded_w))));
         let mut y = feats[4].shallow_clone();
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         for i in (0..5).rev() {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
-            y = time("decoder", || self.decoder.up_block(i, &y, skip, (h, w), guide.as_ref()));
+            y = time("decoder", || self.decoder.up_block(i, &y, skip, full, guide.as_ref()));
             if let Some(att) = &self.decoder_attention[i] {
-                y = attend(att, &y, format!("decoder block {i} (1/{})", 1 << i)).0;
+                y = attend.run(att, &y, format!("decoder block {i} (1/{})", 1 << i)).0;
             }
             if i < NUM_SCALES {
                 let _decoder = Section::new("decoder");
                 let head = self.decoder.disp_head(i, &y);
-                disps[i] = match &readout {
+                disps[i] = match readout {
                     None => sigmoid_to_disp(&head.sigmoid(), stages.min_depth, stages.max_depth),
                     Some(r) => {
-                        let (hs, ws) = (head.size()[2], head.size()[3]);
-                        let base = r.upsample_bilinear2d([hs, ws], false, None, None);
-                        let residual = head.tanh() * (stages.residual_range * image_w as f64 * per_pixel(w));
+                        let base = r.upsample_bilinear2d([head.size()[2], head.size()[3]], false, None, None);
+                        let residual =
+                            head.tanh() * (stages.residual_range * image_w as f64 * units.per_pixel(units.padded_w));
                         (base + residual).clamp_min(1.0 / stages.max_depth)
                     }
                 };
             }
         }
-        HNetOutput { disps: disps.into_iter().map(|d| sides.crop(d)).collect(), readout: readout.map(|r| sides.crop(r)) }
+        disps
+    }
+
+    /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,
+    /// padded grid) by the stages without trained weights, as semi-global matching follows a
+    /// learned cost: edge pixels without a match filled from inside and a median; propagation of
+    /// good matches and a step on the images' own windows (ZNCC); the left-right check; each
+    /// followed by the fill and the median (`model/occlusion.rs`, `median.rs`, `refine.rs`,
+    /// `consistency.rs`).
+    fn post_process(
+        &self,
+        x: &Tensor,
+        disp: &Tensor,
+        stages: &ModelConfig,
+        sides: &SidePadding,
+        units: &Units,
+    ) -> Tensor {
+        let fill = |px: Tensor| match (
+            stages.border_fill,
+            band_pixels(stages.disparity_band, sides.real_columns(px.size()[3]).1),
+        ) {
+            (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
+            _ => px,
+        };
+        let clean = |px: Tensor| match stages.median_filter {
+            0 => fill(px),
+            k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
+        };
+        let unit = units.per_pixel(units.padded_w);
+        let mut px = time("post-processing", || clean(disp / unit));
+        let (radius, patch) = (stages.refine_radius.max(1), stages.refine_image_patch);
+        if patch > 0 {
+            px = time("propagation", || {
+                propagate_on_images(x, &px, patch, &stages.propagation_jumps, stages.propagation_rounds)
+            });
+            px = time("refinement", || clean(refine_on_images(x, &px, radius, patch)));
+        }
+        if stages.lr_check > 0.0 {
+            px = time("left-right check", || {
+                clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, stages.lr_check)))
+            });
+        }
+        px * unit
     }
 
     /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.
     pub fn predict_disp(&self, left: &Tensor, right: &Tensor) -> (Tensor, Tensor) {
-        let out = tch::no_grad(|| self.forward_t(left, right, false));
+        let out = tch::no_grad(|| self.forward_t(left, right, Mode::Infer));
         out.views(0)
     }
 
     /// Network disparity `[H, W]` of both views for one pair `[3, H, W]` (on any device): the
     /// images are resized to the network input `size` (h, w) on `device`, and the disparities back.
-    pub fn predict_pair_at(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
+    pub fn predict_pair_at(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        size: (i64, i64),
+        device: tch::Device,
+    ) -> (Tensor, Tensor) {
         let (h, w) = (left.size()[1], left.size()[2]);
         let (dl, dr) = self.predict_pair_at_input_size(left, right, size, device);
         (resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w))
     }
 
     /// [`HNet::predict_pair_at`] without the resize back: both views' disparities at `size`, on the CPU.
-    pub fn predict_pair_at_input_size(&self, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
+    pub fn predict_pair_at_input_size(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        size: (i64, i64),
+        device: tch::Device,
+    ) -> (Tensor, Tensor) {
         self.predict_pair_with(&self.cfg, left, right, size, device)
     }
 
@@ -287,19 +452,30 @@ impl HNet {
     /// or one derived from it: [`ModelConfig::network_only`], [`ModelConfig::for_width`]).
     /// A side below [`MIN_INPUT_SIDE`] is padded (edge pixels repeated, below and to the right)
     /// and the output cropped back, in the units of the real width.
-    pub fn predict_pair_with(&self, stages: &ModelConfig, left: &Tensor, right: &Tensor, size: (i64, i64), device: tch::Device) -> (Tensor, Tensor) {
+    pub fn predict_pair_with(
+        &self,
+        stages: &ModelConfig,
+        left: &Tensor,
+        right: &Tensor,
+        size: (i64, i64),
+        device: tch::Device,
+    ) -> (Tensor, Tensor) {
         let (h, w) = size;
         let (ph, pw) = (h.max(MIN_INPUT_SIDE), w.max(MIN_INPUT_SIDE));
         let prep = |t: &Tensor| {
             let t = resize_bilinear(&t.to_device(device), h, w).unsqueeze(0);
-            if (ph, pw) == (h, w) { t } else { t.pad([0, pw - w, 0, ph - h], "replicate", None) }
+            if (ph, pw) == (h, w) {
+                t
+            } else {
+                t.pad([0, pw - w, 0, ph - h], "replicate", None)
+            }
         };
-        let out = tch::no_grad(|| self.forward_inner(stages, &prep(left), &prep(right), false, w, None));
+        let out = tch::no_grad(|| self.forward_inner(stages, &prep(left), &prep(right), Mode::Infer, w, None));
         let (dl, dr) = out.views(0);
-        let cpu = |d: Tensor| d.narrow(2, 0, h).narrow(3, 0, w).squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
+        let cpu =
+            |d: Tensor| d.narrow(2, 0, h).narrow(3, 0, w).squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
         (cpu(dl), cpu(dr))
     }
-
 }
 
 #[cfg(test)]
@@ -318,21 +494,21 @@ mod tests {
         tch::manual_seed(0);
         // Every preset, and hnet-plan padded at the sides and refined on the image grid.
         let padded = ModelConfig { side_padding: 32, refine_image_patch: 5, ..ModelConfig::preset(Variant::HnetPlan) };
-        let configs = Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
+        let configs =
+            Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
         for (v, cfg) in configs {
             let vs = nn::VarStore::new(Device::Cpu);
             let net = HNet::new(&vs.root(), &cfg);
             for (h, w) in [(64, 96), (70, 100)] {
                 let (l, r) = images(2, h, w);
-                let out = net.forward_t(&l, &r, false);
+                let out = net.forward_t(&l, &r, Mode::Infer);
                 for s in 0..NUM_SCALES {
                     let expect_h = if s == 0 { h } else { (h as f64 / 2f64.powi(s as i32)).ceil() as i64 };
                     let expect_w = if s == 0 { w } else { (w as f64 / 2f64.powi(s as i32)).ceil() as i64 };
                     assert_eq!(out.disps[s].size(), vec![4, 1, expect_h, expect_w], "{v} {h}x{w} scale {s}");
                 }
                 if let Some(readout) = &out.readout {
-                    let k = if cfg.refine_image_patch > 0 { 0 } else { 1 }; // refined on the image grid or at 1/2
-                    let expect_w = (w as f64 / (1 << k) as f64).ceil() as i64;
+                    let expect_w = (w as f64 / 2.0).ceil() as i64; // refined down to the 1/2 grid
                     assert_eq!(readout.size()[3], expect_w, "{v} {h}x{w} read-out");
                 }
                 let (dl, _) = net.predict_disp(&l, &r);
@@ -348,7 +524,9 @@ mod tests {
         // units follow the real image (units of the padded width would read 7.2 px).
         tch::manual_seed(4);
         let (h, w, d) = (64, 320, 6.0);
-        let wide = Tensor::rand([1, 3, h, w + 6], (Kind::Float, Device::Cpu)).upsample_nearest2d([h, 2 * (w + 6)], None, None).narrow(3, 0, w + 6);
+        let wide = Tensor::rand([1, 3, h, w + 6], (Kind::Float, Device::Cpu))
+            .upsample_nearest2d([h, 2 * (w + 6)], None, None)
+            .narrow(3, 0, w + 6);
         let (l, r) = (wide.narrow(3, 0, w), wide.narrow(3, 6, w));
         let middle_mean = |side_padding: i64| {
             let vs = nn::VarStore::new(Device::Cpu);
@@ -359,16 +537,19 @@ mod tests {
             crate::model::depth::disp_to_pixels(&dl, w).narrow(3, 64, 192).mean(Kind::Float).double_value(&[])
         };
         let (bare, padded) = (middle_mean(0), middle_mean(32));
-        assert!((bare - d).abs() < 1.0 && (padded - d).abs() < 1.0, "middle reads {bare} px bare, {padded} px padded (truth {d})");
+        assert!(
+            (bare - d).abs() < 1.0 && (padded - d).abs() < 1.0,
+            "middle reads {bare} px bare, {padded} px padded (truth {d})"
+        );
         assert!((padded - bare).abs() < 0.5, "padding moved the middle from {bare} to {padded} px");
     }
 
     #[test]
     fn heads_start_near_one_percent_of_width() {
-        // With gated fusion the heads see the backbone's features alone, so this is the heads'
-        // own start; the paper's concatenating fusion feeds them features that move it.
+        // With gated fusion and zero-started attention (the presets) the heads see the backbone's
+        // features alone, so this is the heads' own start.
         let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &ModelConfig { fusion: crate::model::config::Fusion::Gated, ..ModelConfig::preset(Variant::Hnet) });
+        let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::Hnet));
         let (l, r) = images(1, 64, 128);
         let (d, _) = net.predict_disp(&l, &r);
         let px = crate::model::depth::disp_to_pixels(&d, 128).mean(Kind::Float).double_value(&[]);
@@ -382,7 +563,7 @@ mod tests {
             let vs = nn::VarStore::new(Device::Cpu);
             let net = HNet::new(&vs.root(), &ModelConfig::preset(v));
             let (l, r) = images(1, 64, 64);
-            let out = net.forward_t(&l, &r, true);
+            let out = net.forward_t(&l, &r, Mode::Train);
             let loss = out.disps.iter().map(|s| s.mean(Kind::Float)).fold(Tensor::from(0.0f32), |a, b| a + b);
             loss.backward();
             let mut with_grad = 0;
@@ -403,7 +584,7 @@ mod tests {
         tch::no_grad(|| {
             for (name, mut t) in vs.variables() {
                 if name.starts_with("fusion") || name.contains(".out.") {
-                    let _ = t.copy_(&(Tensor::randn_like(&t) * 0.05));
+                    t.copy_(&(Tensor::randn_like(&t) * 0.05));
                 }
             }
         });
@@ -440,11 +621,26 @@ mod tests {
     }
 
     #[test]
-    fn fresh_gated_se_sd_computes_the_backbone() {
+    fn the_papers_concatenating_fusion_sees_the_right_view_from_the_start() {
+        tch::manual_seed(9);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = ModelConfig {
+            fusion: crate::model::config::Fusion::Concat,
+            zero_start_attention: false,
+            ..ModelConfig::preset(Variant::Hnet)
+        };
+        let net = HNet::new(&vs.root(), &cfg);
+        let (l, r) = images(1, 64, 96);
+        let (a, _) = net.predict_disp(&l, &r);
+        let (b, _) = net.predict_disp(&l, &l);
+        assert!((a - b).abs().max().double_value(&[]) > 1e-4, "a fresh concatenating fusion ignores the right image");
+    }
+
+    #[test]
+    fn fresh_se_sd_computes_the_backbone() {
         tch::manual_seed(3);
         let vs = nn::VarStore::new(Device::Cpu);
-        let gated = ModelConfig { fusion: crate::model::config::Fusion::Gated, ..ModelConfig::preset(Variant::SeSd) };
-        let se_sd = HNet::new(&vs.root(), &gated);
+        let se_sd = HNet::new(&vs.root(), &ModelConfig::preset(Variant::SeSd));
         let mut vb = nn::VarStore::new(Device::Cpu);
         let backbone = HNet::new(&vb.root(), &ModelConfig::preset(Variant::Backbone));
         vb.copy(&vs).unwrap(); // every backbone variable exists in SE-SD under the same name
@@ -460,7 +656,7 @@ mod tests {
         let vs = nn::VarStore::new(Device::Cpu);
         let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::HnetPlan));
         let (l, r) = images(1, 64, 128);
-        let out = tch::no_grad(|| net.forward_t(&l, &r, false));
+        let out = tch::no_grad(|| net.forward_t(&l, &r, Mode::Infer));
         let readout = out.readout.as_ref().expect("hnet-plan returns its read-out");
         let (h3, w3) = (out.disps[2].size()[2], out.disps[2].size()[3]);
         let base = readout.upsample_bilinear2d([h3, w3], false, None, None).clamp_min(0.01);

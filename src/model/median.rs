@@ -21,7 +21,8 @@ pub fn median_filter(disp: &Tensor, k: i64) -> Tensor {
         let windows = disp.unfold(2, k, 1).unfold(3, k, 1).reshape([n, 1, h - 2 * r, w - 2 * r, k * k]);
         windows.median_dim(4, false).0
     } else {
-        let shifted: Vec<Tensor> = (0..k * k).map(|i| disp.narrow(2, i / k, h - 2 * r).narrow(3, i % k, w - 2 * r)).collect();
+        let shifted: Vec<Tensor> =
+            (0..k * k).map(|i| disp.narrow(2, i / k, h - 2 * r).narrow(3, i % k, w - 2 * r)).collect();
         median_by_network(&shifted)
     };
     let middle = disp.narrow(2, r, h - 2 * r);
@@ -49,7 +50,17 @@ fn median_network(n: usize) -> Vec<Select> {
     }
     let size = n.next_power_of_two();
     let below = (size - n) / 2; // −∞ inputs; the median of the real ones then sorts to n/2 + below
-    let mut wires: Vec<Wire> = (0..size).map(|i| if i < n { Wire::Value(i) } else if i < n + below { Wire::NegInf } else { Wire::PosInf }).collect();
+    let mut wires: Vec<Wire> = (0..size)
+        .map(|i| {
+            if i < n {
+                Wire::Value(i)
+            } else if i < n + below {
+                Wire::NegInf
+            } else {
+                Wire::PosInf
+            }
+        })
+        .collect();
     let mut steps = Vec::new();
     let mut compare = |wires: &mut Vec<Wire>, a: usize, b: usize| {
         // After the comparison wire a holds the smaller value and wire b the larger.

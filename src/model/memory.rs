@@ -18,7 +18,8 @@ pub fn attention_bytes(cfg: &ModelConfig, batch: i64, h: i64, w: i64, training: 
     }
     let side = |x: i64, stride: i64| ((x + stride - 1) / stride) as f64;
     // Encoder level l has stride 2^(l+1); decoder up-block i has stride 2^i.
-    let strides = cfg.encoder_attention.iter().map(|&l| 1i64 << (l + 1)).chain(cfg.decoder_attention.iter().map(|&i| 1i64 << i));
+    let strides =
+        cfg.encoder_attention.iter().map(|&l| 1i64 << (l + 1)).chain(cfg.decoder_attention.iter().map(|&i| 1i64 << i));
     let per_image: f64 = strides
         .map(|s| {
             let (fh, fw) = (side(h, s), side(w, s));

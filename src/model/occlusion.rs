@@ -51,8 +51,15 @@ mod tests {
         let filled = fill_border_occlusions(&Tensor::cat(&[left, right], 0), 6);
         let five = Tensor::full([w], 5.0, (Kind::Float, Device::Cpu));
         for view in 0..2 {
-            assert!(filled.get(view).get(0).get(0).allclose(&five, 1e-6, 1e-6, false), "view {view}: {:?}", filled.get(view).get(0).get(0));
-            assert!(filled.get(view).get(0).get(1).allclose(&far, 1e-6, 1e-6, false), "view {view}: the far row changed");
+            assert!(
+                filled.get(view).get(0).get(0).allclose(&five, 1e-6, 1e-6, false),
+                "view {view}: {:?}",
+                filled.get(view).get(0).get(0)
+            );
+            assert!(
+                filled.get(view).get(0).get(1).allclose(&far, 1e-6, 1e-6, false),
+                "view {view}: the far row changed"
+            );
         }
     }
 }

@@ -15,7 +15,11 @@ pub struct SidePadding {
 impl SidePadding {
     /// `[N, C, H, W]` with `pad` edge-replicated columns added on each side (unchanged if 0).
     pub fn apply(&self, x: &Tensor) -> Tensor {
-        if self.pad > 0 { x.pad([self.pad, self.pad, 0, 0], "replicate", None) } else { x.shallow_clone() }
+        if self.pad > 0 {
+            x.pad([self.pad, self.pad, 0, 0], "replicate", None)
+        } else {
+            x.shallow_clone()
+        }
     }
 
     pub fn padded_w(&self) -> i64 {
@@ -72,7 +76,11 @@ mod tests {
             assert_eq!(p.grid_shift(fw), k);
             assert_eq!(p.real_columns(fw), (32 >> k, (100f64 / (1 << k) as f64).ceil() as i64), "stride 2^{k}");
         }
-        assert_eq!(padded.narrow(3, 0, 32).view([-1]), Tensor::zeros([32], (Kind::Float, Device::Cpu)), "edge column repeated");
+        assert_eq!(
+            padded.narrow(3, 0, 32).view([-1]),
+            Tensor::zeros([32], (Kind::Float, Device::Cpu)),
+            "edge column repeated"
+        );
         // A map over the real columns leaves the padding alone.
         let mapped = p.on_real_columns(&padded, |real| real + 1.0);
         assert_eq!(p.crop(mapped.shallow_clone()).view([-1]), x.view([-1]) + 1.0);

@@ -1,6 +1,6 @@
 //! Parameter counts per variant and component, beside the paper's Table 3.
-use super::HNet;
 use super::config::{ModelConfig, Variant};
+use super::HNet;
 use anyhow::Result;
 use serde::Serialize;
 use tch::{nn, Device};
@@ -79,7 +79,11 @@ pub fn table(rows: &[ParamCount]) -> String {
         "variant", "total", "encoder", "fusion", "attention", "decoder", "Δ vs SE-SD", "paper (Tab. 3)"
     );
     for r in rows {
-        let delta = if matches!(r.variant, Variant::SeSd | Variant::Backbone) { "-".into() } else { format!("+{}", m(r.delta_over_se_sd)) };
+        let delta = if matches!(r.variant, Variant::SeSd | Variant::Backbone) {
+            "-".into()
+        } else {
+            format!("+{}", m(r.delta_over_se_sd))
+        };
         let paper = match paper_millions(r.variant) {
             Some((v, true)) => format!("+{v:.1}M"),
             Some((v, false)) => format!("{v:.1}M"),
@@ -87,7 +91,14 @@ pub fn table(rows: &[ParamCount]) -> String {
         };
         s += &format!(
             "{:<14} {:>9} {:>9} {:>9} {:>9} {:>9} {:>12} {:>14}\n",
-            r.variant.name(), m(r.total), m(r.encoder), m(r.fusion), m(r.attention), m(r.decoder), delta, paper
+            r.variant.name(),
+            m(r.total),
+            m(r.encoder),
+            m(r.fusion),
+            m(r.attention),
+            m(r.decoder),
+            delta,
+            paper
         );
     }
     s

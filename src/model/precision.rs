@@ -44,6 +44,13 @@ pub fn detect_default(device: tch::Device) -> Precision {
         return Precision::Fp32;
     }
     let flags = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
-    let native = flags.lines().filter(|l| l.starts_with("flags")).any(|l| l.split_whitespace().any(|f| f == "amx_bf16" || f == "avx512_bf16"));
-    if native { Precision::Bf16 } else { Precision::Fp32 }
+    let native = flags
+        .lines()
+        .filter(|l| l.starts_with("flags"))
+        .any(|l| l.split_whitespace().any(|f| f == "amx_bf16" || f == "avx512_bf16"));
+    if native {
+        Precision::Bf16
+    } else {
+        Precision::Fp32
+    }
 }

@@ -21,13 +21,20 @@ pub fn load_encoder(vs: &nn::VarStore, path: &Path) -> Result<usize> {
                 tch::no_grad(|| var.copy_(&src.to_kind(var.kind())));
                 loaded += 1;
             }
-            Some(src) => bail!("{}: `{key}` has shape {:?}, the encoder expects {:?}", path.display(), src.size(), var.size()),
+            Some(src) => {
+                bail!("{}: `{key}` has shape {:?}, the encoder expects {:?}", path.display(), src.size(), var.size())
+            }
             None => missing.push(key.to_string()),
         }
     }
     if !missing.is_empty() {
         missing.sort();
-        bail!("{}: {} encoder weights missing, e.g. {}", path.display(), missing.len(), missing[..missing.len().min(5)].join(", "));
+        bail!(
+            "{}: {} encoder weights missing, e.g. {}",
+            path.display(),
+            missing.len(),
+            missing[..missing.len().min(5)].join(", ")
+        );
     }
     Ok(loaded)
 }

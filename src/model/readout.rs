@@ -46,7 +46,17 @@ mod tests {
     fn read_out_recovers_a_constant_shift() {
         for (matching, occlusion_bin) in [(Matching::Ot, false), (Matching::Ot, true), (Matching::Eg, false)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig { matching, scope: Scope::Mea, reduction: 1, sinkhorn_iters: 10, sinkhorn_eps: 0.1, disparity_band: 0.3, side_cells: 0, occlusion_bin, zero_start: true };
+            let cfg = AttentionConfig {
+                matching,
+                scope: Scope::Mea,
+                reduction: 1,
+                sinkhorn_iters: 10,
+                sinkhorn_eps: 0.1,
+                disparity_band: 0.3,
+                side_cells: 0,
+                occlusion_bin,
+                zero_start: true,
+            };
             let block = MutualAttention::new(vs.root() / "a", 16, cfg);
             let pair = shifted_pair(5);
             let (_, plan) = block.forward_pair_with_matching(&pair);
@@ -62,7 +72,10 @@ mod tests {
             };
             for (view, t) in [("left", left), ("right", right)] {
                 let within = (t - 5.0).abs().lt(0.5).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-                assert!(within > 0.95, "{matching:?} (bin {occlusion_bin}) {view}: only {within} of the pixels read 5 ± 0.5 px");
+                assert!(
+                    within > 0.95,
+                    "{matching:?} (bin {occlusion_bin}) {view}: only {within} of the pixels read 5 ± 0.5 px"
+                );
             }
         }
     }

@@ -33,7 +33,8 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
 /// x ∓ d: `similarity(left_view, d [B, 1, H, W], target) → [B, 1, H, W]` in [−1, 1].
 fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = images.size()[0] / 2;
-    let window_mean = move |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
+    let window_mean =
+        move |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
     let sum_channels = |t: Tensor| t.sum_dim_intlist(1i64, true, Kind::Float);
     let (il, ir) = (images.narrow(0, 0, b), images.narrow(0, b, b));
     // Each view's own window statistics: mean and variance (summed over channels).
@@ -100,7 +101,11 @@ fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp
 
 /// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
 /// target)` `[B, 1, h, w]` at δ = −R … R, a softmax over δ, and the disparity moved by its mean δ.
-fn step_towards_best_match(disp_px: &Tensor, radius: i64, similarity: impl Fn(bool, &Tensor, Target) -> Tensor) -> Tensor {
+fn step_towards_best_match(
+    disp_px: &Tensor,
+    radius: i64,
+    similarity: impl Fn(bool, &Tensor, Target) -> Tensor,
+) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
     let shifts: Vec<f64> = (-radius..=radius).map(|d| d as f64).collect();
@@ -193,10 +198,15 @@ mod tests {
         let disp = start.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();
         // Mean error over the halo's visible background, x 4..16 (x 18..24 is hidden in the right
         // view and has no match to find), away from the top and bottom rows.
-        let halo_err = |d: &Tensor| (d.get(0).get(0).narrow(0, 3, h - 6).narrow(1, 4, 12) - 2.0).abs().mean(Kind::Float).double_value(&[]);
+        let halo_err = |d: &Tensor| {
+            (d.get(0).get(0).narrow(0, 3, h - 6).narrow(1, 4, 12) - 2.0).abs().mean(Kind::Float).double_value(&[])
+        };
         let jumps = halo_err(&propagate_on_images(&images, &disp, 5, &[16, 8], 1));
         let short = halo_err(&propagate_on_images(&images, &disp, 5, &[4], 2));
-        assert!(jumps < 0.2 && short > 1.0, "halo error after 2 rounds: {jumps:.2} px with jumps of 16 and 8 px, {short:.2} px with 4 px ones");
+        assert!(
+            jumps < 0.2 && short > 1.0,
+            "halo error after 2 rounds: {jumps:.2} px with jumps of 16 and 8 px, {short:.2} px with 4 px ones"
+        );
     }
 
     #[test]

@@ -241,11 +241,15 @@ mod tests {
                         let _ = flat.get(i).g_add_scalar_(d);
                         flat.view_as(param)
                     });
-                    if which == 0 { objective(&p, &mu.detach()) } else { objective(&cost.detach(), &p) }.double_value(&[])
+                    if which == 0 { objective(&p, &mu.detach()) } else { objective(&cost.detach(), &p) }
+                        .double_value(&[])
                 };
                 let numeric = (bump(h) - bump(-h)) / (2.0 * h);
                 let analytic = grad.view([-1]).double_value(&[i]);
-                assert!((numeric - analytic).abs() < 1e-6 + 1e-4 * analytic.abs(), "param {which} [{i}]: {numeric} vs {analytic}");
+                assert!(
+                    (numeric - analytic).abs() < 1e-6 + 1e-4 * analytic.abs(),
+                    "param {which} [{i}]: {numeric} vs {analytic}"
+                );
             }
         }
     }

@@ -41,8 +41,13 @@ impl Adam {
         assert_eq!(grads.len(), self.params.len(), "one gradient per variable");
         // One sum over every gradient is non-finite exactly when some entry is (NaN and ±inf
         // propagate); only then are the variables checked one by one, to name them.
-        let sums: Vec<Tensor> = tch::no_grad(|| grads.iter().filter(|g| g.defined()).map(|g| g.sum(Kind::Double)).collect());
-        let total = if sums.is_empty() { 0.0 } else { tch::no_grad(|| Tensor::stack(&sums, 0).sum(Kind::Double).double_value(&[])) };
+        let sums: Vec<Tensor> =
+            tch::no_grad(|| grads.iter().filter(|g| g.defined()).map(|g| g.sum(Kind::Double)).collect());
+        let total = if sums.is_empty() {
+            0.0
+        } else {
+            tch::no_grad(|| Tensor::stack(&sums, 0).sum(Kind::Double).double_value(&[]))
+        };
         let bad: Vec<&str> = if total.is_finite() {
             vec![]
         } else {
@@ -61,7 +66,8 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
         tch::no_grad(|| {
-            for (((_, p), g), (m, v)) in self.params.iter_mut().zip(grads).zip(self.m.iter_mut().zip(self.v.iter_mut())) {
+            for (((_, p), g), (m, v)) in self.params.iter_mut().zip(grads).zip(self.m.iter_mut().zip(self.v.iter_mut()))
+            {
                 if !g.defined() {
                     continue;
                 }
@@ -86,7 +92,8 @@ impl Adam {
             named.push((format!("v.{name}"), v.shallow_clone()));
         }
         named.push(("step".into(), Tensor::from(self.step)));
-        Tensor::write_safetensors(&named, path).with_context(|| format!("cannot write optimizer state {}", path.display()))
+        Tensor::write_safetensors(&named, path)
+            .with_context(|| format!("cannot write optimizer state {}", path.display()))
     }
 
     /// Restores what [`Adam::save`] wrote; every variable's moments must be present.
@@ -202,6 +209,9 @@ mod tests {
         let err = opt.step(&g).unwrap_err().to_string();
         assert!(err.contains("`x`"), "{err}");
         assert_eq!(opt.step, 0);
-        assert!(x.equal(&Tensor::ones([2], (Kind::Float, Device::Cpu))) && opt.m[0].abs().sum(Kind::Float).double_value(&[]) == 0.0);
+        assert!(
+            x.equal(&Tensor::ones([2], (Kind::Float, Device::Cpu)))
+                && opt.m[0].abs().sum(Kind::Float).double_value(&[]) == 0.0
+        );
     }
 }

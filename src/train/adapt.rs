@@ -8,9 +8,9 @@ use crate::config::RunConfig;
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
+use crate::progress::Progress;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
-use crate::progress::Progress;
 use tch::{nn, Kind, Tensor};
 
 #[derive(Clone, Debug)]
@@ -34,16 +34,21 @@ pub fn pair_photometric_loss(net: &HNet, cfg: &RunConfig, left: &Tensor, right: 
     let (l, r) = (left.unsqueeze(0), right.unsqueeze(0));
     let lc = adapt_loss_config(cfg, left.size()[2]);
     tch::no_grad(|| {
-        let disps = net.forward_t(&l, &r, false).loss_disps(lc.scales);
+        let disps = net.forward_t(&l, &r, crate::model::Mode::Infer).loss_disps(lc.scales);
         stereo_loss(&lc, &disps, &l, &r).photometric
     })
 }
 
 /// Fine-tunes `net` (variables in `vs`) on the pair; returns the loss of every step.
-pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, right: &Tensor, opts: &AdaptOptions) -> Result<Vec<f64>> {
-    if left.size() != right.size() {
-        bail!("left and right images differ in size: {:?} vs {:?}", left.size(), right.size());
-    }
+pub fn adapt(
+    vs: &nn::VarStore,
+    net: &HNet,
+    cfg: &RunConfig,
+    left: &Tensor,
+    right: &Tensor,
+    opts: &AdaptOptions,
+) -> Result<Vec<f64>> {
+    HNet::check_pair(left, right)?;
     let (_, h, w) = left.size3()?;
     let (ch, cw) = (opts.crop.0.min(h), opts.crop.1.min(w));
     if ch < MIN_INPUT_SIDE || cw < MIN_INPUT_SIDE {
@@ -51,7 +56,8 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
     }
     let avail = crate::model::memory::available_bytes();
     crate::model::memory::check_fits(&cfg.model, opts.batch, ch, cw, true, avail)?;
-    crate::model::memory::check_fits(&cfg.model, 1, h, w, false, avail).context("predicting the whole pair after adaptation")?;
+    crate::model::memory::check_fits(&cfg.model, 1, h, w, false, avail)
+        .context("predicting the whole pair after adaptation")?;
     let lc = adapt_loss_config(cfg, w);
     let mut opt = Adam::new(vs, opts.lr);
     let dev = vs.device();
@@ -69,8 +75,13 @@ pub fn adapt(vs: &nn::VarStore, net: &HNet, cfg: &RunConfig, left: &Tensor, righ
             ls.push(l);
             rs.push(r);
         }
-        let (l, r) = (Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev), Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev));
-        let loss = train_step(net, &mut opt, &lc, &Batch::plain(&l, &r)).map_err(|e| e.context(format!("adaptation step {step}")))?.total;
+        let (l, r) = (
+            Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev),
+            Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev),
+        );
+        let loss = train_step(net, &mut opt, &lc, &Batch::plain(&l, &r))
+            .map_err(|e| e.context(format!("adaptation step {step}")))?
+            .total;
         losses.push(loss);
         bar.inc(|| format!("loss {loss:.4}"));
     }

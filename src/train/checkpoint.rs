@@ -34,7 +34,8 @@ pub fn save(run_dir: &Path, vs: &nn::VarStore, opt: Option<&Adam>, meta: &Checkp
         if let Some(opt) = opt {
             opt.save(&tmp.join(OPTIMIZER_FILE))?;
         }
-        std::fs::write(tmp.join(META_FILE), serde_json::to_string_pretty(meta)?).context("cannot write checkpoint.json")?;
+        std::fs::write(tmp.join(META_FILE), serde_json::to_string_pretty(meta)?)
+            .context("cannot write checkpoint.json")?;
         for f in [MODEL_FILE, OPTIMIZER_FILE, META_FILE] {
             if tmp.join(f).exists() {
                 sync_path(&tmp.join(f))?;
@@ -43,7 +44,8 @@ pub fn save(run_dir: &Path, vs: &nn::VarStore, opt: Option<&Adam>, meta: &Checkp
         sync_path(&tmp)?;
         let replacing = final_dir.exists();
         if replacing {
-            std::fs::rename(&final_dir, &aside).with_context(|| format!("cannot move the old {} aside", final_dir.display()))?;
+            std::fs::rename(&final_dir, &aside)
+                .with_context(|| format!("cannot move the old {} aside", final_dir.display()))?;
         }
         if let Err(e) = std::fs::rename(&tmp, &final_dir) {
             if replacing {
@@ -83,7 +85,10 @@ fn prune(root: &Path, keep: usize, latest: &str) {
 pub fn resolve_resume(path: &Path) -> Result<PathBuf> {
     if path.join(META_FILE).is_file() {
         if !is_complete(path, true) {
-            bail!("checkpoint {} is incomplete (it needs {MODEL_FILE}, {OPTIMIZER_FILE} and a valid {META_FILE})", path.display());
+            bail!(
+                "checkpoint {} is incomplete (it needs {MODEL_FILE}, {OPTIMIZER_FILE} and a valid {META_FILE})",
+                path.display()
+            );
         }
         return Ok(path.to_path_buf());
     }
@@ -94,10 +99,15 @@ pub fn resolve_resume(path: &Path) -> Result<PathBuf> {
     for entry in std::fs::read_dir(&root).with_context(|| format!("cannot list {}", root.display()))?.flatten() {
         let p = entry.path();
         let name = entry.file_name().to_string_lossy().into_owned();
-        if let Some(base) = name.strip_prefix('.').and_then(|n| n.split('.').next()).filter(|_| name.ends_with(".old")) {
+        if let Some(base) = name.strip_prefix('.').and_then(|n| n.split('.').next()).filter(|_| name.ends_with(".old"))
+        {
             let original = root.join(base);
             if !original.exists() && is_complete(&p, true) {
-                tracing::warn!("restoring {} from {} (a crash interrupted its replacement)", original.display(), p.display());
+                tracing::warn!(
+                    "restoring {} from {} (a crash interrupted its replacement)",
+                    original.display(),
+                    p.display()
+                );
                 std::fs::rename(&p, &original).with_context(|| format!("cannot restore {}", original.display()))?;
                 continue;
             }
@@ -113,10 +123,12 @@ pub fn resolve_resume(path: &Path) -> Result<PathBuf> {
             newest = Some(dir);
         } else {
             tracing::warn!("removing incomplete checkpoint {}", dir.display());
-            std::fs::remove_dir_all(&dir).with_context(|| format!("cannot remove incomplete checkpoint {}", dir.display()))?;
+            std::fs::remove_dir_all(&dir)
+                .with_context(|| format!("cannot remove incomplete checkpoint {}", dir.display()))?;
         }
     }
-    let dir = newest.with_context(|| format!("--resume {}: no complete checkpoint in {}", path.display(), root.display()))?;
+    let dir =
+        newest.with_context(|| format!("--resume {}: no complete checkpoint in {}", path.display(), root.display()))?;
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     let latest = root.join("latest");
     if std::fs::read_to_string(&latest).map(|t| t.trim().to_string()).ok().as_deref() != Some(name.as_str()) {

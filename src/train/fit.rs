@@ -6,9 +6,9 @@ use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{resize_bilinear, write_bytes_atomic};
+use crate::progress::Progress;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
-use crate::progress::Progress;
 use serde_json::json;
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -57,7 +57,11 @@ pub struct TrainSummary {
 
 /// Learning rate at `epoch`: `lr`, multiplied by `lr_decay` from `lr_decay_epoch` on.
 pub fn learning_rate(cfg: &crate::config::TrainConfig, epoch: usize) -> f64 {
-    if epoch >= cfg.lr_decay_epoch { cfg.lr * cfg.lr_decay } else { cfg.lr }
+    if epoch >= cfg.lr_decay_epoch {
+        cfg.lr * cfg.lr_decay
+    } else {
+        cfg.lr
+    }
 }
 
 /// Deterministic order of training pairs in `epoch` (Fisher–Yates from the run's seed).
@@ -80,7 +84,11 @@ fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunCon
     for k in 0..t.batch_size as usize {
         let idx = order[(within * t.batch_size as usize + k) % order.len()];
         let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
-        let a = aug.apply(&resize_bilinear(&pair.left, t.height, t.width), &resize_bilinear(&pair.right, t.height, t.width), &mut rng);
+        let a = aug.apply(
+            &resize_bilinear(&pair.left, t.height, t.width),
+            &resize_bilinear(&pair.right, t.height, t.width),
+            &mut rng,
+        );
         l.push(a.left);
         r.push(a.right);
         li.push(a.left_in);
@@ -92,7 +100,11 @@ fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunCon
 
 /// Steps of one epoch: the config's, or one pass over `n` distinct pairs.
 pub fn steps_per_epoch(t: &crate::config::TrainConfig, n: usize) -> usize {
-    if t.steps_per_epoch > 0 { t.steps_per_epoch } else { (n / t.batch_size as usize).max(1) }
+    if t.steps_per_epoch > 0 {
+        t.steps_per_epoch
+    } else {
+        (n / t.batch_size as usize).max(1)
+    }
 }
 
 /// Drops the metrics a crashed run logged after the checkpoint it resumes from (and a line torn
@@ -101,7 +113,12 @@ fn truncate_metrics(path: &Path, step: i64) -> Result<()> {
     let Ok(text) = std::fs::read_to_string(path) else { return Ok(()) };
     let kept: String = text
         .lines()
-        .filter(|l| serde_json::from_str::<serde_json::Value>(l).ok().and_then(|v| v["step"].as_i64()).is_some_and(|s| s <= step))
+        .filter(|l| {
+            serde_json::from_str::<serde_json::Value>(l)
+                .ok()
+                .and_then(|v| v["step"].as_i64())
+                .is_some_and(|s| s <= step)
+        })
         .map(|l| format!("{l}\n"))
         .collect();
     write_bytes_atomic(path, kept)
@@ -125,12 +142,19 @@ impl RunLog {
         if resumed {
             truncate_metrics(&path, steps.0)?;
         }
-        let bar = if progress { Progress::new("training", (steps.1 - steps.0).max(0) as usize, "steps") } else { Progress::hidden() };
+        let bar = if progress {
+            Progress::new("training", (steps.1 - steps.0).max(0) as usize, "steps")
+        } else {
+            Progress::hidden()
+        };
         Ok(RunLog { path, bar, steps, batch, started: Instant::now() })
     }
 
     fn append(&self, value: &serde_json::Value) -> Result<()> {
-        let mut f = std::fs::OpenOptions::new().create(true).append(true).open(&self.path)
+        let mut f = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.path)
             .with_context(|| format!("cannot open metrics log {}", self.path.display()))?;
         writeln!(f, "{value}").with_context(|| format!("cannot write metrics log {}", self.path.display()))
     }
@@ -143,7 +167,8 @@ impl RunLog {
     /// After optimiser step `step` (1-based) of `epoch`, at learning rate `lr`.
     fn step(&self, step: i64, epoch: usize, loss: &StepLoss, lr: f64) -> Result<()> {
         let rate = ((step - self.steps.0) * self.batch) as f64 / self.started.elapsed().as_secs_f64();
-        self.bar.inc(|| format!("(step {step}/{}) epoch {epoch} loss {:.4} {rate:.1} pairs/s", self.steps.1, loss.total));
+        self.bar
+            .inc(|| format!("(step {step}/{}) epoch {epoch} loss {:.4} {rate:.1} pairs/s", self.steps.1, loss.total));
         let mut line = json!({"step": step, "epoch": epoch, "loss": loss.total, "photometric": loss.photometric, "smoothness": loss.smoothness, "lr": lr, "pairs_per_s": rate});
         if let Some((proxy, coverage)) = loss.proxy {
             line["proxy"] = json!(proxy);
@@ -166,19 +191,40 @@ impl RunLog {
 /// Trains `trainer` on `train_set` until its epochs (or `opts`' limits) are done, validating on
 /// `val_set` at each epoch end and at the last step, logging each step to `metrics.jsonl` and
 /// saving checkpoints at epoch ends, every `checkpoint_every` steps, at the end and on Ctrl-C.
-pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoDataset, val_set: Option<&dyn StereoDataset>) -> Result<TrainSummary> {
+pub fn train(
+    opts: &TrainOptions,
+    trainer: &mut Trainer,
+    train_set: &dyn StereoDataset,
+    val_set: Option<&dyn StereoDataset>,
+) -> Result<TrainSummary> {
     if train_set.is_empty() {
         bail!("training set `{}` is empty", train_set.describe());
     }
-    std::fs::create_dir_all(&opts.run_dir).with_context(|| format!("cannot create run folder {}", opts.run_dir.display()))?;
+    std::fs::create_dir_all(&opts.run_dir)
+        .with_context(|| format!("cannot create run folder {}", opts.run_dir.display()))?;
     let t = trainer.cfg.train.clone();
     let spe = steps_per_epoch(&t, train_set.pairs_per_epoch());
     let total_steps = (spe * t.epochs) as i64;
     let end_step = opts.max_steps.map_or(total_steps, |m| m.min(total_steps));
     let start_step = trainer.step;
     write_bytes_atomic(&opts.run_dir.join("config.json"), serde_json::to_string_pretty(&trainer.cfg)?)?;
-    let log = RunLog::open(&opts.run_dir, trainer.resumed_from.is_some(), (start_step, end_step), t.batch_size, opts.progress)?;
-    tracing::info!("training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})", trainer.cfg.variant, train_set.describe(), spe, t.epochs, t.batch_size, t.width, t.height);
+    let log = RunLog::open(
+        &opts.run_dir,
+        trainer.resumed_from.is_some(),
+        (start_step, end_step),
+        t.batch_size,
+        opts.progress,
+    )?;
+    tracing::info!(
+        "training `{}` on {} ({} steps/epoch, {} epochs, batch {}, {}x{})",
+        trainer.cfg.variant,
+        train_set.describe(),
+        spe,
+        t.epochs,
+        t.batch_size,
+        t.width,
+        t.height
+    );
 
     let save = |tr: &Trainer| tr.save(&opts.run_dir, tr.step as usize / spe);
     let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<DepthMetrics>> {
@@ -217,12 +263,19 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
         tch::manual_seed((t.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step as u64) >> 1) as i64);
         let b = load_batch(train_set, &order.1, step, &trainer.cfg, trainer.device())?;
         let lr = learning_rate(&t, epoch);
-        let loss = trainer.step(&b, lr)
-            .map_err(|e| e.context(format!("training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}", last_ckpt.display())))?;
+        let loss = trainer.step(&b, lr).map_err(|e| {
+            e.context(format!(
+                "training stopped at step {step} (epoch {epoch}); the last good checkpoint is {}",
+                last_ckpt.display()
+            ))
+        })?;
         let step = trainer.step;
         log.step(step, epoch, &loss, lr)?;
         let epoch_done = (step as usize).is_multiple_of(spe);
-        if epoch_done || step == end_step || (t.checkpoint_every > 0 && (step as usize).is_multiple_of(t.checkpoint_every)) {
+        if epoch_done
+            || step == end_step
+            || (t.checkpoint_every > 0 && (step as usize).is_multiple_of(t.checkpoint_every))
+        {
             last_ckpt = save(trainer)?;
         }
         if epoch_done || step == end_step {
@@ -234,7 +287,13 @@ pub fn train(opts: &TrainOptions, trainer: &mut Trainer, train_set: &dyn StereoD
         log.say(format!("interrupted at step {}: checkpoint {}", trainer.step, last_ckpt.display()));
     }
     log.bar.finish();
-    Ok(TrainSummary { steps: trainer.step, epochs: trainer.step as usize / spe, checkpoint: last_ckpt, val, interrupted })
+    Ok(TrainSummary {
+        steps: trainer.step,
+        epochs: trainer.step as usize / spe,
+        checkpoint: last_ckpt,
+        val,
+        interrupted,
+    })
 }
 
 #[cfg(test)]

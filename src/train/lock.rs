@@ -22,7 +22,8 @@ pub struct RunLock {
 impl Drop for RunLock {
     fn drop(&mut self) {
         let Some(dir) = &self.created else { return };
-        let only_lock = std::fs::read_dir(dir).map(|e| e.flatten().all(|e| e.file_name() == LOCK_FILE)).unwrap_or(false);
+        let only_lock =
+            std::fs::read_dir(dir).map(|e| e.flatten().all(|e| e.file_name() == LOCK_FILE)).unwrap_or(false);
         if only_lock {
             let _ = std::fs::remove_file(&self.path);
             let _ = std::fs::remove_dir(dir);
@@ -45,7 +46,12 @@ pub fn lock_run_dir(run_dir: &Path) -> Result<RunLock> {
     let created = (!run_dir.exists()).then(|| run_dir.to_path_buf());
     std::fs::create_dir_all(run_dir).with_context(|| format!("cannot create run folder {}", run_dir.display()))?;
     let path = run_dir.join(LOCK_FILE);
-    let mut file = OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path)
+    let mut file = OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
         .with_context(|| format!("cannot open the run's lock file {}", path.display()))?;
     let mut lock = whole_file_lock();
     // SAFETY: a valid open descriptor and a pointer to a live `flock`.
@@ -55,7 +61,9 @@ pub fn lock_run_dir(run_dir: &Path) -> Result<RunLock> {
             return Err(err).with_context(|| format!("cannot lock {}", path.display()));
         }
         // SAFETY: as above; F_GETLK fills `lock` with the conflicting lock's holder.
-        let holder = if unsafe { libc::fcntl(file.as_raw_fd(), libc::F_GETLK, &mut lock) } == 0 && lock.l_type != libc::F_UNLCK as libc::c_short {
+        let holder = if unsafe { libc::fcntl(file.as_raw_fd(), libc::F_GETLK, &mut lock) } == 0
+            && lock.l_type != libc::F_UNLCK as libc::c_short
+        {
             format!("PID {}", lock.l_pid)
         } else {
             "a process that has since exited".into()
@@ -63,7 +71,9 @@ pub fn lock_run_dir(run_dir: &Path) -> Result<RunLock> {
         bail!("run folder {} is in use: another `hnet train` ({holder}) is training into it; wait for it to end or stop it first", run_dir.display());
     }
     // For people reading the folder: the holder's PID (the lock, not this text, is what counts).
-    file.set_len(0).and_then(|_| writeln!(file, "{}", std::process::id())).with_context(|| format!("cannot write {}", path.display()))?;
+    file.set_len(0)
+        .and_then(|_| writeln!(file, "{}", std::process::id()))
+        .with_context(|| format!("cannot write {}", path.display()))?;
     Ok(RunLock { _file: file, path, created })
 }
 

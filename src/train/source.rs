@@ -4,10 +4,10 @@ use crate::data::cache::Cached;
 use crate::data::cityscapes::Cityscapes;
 use crate::data::kitti::KittiRaw;
 use crate::data::pairs::{PairsDataset, PairsOptions};
+pub use crate::data::spec::{parse_data_source, DataSource};
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::data::{StereoDataset, StereoPair};
 use anyhow::{Context, Result};
-pub use crate::data::spec::{parse_data_source, DataSource};
 
 /// Seed offset of the held-out synthetic validation scenes (disjoint from the training seeds).
 pub const SYNTHETIC_VAL_SEED_OFFSET: u64 = 1_000_003;
@@ -41,8 +41,18 @@ impl<D: StereoDataset> StereoDataset for Take<D> {
 
 /// The synthetic world's training and held-out validation sets at the training size.
 pub fn synthetic(t: &TrainConfig) -> Split {
-    let train = SyntheticWorld::new(SyntheticConfig { width: t.width, height: t.height, seed: t.seed, count: t.synthetic_train });
-    let val = SyntheticWorld::new(SyntheticConfig { width: t.width, height: t.height, seed: t.seed + SYNTHETIC_VAL_SEED_OFFSET, count: t.synthetic_val });
+    let train = SyntheticWorld::new(SyntheticConfig {
+        width: t.width,
+        height: t.height,
+        seed: t.seed,
+        count: t.synthetic_train,
+    });
+    let val = SyntheticWorld::new(SyntheticConfig {
+        width: t.width,
+        height: t.height,
+        seed: t.seed + SYNTHETIC_VAL_SEED_OFFSET,
+        count: t.synthetic_val,
+    });
     (Box::new(Cached::new(train)), Some(Box::new(Cached::new(val))))
 }
 
@@ -64,14 +74,18 @@ pub fn open(source: &DataSource, t: &TrainConfig, split: &str, pairs: &PairsOpti
         DataSource::Kitti(root) => {
             let train = KittiRaw::open(root, split).with_context(|| format!("--data {spec} --split {split}"))?;
             let val: Option<Box<dyn StereoDataset>> = match kitti_val_split(split) {
-                Some(v) => Some(Box::new(Cached::new(Take::new(KittiRaw::open(root, v)?.with_depth(true), t.val_limit)))),
+                Some(v) => {
+                    Some(Box::new(Cached::new(Take::new(KittiRaw::open(root, v)?.with_depth(true), t.val_limit))))
+                }
                 None => None,
             };
             Ok((Box::new(train), val))
         }
         DataSource::Cityscapes(root) => {
             let train = Cityscapes::open(root, "train").with_context(|| format!("--data {spec}"))?;
-            let val = Cityscapes::open(root, "val").ok().map(|v| Box::new(Cached::new(Take::new(v, t.val_limit))) as Box<dyn StereoDataset>);
+            let val = Cityscapes::open(root, "val")
+                .ok()
+                .map(|v| Box::new(Cached::new(Take::new(v, t.val_limit))) as Box<dyn StereoDataset>);
             Ok((Box::new(train), val))
         }
         DataSource::Pairs(root) => {
@@ -85,7 +99,8 @@ pub fn open(source: &DataSource, t: &TrainConfig, split: &str, pairs: &PairsOpti
             let (train, val) = all.split(t.val_fraction, t.seed)?;
             // Without ground truth the held-out pairs cannot be scored; keep them out of training anyway.
             let has_gt = val.files().iter().any(|f| f.depth_left.is_some());
-            let val: Option<Box<dyn StereoDataset>> = has_gt.then(|| Box::new(Take::new(val, t.val_limit)) as Box<dyn StereoDataset>);
+            let val: Option<Box<dyn StereoDataset>> =
+                has_gt.then(|| Box::new(Take::new(val, t.val_limit)) as Box<dyn StereoDataset>);
             Ok((Box::new(train), val))
         }
     }

@@ -2,7 +2,7 @@
 //! views, and the [`Trainer`] that holds weights, optimiser state and step between steps.
 use super::adam::Adam;
 use super::checkpoint;
-use super::validate::validate;
+use super::validate::{validate, validate_with};
 use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
@@ -10,28 +10,14 @@ use crate::eval::metrics::DepthMetrics;
 use crate::loss::proxy::{Proxy, ProxyConfig};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::memory::{available_bytes, check_fits};
-use crate::model::HNet;
+use crate::model::{HNet, Mode};
 use crate::profile::time;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use tch::{nn, Device, Tensor};
+use tch::{nn, Device};
 
-/// Training pairs `[B, 3, H, W]`: the images the loss compares (`left`, `right`) and the
-/// network's inputs (`left_in`, `right_in`), which colour augmentation alone changes (§4.1).
-pub struct Batch {
-    pub left: Tensor,
-    pub right: Tensor,
-    pub left_in: Tensor,
-    pub right_in: Tensor,
-}
-
-impl Batch {
-    /// A batch whose inputs are the images the loss compares (no colour augmentation).
-    pub fn plain(left: &Tensor, right: &Tensor) -> Self {
-        Batch { left: left.shallow_clone(), right: right.shallow_clone(), left_in: left.shallow_clone(), right_in: right.shallow_clone() }
-    }
-}
+pub use crate::data::augmentation::Batch;
 
 /// The terms of Eq. 9 after one step, and the proxy term when there is one.
 #[derive(Clone, Copy, Debug)]
@@ -46,15 +32,16 @@ pub struct StepLoss {
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
 /// non-finite loss before it reaches the weights.
 ///
-/// With proxy supervision the step trains the network's own path (`--network-only`), which the
-/// full pipeline, run first without gradients, teaches where it passes its left-right check.
+/// A training step runs the network alone (post-processing is for inference). With proxy
+/// supervision, the network's output post-processed without a graph teaches it where that passes
+/// its left-right check.
 pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Batch) -> Result<StepLoss> {
     let width = loss_cfg.disparity_width.unwrap_or(batch.left_in.size()[3]);
     let (out, proxy) = match loss_cfg.proxy {
-        None => (net.forward_crop(&batch.left_in, &batch.right_in, true, width), None),
+        None => (net.forward_crop(&batch.left_in, &batch.right_in, Mode::Train, width), None),
         Some(p) => {
-            let teacher = time("proxy teacher", || tch::no_grad(|| net.forward_teacher(&batch.left_in, &batch.right_in, width)));
-            (net.forward_network_only(&batch.left_in, &batch.right_in, true, width), Some((p, Proxy::new(&teacher, width, p.check_px))))
+            let (out, teacher) = net.forward_with_teacher(&batch.left_in, &batch.right_in, width);
+            (out, Some((p, Proxy::new(&teacher, width, p.check_px))))
         }
     };
     let disps = out.loss_disps(loss_cfg.scales);
@@ -75,8 +62,16 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
 }
 
 pub fn loss_config(cfg: &RunConfig) -> LossConfig {
-    let proxy = (cfg.train.proxy_weight > 0.0).then_some(ProxyConfig { weight: cfg.train.proxy_weight, check_px: cfg.train.proxy_check_px });
-    LossConfig { ssim_weight: cfg.train.ssim_weight, smoothness: cfg.train.smoothness, scales: cfg.train.scales, automask: cfg.train.automask, disparity_width: None, proxy }
+    let proxy = (cfg.train.proxy_weight > 0.0)
+        .then_some(ProxyConfig { weight: cfg.train.proxy_weight, check_px: cfg.train.proxy_check_px });
+    LossConfig {
+        ssim_weight: cfg.train.ssim_weight,
+        smoothness: cfg.train.smoothness,
+        scales: cfg.train.scales,
+        automask: cfg.train.automask,
+        disparity_width: None,
+        proxy,
+    }
 }
 
 /// A network in training: its weights, Adam's state and the step count, what `hnet train` and
@@ -113,11 +108,22 @@ impl Trainer {
     /// and each training setting that changes is logged.
     pub fn resume(cfg: &RunConfig, dir: &Path, meta: &CheckpointMeta, device: Device) -> Result<Self> {
         if meta.config.model != cfg.model {
-            bail!("--resume {}: its model config differs from this run's (variant `{}` vs `{}`)", dir.display(), meta.variant, cfg.variant);
+            bail!(
+                "--resume {}: its model config differs from this run's (variant `{}` vs `{}`)",
+                dir.display(),
+                meta.variant,
+                cfg.variant
+            );
         }
-        for (key, then, now) in [("train.height", meta.config.train.height, cfg.train.height), ("train.width", meta.config.train.width, cfg.train.width)] {
+        for (key, then, now) in [
+            ("train.height", meta.config.train.height, cfg.train.height),
+            ("train.width", meta.config.train.width, cfg.train.width),
+        ] {
             if then != now {
-                bail!("--resume {}: `{key}` cannot change mid-run ({then} in the checkpoint, {now} now)", dir.display());
+                bail!(
+                    "--resume {}: `{key}` cannot change mid-run ({then} in the checkpoint, {now} now)",
+                    dir.display()
+                );
             }
         }
         let mut cfg = cfg.clone();
@@ -148,6 +154,17 @@ impl Trainer {
     /// The depth metrics of the network as it is now on `data` (at the training size).
     pub fn validate(&self, data: &dyn StereoDataset) -> Result<DepthMetrics> {
         validate(&self.net, self.device(), data, (self.cfg.train.height, self.cfg.train.width))
+    }
+
+    /// [`Self::validate`] with only the stages that have trained weights (`--network-only`).
+    pub fn validate_network_only(&self, data: &dyn StereoDataset) -> Result<DepthMetrics> {
+        validate_with(
+            &self.net,
+            &self.net.cfg.network_only(),
+            self.device(),
+            data,
+            (self.cfg.train.height, self.cfg.train.width),
+        )
     }
 
     /// A checkpoint of the run as it is now, `epoch` epochs in, under `run_dir`.

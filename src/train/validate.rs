@@ -12,19 +12,55 @@ pub use crate::eval::protocol::{MAX_DEPTH, MIN_DEPTH};
 
 /// Metric depth of the left view `[H, W]` for a pair `[3, H, W]`: the images are resized to the
 /// network's input `size` (h, w), and the disparity back to H×W before conversion.
-pub fn predict_metric_depth(net: &HNet, device: Device, left: &Tensor, right: &Tensor, fx: f64, baseline: f64, size: (i64, i64)) -> Tensor {
-    let w = left.size()[2];
-    let (d, _) = net.predict_pair_at(left, right, size, device);
+pub fn predict_metric_depth(
+    net: &HNet,
+    device: Device,
+    left: &Tensor,
+    right: &Tensor,
+    fx: f64,
+    baseline: f64,
+    size: (i64, i64),
+) -> Tensor {
+    predict_metric_depth_with(net, &net.cfg, device, left, right, fx, baseline, size)
+}
+
+/// [`predict_metric_depth`] with the stages of `stages` (e.g. [`crate::config::ModelConfig::network_only`]).
+#[allow(clippy::too_many_arguments)]
+pub fn predict_metric_depth_with(
+    net: &HNet,
+    stages: &crate::config::ModelConfig,
+    device: Device,
+    left: &Tensor,
+    right: &Tensor,
+    fx: f64,
+    baseline: f64,
+    size: (i64, i64),
+) -> Tensor {
+    let (h, w) = (left.size()[1], left.size()[2]);
+    let (d, _) = net.predict_pair_with(stages, left, right, size, device);
+    let d = resize_bilinear(&d, h, w);
     disp_to_metric_depth(&d, w, fx, baseline, 0.0)
 }
 
 /// Mean per-image metrics of `net` (input size `size`) on every pair of `data` that has `depth_left`.
 pub fn validate(net: &HNet, device: Device, data: &dyn StereoDataset, size: (i64, i64)) -> Result<DepthMetrics> {
+    validate_with(net, &net.cfg, device, data, size)
+}
+
+/// [`validate`] with the stages of `stages`.
+pub fn validate_with(
+    net: &HNet,
+    stages: &crate::config::ModelConfig,
+    device: Device,
+    data: &dyn StereoDataset,
+    size: (i64, i64),
+) -> Result<DepthMetrics> {
     let mut per_image = Vec::new();
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let Some(gt) = &pair.depth_left else { continue };
-        let depth = predict_metric_depth(net, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
+        let depth =
+            predict_metric_depth_with(net, stages, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let (gh, gw) = gt.size2()?;
         let depth = resize_bilinear(&depth, gh, gw);
         let (g, p) = valid_pairs(&to_vec_f32(gt)?, &to_vec_f32(&depth)?, MIN_DEPTH, MAX_DEPTH);
@@ -73,9 +109,21 @@ mod tests {
         }
         fn get(&self, i: usize) -> Result<StereoPair> {
             let (gt, h, w) = &self.0[i];
-            let img = |k: f64| ((Tensor::arange(3 * 64 * 96, (Kind::Float, Device::Cpu)) * (0.37 + 0.01 * (i as f64 + k))).sin() + 1.0).view([3, 64, 96]) / 2.0;
+            let img = |k: f64| {
+                ((Tensor::arange(3 * 64 * 96, (Kind::Float, Device::Cpu)) * (0.37 + 0.01 * (i as f64 + k))).sin() + 1.0)
+                    .view([3, 64, 96])
+                    / 2.0
+            };
             let depth = Tensor::from_slice(gt).view([*h, *w]);
-            Ok(StereoPair { left: img(0.0), right: img(0.5), depth_left: Some(depth), depth_right: None, fx: 55.7, baseline: 0.54, name: format!("{i}") })
+            Ok(StereoPair {
+                left: img(0.0),
+                right: img(0.5),
+                depth_left: Some(depth),
+                depth_right: None,
+                fx: 55.7,
+                baseline: 0.54,
+                name: format!("{i}"),
+            })
         }
         fn describe(&self) -> String {
             "in memory".into()
@@ -108,7 +156,8 @@ mod tests {
         let mut by_hand = 0.0;
         for i in 0..2 {
             let p = unknown.get(i).unwrap();
-            let pred = predict_metric_depth(&net, Device::Cpu, &p.left, &p.right, p.fx, p.baseline, size).clamp(MIN_DEPTH as f64, MAX_DEPTH as f64);
+            let pred = predict_metric_depth(&net, Device::Cpu, &p.left, &p.right, p.fx, p.baseline, size)
+                .clamp(MIN_DEPTH as f64, MAX_DEPTH as f64);
             // Different splits and bands per image, so a mean over all pixels would differ.
             let (split, band) = [(40, 8), (70, 30)][i];
             let gt = Tensor::cat(&[pred.narrow(1, 0, split) * 1.25, pred.narrow(1, split, 96 - split) * 0.8], 1);

@@ -46,7 +46,14 @@ pub fn attention_rows(records: &[AttentionRecord], x: f64, y: f64, image_w: i64,
 
 /// The picture: the left image with the pixel marked, the depth map, then per level the right
 /// image with the row's weights as a colour band (magma, strong = bright) and the peak marked.
-pub fn attention_picture(left: &Tensor, right: &Tensor, depth_colour: &Tensor, rows: &[AttentionRow], x: f64, y: f64) -> Tensor {
+pub fn attention_picture(
+    left: &Tensor,
+    right: &Tensor,
+    depth_colour: &Tensor,
+    rows: &[AttentionRow],
+    x: f64,
+    y: f64,
+) -> Tensor {
     let (_, h, w) = left.size3().expect("[3, H, W]");
     let label_h = 12;
     let panels = 2 + rows.len() as i64;

@@ -124,7 +124,9 @@ mod tests {
     fn text_and_shapes_land_where_asked() {
         let mut c = Canvas::new(40, 24, [0.0; 3]);
         let at = |c: &Canvas, x: usize, y: usize| c.data[(y * c.width + x) * 3];
-        let lit = |c: &Canvas, x0: usize, x1: usize| (0..c.height).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| at(c, x, y) > 0.5).count();
+        let lit = |c: &Canvas, x0: usize, x1: usize| {
+            (0..c.height).flat_map(|y| (x0..x1).map(move |x| (x, y))).filter(|&(x, y)| at(c, x, y) > 0.5).count()
+        };
         c.text(2, 1, "l", TextSize::Label, [1.0; 3]);
         // 'l' is a vertical stroke: lit pixels inside its 6-pixel cell, none outside it.
         assert!(lit(&c, 2, 8) >= 6, "{} pixels of 'l'", lit(&c, 2, 8));

@@ -16,7 +16,8 @@ pub fn read_log(path: &Path) -> Result<RunLog> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let mut log = RunLog::default();
     for (i, line) in text.lines().enumerate().filter(|(_, l)| !l.trim().is_empty()) {
-        let v: serde_json::Value = serde_json::from_str(line).with_context(|| format!("{} line {}: not JSON", path.display(), i + 1))?;
+        let v: serde_json::Value =
+            serde_json::from_str(line).with_context(|| format!("{} line {}: not JSON", path.display(), i + 1))?;
         let step = v["step"].as_f64().with_context(|| format!("{} line {}: no `step`", path.display(), i + 1))?;
         if let Some(l) = v["loss"].as_f64() {
             log.loss.push((step, l));
@@ -63,19 +64,38 @@ impl Panel {
     fn axes(&self, c: &mut Canvas, title: &str) {
         let grey = [0.6, 0.6, 0.6];
         c.line(self.x0 as f64, self.y0 as f64, self.x0 as f64, (self.y0 + self.h) as f64, grey, 1);
-        c.line(self.x0 as f64, (self.y0 + self.h) as f64, (self.x0 + self.w) as f64, (self.y0 + self.h) as f64, grey, 1);
+        c.line(
+            self.x0 as f64,
+            (self.y0 + self.h) as f64,
+            (self.x0 + self.w) as f64,
+            (self.y0 + self.h) as f64,
+            grey,
+            1,
+        );
         c.text(self.x0, self.y0 - 24, title, TextSize::Title, [0.1, 0.1, 0.1]);
         for t in 0..=4 {
             let f = t as f64 / 4.0;
             let yv = self.yr.0 + f * (self.yr.1 - self.yr.0);
             let (_, py) = self.map(self.xr.0, yv);
             let label = format!("{yv:.3}");
-            c.text(self.x0 - text_width(&label, TextSize::Label) - 4, py as i64 - 5, &label, TextSize::Label, [0.2, 0.2, 0.2]);
+            c.text(
+                self.x0 - text_width(&label, TextSize::Label) - 4,
+                py as i64 - 5,
+                &label,
+                TextSize::Label,
+                [0.2, 0.2, 0.2],
+            );
             c.line(self.x0 as f64 - 3.0, py, self.x0 as f64, py, grey, 1);
             let xv = self.xr.0 + f * (self.xr.1 - self.xr.0);
             let (px, _) = self.map(xv, self.yr.0);
             let label = format!("{xv:.0}");
-            c.text(px as i64 - text_width(&label, TextSize::Label) / 2, self.y0 + self.h + 6, &label, TextSize::Label, [0.2, 0.2, 0.2]);
+            c.text(
+                px as i64 - text_width(&label, TextSize::Label) / 2,
+                self.y0 + self.h + 6,
+                &label,
+                TextSize::Label,
+                [0.2, 0.2, 0.2],
+            );
         }
     }
 
@@ -94,7 +114,11 @@ impl Panel {
 fn range(points: &[(f64, f64)]) -> (f64, f64) {
     let lo = points.iter().map(|p| p.1).fold(f64::INFINITY, f64::min);
     let hi = points.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
-    if (hi - lo).abs() < 1e-12 { (lo - 0.5, hi + 0.5) } else { (lo, hi) }
+    if (hi - lo).abs() < 1e-12 {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        (lo, hi)
+    }
 }
 
 /// Draws the log as an RGB canvas (960 px wide; a second panel when there is validation).
@@ -127,7 +151,11 @@ mod tests {
     fn reads_steps_and_validation_and_rejects_empty_logs() {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("metrics.jsonl");
-        std::fs::write(&p, "{\"step\":1,\"loss\":0.5}\n{\"step\":2,\"loss\":0.3}\n{\"step\":2,\"val\":{\"abs_rel\":0.2,\"a1\":0.7}}\n").unwrap();
+        std::fs::write(
+            &p,
+            "{\"step\":1,\"loss\":0.5}\n{\"step\":2,\"loss\":0.3}\n{\"step\":2,\"val\":{\"abs_rel\":0.2,\"a1\":0.7}}\n",
+        )
+        .unwrap();
         let log = read_log(&p).unwrap();
         assert_eq!(log.loss, vec![(1.0, 0.5), (2.0, 0.3)]);
         assert_eq!((log.abs_rel.len(), log.a1[0].1), (1, 0.7));

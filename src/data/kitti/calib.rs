@@ -13,7 +13,8 @@ pub struct CalibFile {
 
 impl CalibFile {
     pub fn read(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read calibration file {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read calibration file {}", path.display()))?;
         let mut values = HashMap::new();
         for line in text.lines() {
             if let Some((k, v)) = line.split_once(':') {
@@ -28,11 +29,10 @@ impl CalibFile {
         let Some(raw) = self.values.get(key) else {
             bail!("calibration file {} has no key {key}", self.path.display());
         };
-        let v: Vec<f64> = raw
-            .split_whitespace()
-            .map(|s| s.parse::<f64>())
-            .collect::<std::result::Result<_, _>>()
-            .with_context(|| format!("calibration file {}: key {key} has a non-numeric value {raw:?}", self.path.display()))?;
+        let v: Vec<f64> =
+            raw.split_whitespace().map(|s| s.parse::<f64>()).collect::<std::result::Result<_, _>>().with_context(
+                || format!("calibration file {}: key {key} has a non-numeric value {raw:?}", self.path.display()),
+            )?;
         if v.len() != n {
             bail!("calibration file {}: key {key} has {} values, expected {n}", self.path.display(), v.len());
         }
@@ -74,7 +74,10 @@ impl CameraCalib {
         let r = c2c.numbers("R_rect_00", 9)?;
         let s = c2c.numbers(&format!("S_rect_0{cam}"), 2)?;
         if s[0] < 1.0 || s[1] < 1.0 {
-            bail!("calibration file {}: S_rect_0{cam} {s:?} is not an image size", date_dir.join("calib_cam_to_cam.txt").display());
+            bail!(
+                "calibration file {}: S_rect_0{cam} {s:?} is not an image size",
+                date_dir.join("calib_cam_to_cam.txt").display()
+            );
         }
         let vr = v2c.numbers("R", 9)?;
         let vt = v2c.numbers("T", 3)?;
@@ -100,9 +103,8 @@ impl CameraCalib {
         let mut rigid = [[0.0; 4]; 3];
         for i in 0..3 {
             for j in 0..4 {
-                rigid[i][j] = (0..3)
-                    .map(|k| self.r_rect[i][k] * if j < 3 { self.velo_r[k][j] } else { self.velo_t[k] })
-                    .sum();
+                rigid[i][j] =
+                    (0..3).map(|k| self.r_rect[i][k] * if j < 3 { self.velo_r[k][j] } else { self.velo_t[k] }).sum();
             }
         }
         let mut out = [[0.0; 4]; 3];
@@ -147,7 +149,10 @@ mod tests {
         let text = std::fs::read_to_string(&p).unwrap().replace("P_rect_02: 7.215377e+02 ", "P_rect_02: ");
         std::fs::write(&p, text).unwrap();
         let msg = format!("{:#}", CameraCalib::read(dir.path(), 2).unwrap_err());
-        assert!(msg.contains("calib_cam_to_cam.txt") && msg.contains("P_rect_02") && msg.contains("11 values"), "{msg}");
+        assert!(
+            msg.contains("calib_cam_to_cam.txt") && msg.contains("P_rect_02") && msg.contains("11 values"),
+            "{msg}"
+        );
         let msg = format!("{:#}", CameraCalib::read(Path::new("/no/such/date"), 2).unwrap_err());
         assert!(msg.contains("/no/such/date/calib_cam_to_cam.txt"), "{msg}");
     }

@@ -33,7 +33,6 @@ pub fn write_realistic_calib(date_dir: &Path, width: usize, height: usize) -> Re
     Ok(())
 }
 
-
 /// Velodyne x of the fixture's wall for frame `frame` (a different depth per frame).
 pub fn wall_depth(frame: u32) -> f32 {
     8.0 + 3.0 * (frame % 10) as f32

@@ -20,7 +20,11 @@ impl GtKind {
     /// The ground truth a split is scored against: `eigen_benchmark` the annotated maps, every
     /// other split the projected scans.
     pub fn for_split(split: &str) -> GtKind {
-        if split == "eigen_benchmark" { GtKind::Benchmark } else { GtKind::Velodyne }
+        if split == "eigen_benchmark" {
+            GtKind::Benchmark
+        } else {
+            GtKind::Velodyne
+        }
     }
 }
 
@@ -35,7 +39,10 @@ pub struct GroundTruth {
 /// `<root>/train/<drive>/...`, `<root>/val/<drive>/...` (the layouts of the depth-annotated archive).
 pub fn benchmark_candidates(root: &Path, e: &SplitEntry) -> Vec<PathBuf> {
     let drive = e.folder.rsplit('/').next().unwrap_or(&e.folder);
-    let tail = PathBuf::from("proj_depth").join("groundtruth").join(format!("image_0{}", e.side.camera())).join(format!("{}.png", e.stem()));
+    let tail = PathBuf::from("proj_depth")
+        .join("groundtruth")
+        .join(format!("image_0{}", e.side.camera()))
+        .join(format!("{}.png", e.stem()));
     vec![
         root.join(&e.folder).join(&tail),
         root.join(drive).join(&tail),
@@ -101,7 +108,11 @@ pub fn import_npy_dir(dir: &Path, entries: &[SplitEntry]) -> Result<GroundTruth>
         .filter(|e| e.path().extension().is_some_and(|x| x == "npy"))
         .count();
     if count != entries.len() {
-        bail!("ground-truth folder {} holds {count} .npy maps but the split has {} frames (000000.npy … in split order)", dir.display(), entries.len());
+        bail!(
+            "ground-truth folder {} holds {count} .npy maps but the split has {} frames (000000.npy … in split order)",
+            dir.display(),
+            entries.len()
+        );
     }
     let maps = (0..entries.len())
         .map(|i| {
@@ -125,7 +136,9 @@ impl GroundTruth {
             .maps
             .iter()
             .enumerate()
-            .map(|(i, m)| (format!("{i:06}"), m.as_ref().map(|t| t.shallow_clone()).unwrap_or_else(|| empty.shallow_clone())))
+            .map(|(i, m)| {
+                (format!("{i:06}"), m.as_ref().map(|t| t.shallow_clone()).unwrap_or_else(|| empty.shallow_clone()))
+            })
             .collect();
         let fp = Tensor::from_slice(&[self.fingerprint as i64]);
         named.push(("fingerprint".into(), fp));
@@ -135,7 +148,8 @@ impl GroundTruth {
 
     /// Reads a cache and checks that it was made for exactly `entries`.
     pub fn load(path: &Path, entries: &[SplitEntry]) -> Result<Self> {
-        let named = Tensor::read_safetensors(path).with_context(|| format!("cannot read ground-truth cache {}", path.display()))?;
+        let named = Tensor::read_safetensors(path)
+            .with_context(|| format!("cannot read ground-truth cache {}", path.display()))?;
         let mut fp = None;
         let mut maps: Vec<Option<Tensor>> = (0..entries.len()).map(|_| None).collect();
         let mut seen = 0;
@@ -144,9 +158,16 @@ impl GroundTruth {
                 fp = Some(t.int64_value(&[0]) as u64);
                 continue;
             }
-            let i: usize = name.parse().with_context(|| format!("ground-truth cache {}: unexpected entry {name:?}", path.display()))?;
+            let i: usize = name
+                .parse()
+                .with_context(|| format!("ground-truth cache {}: unexpected entry {name:?}", path.display()))?;
             if i >= entries.len() {
-                bail!("ground-truth cache {} has {} or more maps but the split has {} frames; re-run `hnet export-gt`", path.display(), i + 1, entries.len());
+                bail!(
+                    "ground-truth cache {} has {} or more maps but the split has {} frames; re-run `hnet export-gt`",
+                    path.display(),
+                    i + 1,
+                    entries.len()
+                );
             }
             seen += 1;
             if t.numel() > 0 {
@@ -155,7 +176,12 @@ impl GroundTruth {
         }
         let want = fingerprint(entries);
         if fp != Some(want) || seen != entries.len() {
-            bail!("ground-truth cache {} was made for a different split ({} maps, split has {}); re-run `hnet export-gt` or delete it", path.display(), seen, entries.len());
+            bail!(
+                "ground-truth cache {} was made for a different split ({} maps, split has {}); re-run `hnet export-gt` or delete it",
+                path.display(),
+                seen,
+                entries.len()
+            );
         }
         Ok(GroundTruth { maps, fingerprint: want })
     }

@@ -134,17 +134,29 @@ impl StereoDataset for KittiRaw {
     }
 
     fn get(&self, index: usize) -> Result<StereoPair> {
-        let e = self.entries.get(index).with_context(|| format!("KITTI index {index} out of range ({} frames)", self.entries.len()))?;
+        let e = self
+            .entries
+            .get(index)
+            .with_context(|| format!("KITTI index {index} out of range ({} frames)", self.entries.len()))?;
         let load = |side: Side| -> Result<tch::Tensor> {
-            let p = self
-                .image_path(e, side)
-                .with_context(|| format!("KITTI frame {}: image {} (or .jpg) is missing", e.name(), self.expected_image_path(e, side).display()))?;
+            let p = self.image_path(e, side).with_context(|| {
+                format!(
+                    "KITTI frame {}: image {} (or .jpg) is missing",
+                    e.name(),
+                    self.expected_image_path(e, side).display()
+                )
+            })?;
             crate::image_io::load_rgb(&p)
         };
         let mut left = load(e.side)?;
         let mut right = load(e.side.other())?;
         if left.size() != right.size() {
-            bail!("KITTI frame {}: left and right images differ in size ({:?} vs {:?})", e.name(), left.size(), right.size());
+            bail!(
+                "KITTI frame {}: left and right images differ in size ({:?} vs {:?})",
+                e.name(),
+                left.size(),
+                right.size()
+            );
         }
         let fx = self.calib(&e.date, 2)?.fx();
         let mut depth = if self.with_depth {
@@ -158,7 +170,15 @@ impl StereoDataset for KittiRaw {
             right = right.flip([2]);
             depth = depth.map(|d| d.flip([1]));
         }
-        Ok(StereoPair { left, right, depth_left: depth, depth_right: None, fx, baseline: KITTI_BASELINE, name: e.name() })
+        Ok(StereoPair {
+            left,
+            right,
+            depth_left: depth,
+            depth_right: None,
+            fx,
+            baseline: KITTI_BASELINE,
+            name: e.name(),
+        })
     }
 
     fn describe(&self) -> String {

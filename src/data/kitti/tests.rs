@@ -26,7 +26,10 @@ fn pairs_load_with_calibrated_fx_and_mirrored_right_targets() {
     assert!((max - wall_depth(1) as f64).abs() < 1e-5, "{max}");
     // An `r` line: left = mirrored image_03, right = mirrored image_02.
     let r = ds.get(1).unwrap();
-    let img3 = crate::image_io::load_rgb(&dir.path().join("2011_09_26/2011_09_26_drive_0002_sync/image_03/data/0000000002.png")).unwrap();
+    let img3 = crate::image_io::load_rgb(
+        &dir.path().join("2011_09_26/2011_09_26_drive_0002_sync/image_03/data/0000000002.png"),
+    )
+    .unwrap();
     assert!(r.left.equal(&img3.flip([2])));
     assert_eq!(ds.get(2).unwrap().left.size(), vec![3, 376, 1241]);
     assert!(ds.get(3).is_err());
@@ -48,14 +51,19 @@ fn ground_truth_size_is_per_date_and_cache_round_trips() {
     }
     let err = GroundTruth::load(&path, &entries[..2]).err().unwrap();
     assert!(format!("{err:#}").contains("re-run `hnet export-gt`"));
-    let other = split::parse_split("2011_09_26/2011_09_26_drive_0002_sync 1 l\n2011_09_26/2011_09_26_drive_0002_sync 9 r\n2011_10_03/2011_10_03_drive_0047_sync 3 l", "o").unwrap();
+    let other = split::parse_split(
+        "2011_09_26/2011_09_26_drive_0002_sync 1 l\n2011_09_26/2011_09_26_drive_0002_sync 9 r\n2011_10_03/2011_10_03_drive_0047_sync 3 l",
+        "o",
+    )
+    .unwrap();
     assert!(format!("{:#}", GroundTruth::load(&path, &other).err().unwrap()).contains("different split"));
 }
 
 #[test]
 fn missing_frames_are_listed_or_skipped() {
     let (dir, entries) = fixture();
-    std::fs::remove_file(dir.path().join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000002.bin")).unwrap();
+    std::fs::remove_file(dir.path().join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000002.bin"))
+        .unwrap();
     let ds = KittiRaw::new(dir.path(), entries.clone()).unwrap();
     let msg = format!("{:#}", compute_ground_truth(&ds, GtKind::Velodyne, false).err().unwrap());
     assert!(msg.contains("1 of 3 test frames") && msg.contains("velodyne_points/data/0000000002.bin"), "{msg}");
@@ -95,5 +103,6 @@ fn benchmark_maps_are_found_under_the_drive_folder() {
     let (gt, _) = compute_ground_truth(&ds, GtKind::Benchmark, false).unwrap();
     assert_eq!(gt.maps[0].as_ref().unwrap().double_value(&[10, 10]), 12.5);
     let ds = KittiRaw::new(dir.path(), vec![entries[2].clone()]).unwrap();
-    assert!(format!("{:#}", compute_ground_truth(&ds, GtKind::Benchmark, false).err().unwrap()).contains("proj_depth/groundtruth/image_02"));
+    assert!(format!("{:#}", compute_ground_truth(&ds, GtKind::Benchmark, false).err().unwrap())
+        .contains("proj_depth/groundtruth/image_02"));
 }

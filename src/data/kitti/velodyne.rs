@@ -10,7 +10,11 @@ use std::path::Path;
 pub fn read_velodyne(path: &Path) -> Result<Vec<[f32; 4]>> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read velodyne scan {}", path.display()))?;
     if bytes.len() % 16 != 0 {
-        bail!("velodyne scan {} is corrupt: {} bytes is not a multiple of 16 (4 float32 per point)", path.display(), bytes.len());
+        bail!(
+            "velodyne scan {} is corrupt: {} bytes is not a multiple of 16 (4 float32 per point)",
+            path.display(),
+            bytes.len()
+        );
     }
     Ok(bytes
         .chunks_exact(16)
@@ -64,8 +68,8 @@ pub fn project_to_depth(points: &[[f32; 4]], calib: &CameraCalib) -> SparseDepth
 
 #[cfg(test)]
 mod tests {
-    use crate::data::kitti::fixture::write_realistic_calib;
     use super::*;
+    use crate::data::kitti::fixture::write_realistic_calib;
 
     fn simple_calib() -> CameraCalib {
         // Velodyne axes (x fwd, y left, z up) → camera axes (x right, y down, z fwd); identity rectification.
@@ -83,16 +87,17 @@ mod tests {
     fn known_point_lands_at_the_expected_pixel() {
         // (10, -2, 1) velo → camera (2, -1, 10) → u = 100·0.2 + 50 = 70, v = 100·(−0.1) + 20 = 10.
         let d = project_to_depth(&[[10.0, -2.0, 1.0, 0.3]], &simple_calib());
-        let hits: Vec<(usize, f32)> = d.depth.iter().enumerate().filter(|(_, &v)| v > 0.0).map(|(i, &v)| (i, v)).collect();
+        let hits: Vec<(usize, f32)> =
+            d.depth.iter().enumerate().filter(|(_, &v)| v > 0.0).map(|(i, &v)| (i, v)).collect();
         assert_eq!(hits, vec![(9 * 100 + 69, 10.0)]);
     }
 
     #[test]
     fn nearest_duplicate_wins_and_rear_and_outside_points_drop() {
         let pts = [
-            [20.0, -4.0, 2.0, 0.0], // same ray as (10, -2, 1): pixel (69, 9), depth 20
-            [10.0, -2.0, 1.0, 0.0], // depth 10, nearer
-            [30.0, -6.0, 3.0, 0.0], // farther again
+            [20.0, -4.0, 2.0, 0.0],  // same ray as (10, -2, 1): pixel (69, 9), depth 20
+            [10.0, -2.0, 1.0, 0.0],  // depth 10, nearer
+            [30.0, -6.0, 3.0, 0.0],  // farther again
             [-10.0, 2.0, -1.0, 0.0], // behind: x < 0 (would project to the same pixel)
             [10.0, -20.0, 0.0, 0.0], // u = 250: outside
         ];

@@ -148,7 +148,10 @@ impl StereoDataset for SyntheticWorld {
     }
 
     fn describe(&self) -> String {
-        format!("synthetic world, {} pairs, seed {}, {}x{}", self.cfg.count, self.cfg.seed, self.cfg.width, self.cfg.height)
+        format!(
+            "synthetic world, {} pairs, seed {}, {}x{}",
+            self.cfg.count, self.cfg.seed, self.cfg.width, self.cfg.height
+        )
     }
 }
 

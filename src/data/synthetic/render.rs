@@ -144,7 +144,11 @@ fn shadow_bounds(scene: &Scene) -> Vec<[f64; 4]> {
 /// Whether ground point `p` has an object between it and the sun (hard shadows, same in both views).
 fn in_shadow(scene: &Scene, bounds: &[[f64; 4]], p: [f64; 3]) -> bool {
     scene.objects.iter().zip(bounds).any(|(obj, r)| {
-        p[0] >= r[0] && p[0] <= r[1] && p[2] >= r[2] && p[2] <= r[3] && intersect(&obj.shape, p, scene.sun, f64::INFINITY).is_some()
+        p[0] >= r[0]
+            && p[0] <= r[1]
+            && p[2] >= r[2]
+            && p[2] <= r[3]
+            && intersect(&obj.shape, p, scene.sun, f64::INFINITY).is_some()
     })
 }
 
@@ -255,7 +259,8 @@ mod tests {
         let mut scene = super::super::scene::random_scene(&mut crate::rng::Rng::new(1));
         let half = [1.0, 1.0, 1.0];
         scene.objects.truncate(1);
-        scene.objects[0].shape = Shape::Cuboid { centre: [0.0, CAMERA_HEIGHT - 1.0, 20.0], half, cos_yaw: 1.0, sin_yaw: 0.0 };
+        scene.objects[0].shape =
+            Shape::Cuboid { centre: [0.0, CAMERA_HEIGHT - 1.0, 20.0], half, cos_yaw: 1.0, sin_yaw: 0.0 };
         // Sun 45 degrees up, towards +x: the 2 m box's shadow reaches 2 m to its -x side.
         let r = std::f64::consts::FRAC_1_SQRT_2;
         scene.sun = [r, -r, 0.0];

@@ -23,12 +23,18 @@ impl Shape {
     pub fn bounding_corners(&self) -> [[f64; 3]; 8] {
         // Centre, vertical half extent, and the two horizontal half-axes of the bounding box.
         let (centre, half_height, ex, ez) = match *self {
-            Shape::Cuboid { centre, half, cos_yaw, sin_yaw } => {
-                (centre, half[1], [cos_yaw * half[0], 0.0, -sin_yaw * half[0]], [sin_yaw * half[2], 0.0, cos_yaw * half[2]])
-            }
-            Shape::Pole { x, z, radius, top_y } => {
-                ([x, 0.5 * (top_y + CAMERA_HEIGHT), z], 0.5 * (CAMERA_HEIGHT - top_y), [radius, 0.0, 0.0], [0.0, 0.0, radius])
-            }
+            Shape::Cuboid { centre, half, cos_yaw, sin_yaw } => (
+                centre,
+                half[1],
+                [cos_yaw * half[0], 0.0, -sin_yaw * half[0]],
+                [sin_yaw * half[2], 0.0, cos_yaw * half[2]],
+            ),
+            Shape::Pole { x, z, radius, top_y } => (
+                [x, 0.5 * (top_y + CAMERA_HEIGHT), z],
+                0.5 * (CAMERA_HEIGHT - top_y),
+                [radius, 0.0, 0.0],
+                [0.0, 0.0, radius],
+            ),
         };
         let mut out = [[0.0; 3]; 8];
         for (i, corner) in out.iter_mut().enumerate() {
@@ -104,7 +110,14 @@ fn random_material(rng: &mut Rng, scale: f64) -> Material {
         }
         _ => Pattern::Checker { size: scale * rng.range(0.05, 0.2) },
     };
-    Material { a, b, pattern, noise_freq: rng.range(0.6, 2.5) / scale.max(0.3), detail: rng.range(0.25, 0.5), salt: rng.next_u64() as u32 }
+    Material {
+        a,
+        b,
+        pattern,
+        noise_freq: rng.range(0.6, 2.5) / scale.max(0.3),
+        detail: rng.range(0.25, 0.5),
+        salt: rng.next_u64() as u32,
+    }
 }
 
 fn cuboid_on_ground(x: f64, z: f64, half: [f64; 3], yaw: f64, lift: f64) -> Shape {
@@ -115,10 +128,11 @@ fn cuboid_on_ground(x: f64, z: f64, half: [f64; 3], yaw: f64, lift: f64) -> Shap
 fn add_car(rng: &mut Rng, objects: &mut Vec<Object>, x: f64, z: f64, yaw: f64) {
     let half = [rng.range(0.8, 1.0), rng.range(0.45, 0.6), rng.range(1.8, 2.4)];
     let body = cuboid_on_ground(x, z, half, yaw, rng.range(0.15, 0.3));
-    let lift = CAMERA_HEIGHT - match body {
-        Shape::Cuboid { centre, half, .. } => centre[1] - half[1],
-        _ => unreachable!("a car body is a cuboid"),
-    };
+    let lift = CAMERA_HEIGHT
+        - match body {
+            Shape::Cuboid { centre, half, .. } => centre[1] - half[1],
+            _ => unreachable!("a car body is a cuboid"),
+        };
     let cabin_half = [half[0] * 0.85, rng.range(0.3, 0.45), half[2] * rng.range(0.45, 0.6)];
     let cabin = cuboid_on_ground(x, z, cabin_half, yaw, lift);
     let mut paint = random_material(rng, 2.0);

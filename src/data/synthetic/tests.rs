@@ -101,7 +101,10 @@ fn bottom_rows_are_ground_at_camera_height_or_nearer_objects() {
             for u in 0..w {
                 for depth in [&p.depth_left, &p.depth_right] {
                     let z = depth[v * w + u] as f64;
-                    assert!(z <= ground_z * (1.0 + 1e-5), "pixel ({u}, {v}) at {z} m is below the ground ({ground_z} m)");
+                    assert!(
+                        z <= ground_z * (1.0 + 1e-5),
+                        "pixel ({u}, {v}) at {z} m is below the ground ({ground_z} m)"
+                    );
                     on_ground += usize::from(((z - ground_z) / ground_z).abs() < 1e-5);
                     total += 1;
                 }
@@ -162,7 +165,8 @@ fn written_dataset_round_trips_within_png_precision() {
     let dir = tempfile::tempdir().unwrap();
     let c = SyntheticConfig { width: 64, height: 32, seed: 9, count: 2 };
     write_dataset(dir.path(), &c).unwrap();
-    let calib: Calibration = serde_json::from_str(&std::fs::read_to_string(dir.path().join("calib.json")).unwrap()).unwrap();
+    let calib: Calibration =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("calib.json")).unwrap()).unwrap();
     let k = kitti_intrinsics(64, 32);
     assert_eq!((calib.fx, calib.fy, calib.cx, calib.cy, calib.baseline), (k.fx, k.fy, k.cx, k.cy, BASELINE));
     assert_eq!((calib.width, calib.height), (64, 32));

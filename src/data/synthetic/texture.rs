@@ -210,7 +210,14 @@ mod tests {
 
     #[test]
     fn large_footprint_flattens_texture() {
-        let m = Material { a: [0.1, 0.2, 0.3], b: [0.9, 0.8, 0.2], pattern: Pattern::Checker { size: 0.2 }, noise_freq: 1.0, detail: 0.4, salt: 1 };
+        let m = Material {
+            a: [0.1, 0.2, 0.3],
+            b: [0.9, 0.8, 0.2],
+            pattern: Pattern::Checker { size: 0.2 },
+            noise_freq: 1.0,
+            detail: 0.4,
+            salt: 1,
+        };
         let spread = |fp: f64| {
             let vals: Vec<f64> = (0..200).map(|i| m.colour([i as f64 * 0.037, 0.5, 2.1], fp)[0]).collect();
             vals.iter().cloned().fold(f64::MIN, f64::max) - vals.iter().cloned().fold(f64::MAX, f64::min)

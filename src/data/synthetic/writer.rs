@@ -37,7 +37,15 @@ pub fn write_dataset(dir: &Path, cfg: &SyntheticConfig) -> Result<()> {
         std::fs::create_dir_all(&d).with_context(|| format!("cannot create output folder {}", d.display()))?;
     }
     let k = kitti_intrinsics(cfg.width, cfg.height);
-    let calib = Calibration { fx: k.fx, fy: k.fy, cx: k.cx, cy: k.cy, baseline: BASELINE, width: cfg.width, height: cfg.height };
+    let calib = Calibration {
+        fx: k.fx,
+        fy: k.fy,
+        cx: k.cx,
+        cy: k.cy,
+        baseline: BASELINE,
+        width: cfg.width,
+        height: cfg.height,
+    };
     let calib_path = dir.join("calib.json");
     let json = serde_json::to_string_pretty(&calib).context("cannot encode calib.json")?;
     write_bytes_atomic(&calib_path, &json)?;
