@@ -2,7 +2,7 @@
 //! disparity error, and the attention picture's peak at the first encoder attention level lands
 //! near the true match.
 mod common;
-use common::{hnet, text};
+use common::{hnet, hnet_logged, text};
 use std::path::Path;
 use tch::Kind;
 
@@ -38,7 +38,7 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
 
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let run = dir.path().join("adapted");
-    let o = hnet(&[
+    let o = hnet_logged(&[
         "adapt",
         "--from-scratch",
         "--variant",
@@ -59,6 +59,9 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
         run.to_str().unwrap(),
     ]);
     assert!(o.status.success(), "{}", text(&o));
+    // Off a terminal, progress comes as log lines: every third step of 30, and the last.
+    let progress = text(&o).lines().filter(|l| l.contains("adapting") && l.contains("/30 steps")).count();
+    assert_eq!(progress, 10, "{}", text(&o));
     let m = json(&run.join("adapt_metrics.json"));
     let (pb, pa) = (m["photometric_before"].as_f64().unwrap(), m["photometric_after"].as_f64().unwrap());
     assert!(pa < 0.8 * pb, "photometric loss {pb} -> {pa}");

@@ -129,7 +129,7 @@ fn disparity_array(t: Tensor, what: &str) -> Result<Tensor> {
 }
 
 fn read_npy_disparity(path: &Path) -> Result<Tensor> {
-    let t = Tensor::read_npy(path).with_context(|| format!("cannot read .npy {}", path.display()))?;
+    let t = crate::image_io::read_npy(path).with_context(|| format!("cannot read .npy {}", path.display()))?;
     disparity_array(t, "the .npy array")
 }
 

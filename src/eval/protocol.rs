@@ -198,7 +198,7 @@ pub fn evaluate_frames(
 /// Reads an `N×H×W` float `.npy` of disparities and checks N.
 pub fn load_pred_disps(path: &Path, expected: usize) -> Result<Tensor> {
     crate::image_io::require_file(path, "predicted disparities")?;
-    let t = Tensor::read_npy(path)
+    let t = crate::image_io::read_npy(path)
         .with_context(|| format!("cannot read predicted disparities {} as .npy", path.display()))?;
     if t.dim() != 3 {
         bail!("predicted disparities {} have shape {:?}; expected N×H×W", path.display(), t.size());

@@ -60,6 +60,33 @@ pub fn save_npy(path: &Path, t: &Tensor) -> Result<()> {
     write_atomic(path, |tmp| Ok(t.write_npy(tmp)?))
 }
 
+/// Reads a `.npy` array, refusing a file whose data is shorter or longer than its header says
+/// (libtorch's reader fills a truncated array without a word).
+pub fn read_npy(path: &Path) -> Result<Tensor> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    // NumPy's format: 6-byte magic, 2 version bytes, then the header length (u16 in version 1,
+    // u32 from version 2) and the header; the data follows.
+    let header_end = match bytes.get(6) {
+        Some(1) if bytes.len() >= 10 => 10 + u16::from_le_bytes([bytes[8], bytes[9]]) as usize,
+        Some(2) | Some(3) if bytes.len() >= 12 => {
+            12 + u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize
+        }
+        _ => bail!("{} is not a .npy file (no NumPy header)", path.display()),
+    };
+    let t = Tensor::read_npy(path).with_context(|| format!("cannot read .npy {}", path.display()))?;
+    let expected = t.numel() * t.kind().elt_size_in_bytes();
+    let data = bytes.len().saturating_sub(header_end);
+    if data != expected {
+        bail!(
+            "{} holds {data} bytes of data, but its header ({:?}, {:?}) needs {expected}",
+            path.display(),
+            t.size(),
+            t.kind()
+        );
+    }
+    Ok(t)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -372,6 +372,14 @@ mod tests {
             let (y, m) = b.forward_pair_with_matching(&x);
             let separate = b.matching(&x, &swap_views(&x), None);
             assert!((&m - &separate).abs().max().double_value(&[]) < 1e-6, "{matching:?}: plans differ");
+            // Eq. 1 written out per row: Y[n, c, h, k] = Σ_j M[n, h, j, k] Ψ(X)[n, c, h, j] (OT's plan
+            // scaled by the row length), then each image gets its partner's W(Y).
+            let (n, _, h, w) = x.size4().unwrap();
+            let scale = if matching == Matching::Ot { w as f64 } else { 1.0 };
+            let plan = separate.view([n, h, w, w]) * scale;
+            let eq1 = Tensor::einsum("nhjk,nchj->nchk", &[&plan, &b.value.forward(&x)], None::<i64>);
+            let expected = &x + swap_views(&b.out.forward(&eq1));
+            assert!((&y - &expected).abs().max().double_value(&[]) < 1e-5, "{matching:?}: y is not x + swap(W(Y))");
             assert!((&y - &x).abs().max().double_value(&[]) > 1e-3, "{matching:?}: the block changed nothing");
         }
     }

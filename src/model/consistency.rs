@@ -76,7 +76,10 @@ mod tests {
             Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w])
         };
         let true_left = row(&|x| if (12..18).contains(&x) { 6.0 } else { 2.0 });
-        let right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 });
+        let true_right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 });
+        // The network's right map spreads the box 2 px onto the background it hides on the left
+        // (x 12, 13), so the right view has to be filled too.
+        let right = row(&|x| if (6..14).contains(&x) { 6.0 } else { 2.0 });
         // The network's left map: the box's disparity spread 3 px onto the background (x 9..12),
         // and the left edge (x 0, 1), whose matches lie outside the right image, read too far.
         let left = row(&|x| match x {
@@ -85,13 +88,13 @@ mod tests {
             9..=17 => 6.0,
             _ => 2.0,
         });
-        let filled = fill_inconsistent(&Tensor::cat(&[left, right.shallow_clone()], 0), 1.0);
+        let filled = fill_inconsistent(&Tensor::cat(&[left, right], 0), 1.0);
         let err = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
         // Left view: the halo and the edge are fixed, nothing else moves.
         assert!(err(&filled.get(0), &true_left.get(0)) < 1e-6, "left view after the check: {:?}", filled.get(0));
-        // Right view: right x 12..15 see background the left camera does not (their match lands
-        // on the box at 6 px): they are filled from both sides with the background's 2 px.
-        assert!(err(&filled.get(1), &right.get(0)) < 1e-6, "right view after the check: {:?}", filled.get(1));
+        // Right view: its halo (x 12, 13) lands on the left view's background at x 18, 19 and is
+        // filled with the background's 2 px; nothing else moves.
+        assert!(err(&filled.get(1), &true_right.get(0)) < 1e-6, "right view after the check: {:?}", filled.get(1));
     }
 
     #[test]

@@ -66,7 +66,8 @@ mod tests {
     #[test]
     fn every_grid_crops_back_to_the_image_columns() {
         let p = SidePadding { pad: 32, image_w: 100 };
-        let x = Tensor::arange(100, (Kind::Float, Device::Cpu)).view([1, 1, 1, 100]);
+        // Values 1 … 100, so zero padding would differ from the repeated edge columns.
+        let x = (Tensor::arange(100, (Kind::Float, Device::Cpu)) + 1.0).view([1, 1, 1, 100]);
         let padded = p.apply(&x);
         assert_eq!(padded.size()[3], 164);
         assert_eq!(p.crop(padded.shallow_clone()).view([-1]), x.view([-1]), "full-resolution crop");
@@ -76,11 +77,9 @@ mod tests {
             assert_eq!(p.grid_shift(fw), k);
             assert_eq!(p.real_columns(fw), (32 >> k, (100f64 / (1 << k) as f64).ceil() as i64), "stride 2^{k}");
         }
-        assert_eq!(
-            padded.narrow(3, 0, 32).view([-1]),
-            Tensor::zeros([32], (Kind::Float, Device::Cpu)),
-            "edge column repeated"
-        );
+        let ones = Tensor::ones([32], (Kind::Float, Device::Cpu));
+        assert_eq!(padded.narrow(3, 0, 32).view([-1]), ones, "left edge column repeated");
+        assert_eq!(padded.narrow(3, 132, 32).view([-1]), &ones * 100.0, "right edge column repeated");
         // A map over the real columns leaves the padding alone.
         let mapped = p.on_real_columns(&padded, |real| real + 1.0);
         assert_eq!(p.crop(mapped.shallow_clone()).view([-1]), x.view([-1]) + 1.0);

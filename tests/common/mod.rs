@@ -7,6 +7,11 @@ pub fn hnet(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "warn").output().expect("run hnet")
 }
 
+/// [`hnet`] with the info log on (progress lines off a terminal).
+pub fn hnet_logged(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_hnet")).args(args).env("HNET_LOG", "info").output().expect("run hnet")
+}
+
 /// stdout and stderr of a run, as text.
 pub fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))

@@ -118,7 +118,8 @@ pub fn import_npy_dir(dir: &Path, entries: &[SplitEntry]) -> Result<GroundTruth>
         .map(|i| {
             let path = dir.join(format!("{i:06}.npy"));
             crate::image_io::require_file(&path, &format!("ground truth of {}", entries[i].name()))?;
-            let t = Tensor::read_npy(&path).with_context(|| format!("cannot read {} as .npy", path.display()))?;
+            let t =
+                crate::image_io::read_npy(&path).with_context(|| format!("cannot read {} as .npy", path.display()))?;
             if t.dim() != 2 || !t.is_floating_point() {
                 bail!("{} is {:?} {:?}; expected an H×W float depth map", path.display(), t.kind(), t.size());
             }
