@@ -77,18 +77,6 @@ enum KillAt {
     CheckpointWrite,
 }
 
-struct XorShift(u64);
-
-impl XorShift {
-    /// A uniform draw in [0, 1).
-    fn next(&mut self) -> f64 {
-        self.0 ^= self.0 << 13;
-        self.0 ^= self.0 >> 7;
-        self.0 ^= self.0 << 17;
-        (self.0 % 1_000_000) as f64 / 1e6
-    }
-}
-
 #[test]
 fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
     const KILLS: usize = 6;
@@ -112,7 +100,7 @@ fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
     // sequence so a failure can be reproduced, until KILLS have landed on a live process; then
     // one attempt runs to the end.
     let killed = dir.path().join("killed");
-    let mut random = XorShift(0x2545_F491_4F6C_DD1D);
+    let mut random = hnet::rng::Rng::new(0x2545_F491_4F6C_DD1D);
     let mut landed: Vec<KillAt> = Vec::new();
     for attempt in 0.. {
         assert!(attempt < 100, "{attempt} attempts and only {} kills landed", landed.len());
@@ -127,7 +115,7 @@ fn sigkill_at_any_moment_then_resume_gives_the_unbroken_weights() {
         let stale = checkpoint_temporaries(&killed);
         let mut child = train(&cfg, &killed, from.is_some()).spawn().unwrap();
         let start = Instant::now();
-        let delay = step_time.mul_f64(random.next());
+        let delay = step_time.mul_f64(random.uniform());
         let mut aim: Option<Instant> = (kind == Some(KillAt::StartUp)).then(|| start + delay);
         loop {
             if let Some(status) = child.try_wait().unwrap() {

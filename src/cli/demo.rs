@@ -37,8 +37,16 @@ fn write_examples(dir: &Path, trainer: &Trainer, val: &dyn StereoDataset, count:
     let mut written = Vec::new();
     for i in 0..count.min(val.len()) {
         let pair = val.get(i)?;
-        let depth =
-            predict_metric_depth(&trainer.net, trainer.device(), &pair.left, &pair.right, pair.fx, pair.baseline, size);
+        let depth = predict_metric_depth(
+            &trainer.net,
+            &trainer.net.cfg,
+            trainer.device(),
+            &pair.left,
+            &pair.right,
+            pair.fx,
+            pair.baseline,
+            size,
+        );
         let pred = colorize_inverse(&depth.clamp_min(1e-3).reciprocal())?;
         let mut rows = vec![pair.left.shallow_clone()];
         if let Some(gt) = &pair.depth_left {

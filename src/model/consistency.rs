@@ -11,13 +11,9 @@ use tch::{Kind, Tensor};
 /// `disp_px [2B, 1, H, W]` in pixels of this grid (left views first); pixels that fail the check
 /// by more than `threshold` pixels, or whose match lies outside the other image, are filled.
 pub fn fill_inconsistent(disp_px: &Tensor, threshold: f64) -> Tensor {
-    let b = disp_px.size()[0] / 2;
-    let (left, right) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
-    // Mirrored, a right view is a left view of the mirrored scene (its pixels at x match x + d).
-    let mirrored = |t: &Tensor| t.flip([3]);
-    let l = fill_left_view(&left, &right, threshold);
-    let r = mirrored(&fill_left_view(&mirrored(&right), &mirrored(&left), threshold));
-    Tensor::cat(&[l, r], 0)
+    // The fill takes the smaller of both neighbours on the row, which a mirror does not change, so
+    // both views fill alike.
+    fill_row_gaps(disp_px, &consistent(disp_px, threshold))
 }
 
 /// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) pass the check: their
@@ -25,6 +21,7 @@ pub fn fill_inconsistent(disp_px: &Tensor, threshold: f64) -> Tensor {
 pub fn consistent(disp_px: &Tensor, threshold: f64) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (left, right) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
+    // Mirrored, a right view is a left view of the mirrored scene (its pixels at x match x + d).
     let mirrored = |t: &Tensor| t.flip([3]);
     let l = kept_left_view(&left, &right, threshold);
     let r = mirrored(&kept_left_view(&mirrored(&right), &mirrored(&left), threshold));
@@ -37,11 +34,6 @@ fn kept_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
     let x = Tensor::arange(w, (Kind::Float, own.device())).view([1, 1, 1, w]);
     let partner = reconstruct(other, own, Target::Left); // the right view's disparity at x − d
     (own - partner).abs().le(threshold).logical_and(&(x - own).ge(0.0))
-}
-
-/// The check and the fill for left views `own` against the right views' disparities `other`.
-fn fill_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
-    fill_row_gaps(own, &kept_left_view(own, other, threshold))
 }
 
 /// Each pixel not `kept` takes the smaller of the nearest kept values to its left and right on

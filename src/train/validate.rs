@@ -10,23 +10,11 @@ use tch::{Device, Tensor};
 
 pub use crate::eval::protocol::{MAX_DEPTH, MIN_DEPTH};
 
-/// Metric depth of the left view `[H, W]` for a pair `[3, H, W]`: the images are resized to the
+/// Metric depth of the left view `[H, W]` for a pair `[3, H, W]` through the stages of `stages`
+/// (the network's config or [`crate::config::ModelConfig::network_only`]): the images are resized to the
 /// network's input `size` (h, w), and the disparity back to H×W before conversion.
-pub fn predict_metric_depth(
-    net: &HNet,
-    device: Device,
-    left: &Tensor,
-    right: &Tensor,
-    fx: f64,
-    baseline: f64,
-    size: (i64, i64),
-) -> Tensor {
-    predict_metric_depth_with(net, &net.cfg, device, left, right, fx, baseline, size)
-}
-
-/// [`predict_metric_depth`] with the stages of `stages` (e.g. [`crate::config::ModelConfig::network_only`]).
 #[allow(clippy::too_many_arguments)]
-pub fn predict_metric_depth_with(
+pub fn predict_metric_depth(
     net: &HNet,
     stages: &crate::config::ModelConfig,
     device: Device,
@@ -59,8 +47,7 @@ pub fn validate_with(
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let Some(gt) = &pair.depth_left else { continue };
-        let depth =
-            predict_metric_depth_with(net, stages, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
+        let depth = predict_metric_depth(net, stages, device, &pair.left, &pair.right, pair.fx, pair.baseline, size);
         let (gh, gw) = gt.size2()?;
         let depth = resize_bilinear(&depth, gh, gw);
         let (g, p) = valid_pairs(&to_vec_f32(gt)?, &to_vec_f32(&depth)?, MIN_DEPTH, MAX_DEPTH);
@@ -156,7 +143,7 @@ mod tests {
         let mut by_hand = 0.0;
         for i in 0..2 {
             let p = unknown.get(i).unwrap();
-            let pred = predict_metric_depth(&net, Device::Cpu, &p.left, &p.right, p.fx, p.baseline, size)
+            let pred = predict_metric_depth(&net, &net.cfg, Device::Cpu, &p.left, &p.right, p.fx, p.baseline, size)
                 .clamp(MIN_DEPTH as f64, MAX_DEPTH as f64);
             // Different splits and bands per image, so a mean over all pixels would differ.
             let (split, band) = [(40, 8), (70, 30)][i];
