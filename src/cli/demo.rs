@@ -143,9 +143,15 @@ pub fn run(args: DemoArgs) -> Result<()> {
         );
     }
     println!(
-        "learned: abs_rel is {:.0}% of the untrained network's and {:.0}% of the constant prediction's",
+        "passed: abs_rel {:.4} is {:.0}% of the constant prediction's; training took it from {:.4} to {:.4} ({:.0}%) and \
+         δ<1.25 from {:.3} to {:.3}",
+        after.abs_rel,
+        100.0 * after.abs_rel / constant.abs_rel,
+        before.abs_rel,
+        after.abs_rel,
         100.0 * after.abs_rel / before.abs_rel,
-        100.0 * after.abs_rel / constant.abs_rel
+        before.a1,
+        after.a1
     );
     Ok(())
 }
