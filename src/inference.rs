@@ -98,14 +98,14 @@ impl LoadedModel {
     /// input size ([`Self::input_size`]), predicted, and resized back (bilinear).
     pub fn predict_pair(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
         let (h, w) = (left.size()[1], left.size()[2]);
-        let (dl, dr) = self.predict_pair_at_model_size(left, right)?;
+        let (dl, dr) = self.predict_pair_at_input_size(left, right)?;
         Ok((resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w)))
     }
 
     /// [`LoadedModel::predict_pair`] without the resize back: both views' disparities at the
     /// input size, on the CPU. Away from the training width, the settings in pixels scale with
     /// the width ([`crate::config::ModelConfig::for_width`]).
-    pub fn predict_pair_at_model_size(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
+    pub fn predict_pair_at_input_size(&self, left: &Tensor, right: &Tensor) -> Result<(Tensor, Tensor)> {
         HNet::check_pair(left, right)?;
         let (h, w) = self.input_size(left.size()[1], left.size()[2]);
         if (h, w) != (self.meta.height, self.meta.width) {
@@ -144,7 +144,7 @@ impl DisparityPredictor for LoadedModel {
     /// At the network's input size: the evaluation resizes it to the ground truth's, and
     /// `eval --save-pred-disps` stores it as monodepth2 stores its predictions.
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-        Ok(self.predict_pair_at_model_size(left, right)?.0)
+        Ok(self.predict_pair_at_input_size(left, right)?.0)
     }
 }
 
@@ -155,7 +155,7 @@ pub struct PostProcessed(pub LoadedModel);
 
 impl DisparityPredictor for PostProcessed {
     fn predict_left(&mut self, left: &Tensor, right: &Tensor) -> Result<Tensor> {
-        crate::eval::post_process::post_processed_left(left, right, |l, r| self.0.predict_pair_at_model_size(l, r))
+        crate::eval::post_process::post_processed_left(left, right, |l, r| self.0.predict_pair_at_input_size(l, r))
     }
 }
 

@@ -86,11 +86,6 @@ impl Progress {
         }
     }
 
-    /// Whether the bar is drawn (on a terminal).
-    pub fn is_drawn(&self) -> bool {
-        !self.bar.is_hidden()
-    }
-
     pub fn finish(&self) {
         self.bar.finish_and_clear();
     }

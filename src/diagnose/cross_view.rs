@@ -44,7 +44,7 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         bail!("the cross-view shift must be in 1..{} px for a {w} px wide model, got {shift}", w / 4);
     }
     let left_px = |l: &Tensor, r: &Tensor| -> Result<Tensor> {
-        Ok(disp_to_pixels(&model.predict_pair_at_model_size(l, r)?.0, w))
+        Ok(disp_to_pixels(&model.predict_pair_at_input_size(l, r)?.0, w))
     };
     let median = |t: &Tensor| t.median().double_value(&[]);
     let (mut med, mut same, mut drop, mut response) = (0.0, 0.0, 0.0, 0.0);

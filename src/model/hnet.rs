@@ -402,7 +402,7 @@ impl HNet {
         };
         let unit = units.per_pixel(units.padded_w);
         let mut px = time("post-processing", || clean(disp / unit));
-        let (radius, patch) = (stages.refine_radius.max(1), stages.refine_image_patch);
+        let (radius, patch) = (stages.refine_radius, stages.refine_image_patch);
         if patch > 0 {
             px = time("propagation", || {
                 propagate_on_images(x, &px, patch, &stages.propagation_jumps, stages.propagation_rounds)
@@ -433,23 +433,13 @@ impl HNet {
         device: tch::Device,
     ) -> (Tensor, Tensor) {
         let (h, w) = (left.size()[1], left.size()[2]);
-        let (dl, dr) = self.predict_pair_at_input_size(left, right, size, device);
+        let (dl, dr) = self.predict_pair_with(&self.cfg, left, right, size, device);
         (resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w))
     }
 
-    /// [`HNet::predict_pair_at`] without the resize back: both views' disparities at `size`, on the CPU.
-    pub fn predict_pair_at_input_size(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        size: (i64, i64),
-        device: tch::Device,
-    ) -> (Tensor, Tensor) {
-        self.predict_pair_with(&self.cfg, left, right, size, device)
-    }
-
-    /// [`HNet::predict_pair_at_input_size`] with the stages of `stages` (this network's config,
-    /// or one derived from it: [`ModelConfig::network_only`], [`ModelConfig::for_width`]).
+    /// [`HNet::predict_pair_at`] without the resize back (both views' disparities at `size`, on the
+    /// CPU), with the stages of `stages`: this network's config, or one derived from it
+    /// ([`ModelConfig::network_only`], [`ModelConfig::for_width`]).
     /// A side below [`MIN_INPUT_SIDE`] is padded (edge pixels repeated, below and to the right)
     /// and the output cropped back, in the units of the real width.
     pub fn predict_pair_with(
