@@ -5,8 +5,8 @@
 //! by an L1 loss in pixels, as proxy-supervised stereo networks are trained. The photometric loss of Eq. 9 still applies everywhere, so the
 //! network learns quickly what the matcher is sure of and, where the matcher fails (occlusions,
 //! low texture), what view synthesis says. No depth label is used.
-use crate::model::consistency::consistent;
 use crate::model::depth::disp_to_pixels;
+use crate::model::plan::consistency::consistent;
 use tch::{Kind, Tensor};
 
 /// How strongly, and from which matches, the network learns from the teacher.

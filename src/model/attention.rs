@@ -11,9 +11,9 @@
 //! `Y¹→²` lives on view 2's grid, so it is added to branch 2 through a 1×1 output projection that
 //! starts at zero (a fresh block is the identity and cannot disturb a pretrained backbone):
 //! `X² ← X² + W(Y¹→²)`, and symmetrically `X¹ ← X¹ + W(Y²→¹)`, with shared weights (Siamese).
-use super::band::{band_pixels, mask_outside, outside_band};
 use super::config::{Matching, ModelConfig, Scope};
 use super::layers::{conv1x1, conv1x1_const, fused_1x1, swap_views, Conv2d};
+use super::plan::band::{band_pixels, mask_outside, outside_band};
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
 use tch::{nn, nn::Module, Kind, Tensor};
 

@@ -152,7 +152,7 @@ pub struct ModelConfig {
     /// finest grid; 0 = no such step. Odd, 3..=9.
     #[serde(default)]
     pub refine_image_patch: i64,
-    /// Before that full-resolution step, this many sweeps of propagation (`model/refine.rs`): in
+    /// Before that full-resolution step, this many sweeps of propagation (`model/plan/refine.rs`): in
     /// each round of a sweep, each pixel also tries the disparities found `propagation_jumps[i]`
     /// pixels away (left, right, up, down) and keeps the best-matching window's, so pixels beside
     /// an object's edge stop reading a blend of both sides or the object's own disparity. At
@@ -163,8 +163,17 @@ pub struct ModelConfig {
     /// most 8 rounds).
     #[serde(default = "default_propagation_jumps")]
     pub propagation_jumps: Vec<i64>,
+    /// Learned full-resolution matching features (`model/plan/fine.rs`), this many channels: the
+    /// network's output at full resolution is propagated (`fine_propagation_rounds`) and stepped
+    /// ±`refine_radius` pixels by their cosine, in training as at inference. 0 = off; 0..=64.
+    #[serde(default)]
+    pub fine_features: i64,
+    /// Sweeps of propagation (jumps `propagation_jumps`) on the learned features before their
+    /// step; 0..=8, needs `fine_features`.
+    #[serde(default)]
+    pub fine_propagation_rounds: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
-    /// neighbour's disparity (`model/occlusion.rs`); needs `plan_readout`.
+    /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
     pub border_fill: bool,
     /// OT only: an occlusion bin (SuperGlue/STTR) that positions without a match send their mass
@@ -175,14 +184,14 @@ pub struct ModelConfig {
     /// repeated, before the network runs; outputs are cropped back. Near the sides, the zero
     /// padding of every convolution otherwise makes a pixel's features differ from its match's,
     /// which sits at another distance from the side. The disparity band stays a fraction of the
-    /// real width (`model/padding.rs`).
+    /// real width (`model/plan/padding.rs`).
     #[serde(default)]
     pub side_padding: i64,
     /// A `median_filter`×`median_filter` median of the read-out after each grid it is refined on
-    /// (`model/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
+    /// (`model/plan/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
     #[serde(default)]
     pub median_filter: i64,
-    /// Left-right consistency check of the finest read-out, in its pixels (`model/consistency.rs`):
+    /// Left-right consistency check of the finest read-out, in its pixels (`model/plan/consistency.rs`):
     /// a pixel whose match in the other view reads a disparity more than this far from its own,
     /// or lies outside that view, takes the farther of its nearest consistent neighbours on the
     /// row, and the median is applied once more. At inference only; 0 = off.
@@ -230,6 +239,8 @@ impl ModelConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
+            fine_features: 0,
+            fine_propagation_rounds: 0,
             side_padding: 0,
             median_filter: 0,
             lr_check: 0.0,
@@ -350,6 +361,18 @@ impl ModelConfig {
         }
         if self.refine_radius > 0 && self.plan_readout.is_none() {
             bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
+        }
+        if !(0..=64).contains(&self.fine_features) {
+            bail!("model.fine_features must be in 0..=64 channels, got {}", self.fine_features);
+        }
+        if self.fine_features > 0 && self.refine_radius == 0 {
+            bail!("model.fine_features refines the read-out at full resolution: set model.refine_radius");
+        }
+        if !(0..=8).contains(&self.fine_propagation_rounds) {
+            bail!("model.fine_propagation_rounds must be in 0..=8, got {}", self.fine_propagation_rounds);
+        }
+        if self.fine_propagation_rounds > 0 && self.fine_features == 0 {
+            bail!("model.fine_propagation_rounds compares learned features: set model.fine_features");
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

@@ -5,20 +5,21 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
-use super::band::band_pixels;
 use super::config::ModelConfig;
-use super::consistency::fill_inconsistent;
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::layers::split_views;
-use super::median::median_filter;
-use super::occlusion::fill_border_occlusions;
-use super::padding::SidePadding;
-use super::readout::plan_disparity;
-use super::refine::{propagate_on_images, refine, refine_on_images};
+use super::plan::band::band_pixels;
+use super::plan::consistency::fill_inconsistent;
+use super::plan::fine::FineFeatures;
+use super::plan::median::median_filter;
+use super::plan::occlusion::fill_border_occlusions;
+use super::plan::padding::SidePadding;
+use super::plan::readout::plan_disparity;
+use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images};
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
@@ -37,6 +38,8 @@ pub struct HNet {
     decoder: DepthDecoder,
     /// Attention after decoder up-block i (index = block).
     decoder_attention: Vec<Option<MutualAttention>>,
+    /// `hnet-plan`'s learned full-resolution matching features, when `model.fine_features` > 0.
+    fine: Option<FineFeatures>,
 }
 
 /// One attention block's matching matrix M^{l→r} for the first pair of a batch: `[h, w, w]`
@@ -176,6 +179,7 @@ impl HNet {
                 Some(_) => DepthDecoder::new(vs / "decoder", (0.0, 0.0), 1),
             },
             decoder_attention,
+            fine: (cfg.fine_features > 0).then(|| FineFeatures::new(vs / "fine", cfg.fine_features)),
         }
     }
 
@@ -283,6 +287,9 @@ impl HNet {
         };
         let mut disps =
             self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
+        if let Some(fine) = &self.fine {
+            disps[0] = self.match_on_fine_features(fine, &x, &disps[0], stages, &units);
+        }
         if let Some(Recording::Teacher(t)) = &mut record {
             let teacher_stages = ModelConfig { lr_check: 0.0, ..stages.clone() };
             **t = stages.has_post_processing().then(|| {
@@ -325,7 +332,7 @@ impl HNet {
     }
 
     /// The read-out refined coarse-to-fine on every finer encoder level's grid down to 1/2, by
-    /// the cosine of the learned features (`model/refine.rs`); pixels of the 1/2 grid.
+    /// the cosine of the learned features (`model/plan/refine.rs`); pixels of the 1/2 grid.
     fn refine_on_features(&self, feats: &[Tensor], mut px: Tensor, radius: i64) -> Tensor {
         if radius > 0 {
             for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
@@ -375,11 +382,28 @@ impl HNet {
         disps
     }
 
+    /// The decoder's full-resolution disparity (network units, padded grid) propagated and stepped
+    /// on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
+    fn match_on_fine_features(
+        &self,
+        fine: &FineFeatures,
+        x: &Tensor,
+        disp: &Tensor,
+        stages: &ModelConfig,
+        units: &Units,
+    ) -> Tensor {
+        let feats = time("fine features", || fine.forward(x));
+        let unit = units.per_pixel(units.padded_w);
+        let (jumps, rounds) = (&stages.propagation_jumps, stages.fine_propagation_rounds);
+        let px = time("propagation", || propagate_on_features(&feats, &(disp / unit), jumps, rounds));
+        time("refinement", || refine(&feats, &px, stages.refine_radius)) * unit
+    }
+
     /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,
     /// padded grid) by the stages without trained weights, as semi-global matching follows a
     /// learned cost: edge pixels without a match filled from inside and a median; propagation of
     /// good matches and a step on the images' own windows (ZNCC); the left-right check; each
-    /// followed by the fill and the median (`model/occlusion.rs`, `median.rs`, `refine.rs`,
+    /// followed by the fill and the median (`model/plan/occlusion.rs`, `median.rs`, `refine.rs`,
     /// `consistency.rs`).
     fn post_process(
         &self,
@@ -675,6 +699,33 @@ mod tests {
             let rel = ((&a - &b).abs() / a.abs().clamp_min(1e-3)).mean(Kind::Float).double_value(&[]);
             assert!(rel < 0.03, "{v}: bf16 disparity differs from fp32 by {rel} on average");
         }
+    }
+
+    #[test]
+    fn learned_full_resolution_features_are_trained_through_the_output_and_change_it() {
+        tch::manual_seed(11);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg =
+            ModelConfig { fine_features: 8, fine_propagation_rounds: 1, ..ModelConfig::preset(Variant::HnetPlan) };
+        let net = HNet::new(&vs.root(), &cfg);
+        let (l, r) = images(1, 64, 128);
+        // The full-resolution output (what the loss sees) carries a gradient to every fine weight.
+        let out = net.forward_t(&l, &r, Mode::Train);
+        out.disps[0].sum(Kind::Float).backward();
+        let fine: Vec<_> = vs.variables().into_iter().filter(|(n, _)| n.starts_with("fine.")).collect();
+        assert_eq!(fine.len(), 8, "four convolutions' weights and biases");
+        for (name, t) in &fine {
+            let g = t.grad();
+            assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name} gets no gradient");
+        }
+        // The stage moves the output off the decoder's: without it the same weights read otherwise.
+        let plain = ModelConfig { fine_features: 0, fine_propagation_rounds: 0, ..cfg.clone() };
+        let with = tch::no_grad(|| net.forward_inner(&cfg, &l, &r, Mode::Infer, 128, None)).disps[0].copy();
+        let without = {
+            let stripped = HNet { fine: None, ..net };
+            tch::no_grad(|| stripped.forward_inner(&plain, &l, &r, Mode::Infer, 128, None)).disps[0].copy()
+        };
+        assert!((with - without).abs().max().double_value(&[]) > 1e-4, "fine features left the output unchanged");
     }
 
     #[test]

@@ -157,7 +157,7 @@ mod tests {
         let sim = Tensor::eye(p, (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
         let _ = sim.get(0).fill_(-1.0);
         let cost = (sim.neg() + 1.0).exp();
-        let outside = crate::model::band::outside_band(p, 2, Device::Cpu).get(0).get(0);
+        let outside = crate::model::plan::band::outside_band(p, 2, Device::Cpu).get(0).get(0);
         let cost = cost.masked_fill(&outside, 1e4).unsqueeze(0).set_requires_grad(true);
         let u = Tensor::full([1, p], 1.0 / p as f64, (Kind::Float, Device::Cpu));
         let plan = sinkhorn_log(&cost, &u, &u, 0.1, 10);
@@ -174,7 +174,7 @@ mod tests {
         let opts = (Kind::Float, Device::Cpu);
         tch::manual_seed(5);
         let cost = (Tensor::rand([1, p, p], opts) * 2.0 - 1.0).neg().exp() + 0.0;
-        let outside = crate::model::band::outside_band(p, 2, Device::Cpu).get(0);
+        let outside = crate::model::plan::band::outside_band(p, 2, Device::Cpu).get(0);
         let cost = cost.masked_fill(&outside, 1e4).set_requires_grad(true);
         let mut mu = vec![1.0f32; p as usize];
         mu[p as usize - 1] = 1e-7;

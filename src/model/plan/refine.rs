@@ -12,14 +12,19 @@ pub const SIMILARITY_SCALE: f64 = 10.0;
 /// `feats [2B, C, h, w]` (left views first), `disp_px [2B, 1, h, w]` in pixels of this grid;
 /// returns the refined disparity in the same units. Similarity: the features' cosine.
 pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
+    step_towards_best_match(disp_px, radius, feature_cosine(feats))
+}
+
+/// The cosine of each pixel's feature vector with the other view's at its match x ∓ d (sampled
+/// bilinearly): `similarity(left_view, d [B, 1, h, w], target) → [B, 1, h, w]` in [−1, 1].
+fn feature_cosine(feats: &Tensor) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = feats.size()[0] / 2;
-    let unit = |t: &Tensor| t / t.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
-    let f = unit(feats);
+    let f = feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
     let (fl, fr) = (f.narrow(0, 0, b), f.narrow(0, b, b));
-    step_towards_best_match(disp_px, radius, |left_view, d, target| {
+    move |left_view, d, target| {
         let (own, other) = if left_view { (&fl, &fr) } else { (&fr, &fl) };
         (own * reconstruct(other, d, target)).sum_dim_intlist(1i64, true, Kind::Float)
-    })
+    }
 }
 
 /// [`refine`] on the images `[2B, 3, H, W]` themselves: the similarity is the zero-mean normalised
@@ -66,9 +71,23 @@ fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) ->
 /// `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
 pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps: &[i64], sweeps: i64) -> Tensor {
     // The images' own window statistics are the same in every round: computed once.
-    let similarity = window_zncc(images, patch);
+    propagate(&window_zncc(images, patch), disp_px, jumps, sweeps)
+}
+
+/// [`propagate_on_images`] with learned features `[2B, C, H, W]` (`model/plan/fine.rs`) compared by
+/// their cosine instead of image windows.
+pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, jumps: &[i64], sweeps: i64) -> Tensor {
+    propagate(&feature_cosine(feats), disp_px, jumps, sweeps)
+}
+
+fn propagate(
+    similarity: &impl Fn(bool, &Tensor, Target) -> Tensor,
+    disp_px: &Tensor,
+    jumps: &[i64],
+    sweeps: i64,
+) -> Tensor {
     let rounds = (0..sweeps).flat_map(|_| jumps.iter().copied());
-    rounds.fold(disp_px.shallow_clone(), |d, jump| propagation_round(&similarity, &d, jump))
+    rounds.fold(disp_px.shallow_clone(), |d, jump| propagation_round(similarity, &d, jump))
 }
 
 /// One round of [`propagate_on_images`]: the pixel's own disparity and its four neighbours' at
@@ -185,6 +204,30 @@ mod tests {
         let out = propagate_on_images(&images, &disp, 5, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
+    }
+
+    #[test]
+    fn propagation_on_features_sharpens_a_blended_edge() {
+        // The edge scene's layout in 16 random feature channels instead of RGB: cosine of the
+        // pixels' own vectors, no windows.
+        let (h, w) = (8i64, 64i64);
+        tch::manual_seed(5);
+        let bg = Tensor::randn([1, 16, h, w + 8], (Kind::Float, Device::Cpu));
+        let fg = Tensor::randn([1, 16, h, w + 8], (Kind::Float, Device::Cpu));
+        let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
+        let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3);
+        let feats = Tensor::cat(&[&left, &right], 0);
+        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
+        let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
+        let disp = ramp.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();
+        let truth = x.ge(24.0).to_kind(Kind::Float) * 6.0 + 2.0;
+        let err = |d: &Tensor| {
+            let e = (d.get(0).get(0) - &truth).abs();
+            Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1).mean(Kind::Float).double_value(&[])
+        };
+        let out = propagate_on_features(&feats, &disp, &[4], 3);
+        let (before, after) = (err(&disp), err(&out));
+        assert!(before > 0.5 && after < 0.05, "mean error near the edge {before:.2} px → {after:.2} px");
     }
 
     #[test]
