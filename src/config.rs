@@ -203,7 +203,8 @@ impl RunConfig {
     pub fn validate(&self) -> Result<()> {
         self.model.validate()?;
         self.train.validate()?;
-        if self.train.proxy_weight > 0.0 && (self.model.plan_readout.is_none() || self.model.refine_image_patch == 0) {
+        let has_teacher = self.model.plan.as_ref().is_some_and(|p| p.refine_image_patch > 0);
+        if self.train.proxy_weight > 0.0 && !has_teacher {
             bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan)");
         }
         Ok(())

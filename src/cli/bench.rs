@@ -37,6 +37,10 @@ pub struct BenchArgs {
     /// Time training steps with proxy supervision of this weight (`train.proxy_weight`).
     #[arg(long, default_value_t = 0.0)]
     pub proxy_weight: f64,
+    /// Time the model of this run config (a file or a built-in preset name) instead of the
+    /// `--variant` preset.
+    #[arg(long)]
+    pub config: Option<std::path::PathBuf>,
 }
 
 /// Peak resident set size of this process in bytes (Linux `VmHWM`), if available.
@@ -67,7 +71,10 @@ pub fn run(args: BenchArgs) -> Result<()> {
         bail!("--reps and --batch must be at least 1 and the size at least {min}x{min}");
     }
     let device = crate::device::selected();
-    let mut cfg = RunConfig::for_variant(args.variant);
+    let mut cfg = match &args.config {
+        Some(path) => RunConfig::load(path)?,
+        None => RunConfig::for_variant(args.variant),
+    };
     cfg.train.proxy_weight = args.proxy_weight;
     cfg.validate()?;
     crate::model::memory::check_fits(
@@ -113,12 +120,12 @@ pub fn run(args: BenchArgs) -> Result<()> {
         let sections = |p: &[(&str, f64)]| -> serde_json::Map<String, serde_json::Value> {
             p.iter().map(|(n, s)| (n.to_string(), json!(s))).collect()
         };
-        out.write(&json!({"variant": args.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections(&profile), "infer_profile_s": sections(&infer_profile)}))?;
+        out.write(&json!({"variant": cfg.variant, "height": args.height, "width": args.width, "batch": args.batch, "threads": threads, "precision": crate::model::precision::current(), "train_step_s": train_s, "infer_s": infer_s, "peak_rss_bytes": peak, "device": format!("{device:?}"), "profile_s": sections(&profile), "infer_profile_s": sections(&infer_profile)}))?;
     }
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
         println!(
             "{} {}x{} batch {} on {:?} ({} threads, {:?}), median of {}:",
-            args.variant,
+            cfg.variant,
             args.width,
             args.height,
             args.batch,

@@ -103,100 +103,319 @@ pub enum Scope {
     Mnl,
 }
 
+/// The `model` section as configs and checkpoints write it: one flat object, each key documented
+/// here. [`ModelConfig`] is what the code holds, with `hnet-plan`'s keys gathered into a
+/// [`PlanConfig`] that exists only when `plan_readout` is set.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct ModelConfig {
+struct ModelKeys {
     /// Two views in, Siamese encoder + per-scale fusion + Siamese decoder (§3.1). False = Monodepth2 backbone.
-    pub siamese: bool,
+    siamese: bool,
     /// How the branches are fused (`concat`, the paper's, or `gated`, which starts monocular).
     #[serde(default)]
-    pub fusion: Fusion,
+    fusion: Fusion,
     /// Attention output projections start at zero, so a fresh block is the identity (true for
     /// checkpoints without this key); false starts them random, as a plain 1×1 convolution.
     #[serde(default = "default_true")]
-    pub zero_start_attention: bool,
-    pub matching: Matching,
-    pub scope: Scope,
+    zero_start_attention: bool,
+    matching: Matching,
+    scope: Scope,
     /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
-    pub encoder_attention: Vec<usize>,
+    encoder_attention: Vec<usize>,
     /// Decoder up-blocks (4 = first, at 1/16 … 0 = last) followed by an attention block; the paper: [4, 3, 2].
-    pub decoder_attention: Vec<usize>,
+    decoder_attention: Vec<usize>,
     /// Attention embedding width = channels / reduction (Wang et al.'s non-local blocks use 2).
-    pub attention_reduction: i64,
+    attention_reduction: i64,
     /// Unrolled Sinkhorn iterations for OT matching.
-    pub sinkhorn_iters: i64,
+    sinkhorn_iters: i64,
     /// Entropic regularisation ε of the OT problem (cost e^{1-sim} lies in [1, e²]).
-    pub sinkhorn_eps: f64,
+    sinkhorn_eps: f64,
     /// Initial bias of the sigmoid disparity heads; −4 starts at ≈1 % of the width (see docs).
-    pub disp_head_bias: f64,
+    disp_head_bias: f64,
     /// Depth range of D = 1/(aΩ+b), §3.1.
-    pub min_depth: f64,
-    pub max_depth: f64,
+    min_depth: f64,
+    max_depth: f64,
     /// Band-limited matching (MEA only): a left pixel at x may match right pixels x − d with
     /// 0 ≤ d ≤ disparity_band · width, and symmetrically r→l. 0 = the whole row (the paper).
     #[serde(default)]
-    pub disparity_band: f64,
+    disparity_band: f64,
     /// Beyond the paper: read a disparity out of the plan of the attention block after this encoder
     /// level (its expected displacement, STTR-style) and let the decoder predict a residual around it.
     #[serde(default)]
-    pub plan_readout: Option<usize>,
+    plan_readout: Option<usize>,
     /// Largest decoder residual around the read-out, as a fraction of the width (tanh-bounded).
     #[serde(default = "default_residual_range")]
-    pub residual_range: f64,
+    residual_range: f64,
     /// Refine the read-out coarse-to-fine on each finer encoder level's grid (down to 1/2) over
     /// ±`refine_radius` pixels of that grid (0 = off).
     #[serde(default)]
-    pub refine_radius: i64,
+    refine_radius: i64,
     /// After the 1/2 grid, refine once more at full resolution by matching the images' own
     /// patches of this side (zero-mean, normalised: ZNCC), which needs no training and gives the
     /// finest grid; 0 = no such step. Odd, 3..=9.
     #[serde(default)]
-    pub refine_image_patch: i64,
+    refine_image_patch: i64,
     /// Before that full-resolution step, this many sweeps of propagation (`model/plan/refine.rs`): in
     /// each round of a sweep, each pixel also tries the disparities found `propagation_jumps[i]`
     /// pixels away (left, right, up, down) and keeps the best-matching window's, so pixels beside
     /// an object's edge stop reading a blend of both sides or the object's own disparity. At
     /// inference only (not in training steps). 0 = off; 0..=8.
     #[serde(default)]
-    pub propagation_rounds: i64,
+    propagation_rounds: i64,
     /// The distances in image pixels of one propagation sweep's rounds, in order (1..=64 each, at
     /// most 8 rounds).
     #[serde(default = "default_propagation_jumps")]
-    pub propagation_jumps: Vec<i64>,
+    propagation_jumps: Vec<i64>,
     /// Learned full-resolution matching features (`model/plan/fine.rs`), this many channels: the
     /// network's output at full resolution is propagated (`fine_propagation_rounds`) and stepped
     /// ±`refine_radius` pixels by their cosine, in training as at inference. 0 = off; 0..=64.
     #[serde(default)]
-    pub fine_features: i64,
+    fine_features: i64,
     /// Sweeps of propagation (jumps `propagation_jumps`) on the learned features before their
     /// step; 0..=8, needs `fine_features`.
     #[serde(default)]
-    pub fine_propagation_rounds: i64,
+    fine_propagation_rounds: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
-    pub border_fill: bool,
+    border_fill: bool,
     /// OT only: an occlusion bin (SuperGlue/STTR) that positions without a match send their mass
     /// to, instead of onto their neighbours' matches (`model/sinkhorn.rs`).
     #[serde(default)]
-    pub occlusion_bin: bool,
+    occlusion_bin: bool,
     /// Pixels (a multiple of 32) by which both images are padded left and right, edge columns
     /// repeated, before the network runs; outputs are cropped back. Near the sides, the zero
     /// padding of every convolution otherwise makes a pixel's features differ from its match's,
     /// which sits at another distance from the side. The disparity band stays a fraction of the
     /// real width (`model/plan/padding.rs`).
     #[serde(default)]
-    pub side_padding: i64,
+    side_padding: i64,
     /// A `median_filter`×`median_filter` median of the read-out after each grid it is refined on
     /// (`model/plan/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
     #[serde(default)]
-    pub median_filter: i64,
+    median_filter: i64,
     /// Left-right consistency check of the finest read-out, in its pixels (`model/plan/consistency.rs`):
     /// a pixel whose match in the other view reads a disparity more than this far from its own,
     /// or lies outside that view, takes the farther of its nearest consistent neighbours on the
     /// row, and the median is applied once more. At inference only; 0 = off.
     #[serde(default)]
+    lr_check: f64,
+}
+
+/// The network's configuration. The paper's variants have no `plan`; `hnet-plan` has one, so a
+/// plan stage cannot be set on a network without the read-out it refines.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(try_from = "ModelKeys", into = "ModelKeys")]
+pub struct ModelConfig {
+    pub siamese: bool,
+    pub fusion: Fusion,
+    pub zero_start_attention: bool,
+    pub matching: Matching,
+    pub scope: Scope,
+    pub encoder_attention: Vec<usize>,
+    pub decoder_attention: Vec<usize>,
+    pub attention_reduction: i64,
+    pub sinkhorn_iters: i64,
+    pub sinkhorn_eps: f64,
+    pub disp_head_bias: f64,
+    pub min_depth: f64,
+    pub max_depth: f64,
+    pub disparity_band: f64,
+    pub occlusion_bin: bool,
+    pub side_padding: i64,
+    /// `hnet-plan`'s read-out and the stages around it (the keys are documented on [`ModelKeys`]).
+    pub plan: Option<PlanConfig>,
+}
+
+/// `hnet-plan`: the disparity read out of one encoder block's plan, the stages that refine it and
+/// those that post-process the network's output (docs/hnet-plan.md). Field names are the keys'.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlanConfig {
+    /// The encoder level whose attention block's plan is read out (`model.plan_readout`).
+    pub readout_level: usize,
+    pub residual_range: f64,
+    pub refine_radius: i64,
+    pub fine_features: i64,
+    pub fine_propagation_rounds: i64,
+    pub refine_image_patch: i64,
+    pub propagation_rounds: i64,
+    pub propagation_jumps: Vec<i64>,
+    pub border_fill: bool,
+    pub median_filter: i64,
     pub lr_check: f64,
+}
+
+impl TryFrom<ModelKeys> for ModelConfig {
+    type Error = String;
+    fn try_from(k: ModelKeys) -> std::result::Result<Self, String> {
+        let plan = match k.plan_readout {
+            Some(readout_level) => Some(PlanConfig {
+                readout_level,
+                residual_range: k.residual_range,
+                refine_radius: k.refine_radius,
+                fine_features: k.fine_features,
+                fine_propagation_rounds: k.fine_propagation_rounds,
+                refine_image_patch: k.refine_image_patch,
+                propagation_rounds: k.propagation_rounds,
+                propagation_jumps: k.propagation_jumps,
+                border_fill: k.border_fill,
+                median_filter: k.median_filter,
+                lr_check: k.lr_check,
+            }),
+            None => {
+                let set = [
+                    ("refine_radius", k.refine_radius != 0),
+                    ("fine_features", k.fine_features != 0),
+                    ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
+                    ("refine_image_patch", k.refine_image_patch != 0),
+                    ("propagation_rounds", k.propagation_rounds != 0),
+                    ("border_fill", k.border_fill),
+                    ("median_filter", k.median_filter != 0),
+                    ("lr_check", k.lr_check != 0.0),
+                ];
+                if let Some((key, _)) = set.iter().find(|(_, on)| *on) {
+                    return Err(format!(
+                        "model.{key} is a stage of hnet-plan's read-out: set model.plan_readout (as hnet-plan does)"
+                    ));
+                }
+                None
+            }
+        };
+        Ok(ModelConfig {
+            siamese: k.siamese,
+            fusion: k.fusion,
+            zero_start_attention: k.zero_start_attention,
+            matching: k.matching,
+            scope: k.scope,
+            encoder_attention: k.encoder_attention,
+            decoder_attention: k.decoder_attention,
+            attention_reduction: k.attention_reduction,
+            sinkhorn_iters: k.sinkhorn_iters,
+            sinkhorn_eps: k.sinkhorn_eps,
+            disp_head_bias: k.disp_head_bias,
+            min_depth: k.min_depth,
+            max_depth: k.max_depth,
+            disparity_band: k.disparity_band,
+            occlusion_bin: k.occlusion_bin,
+            side_padding: k.side_padding,
+            plan,
+        })
+    }
+}
+
+impl From<ModelConfig> for ModelKeys {
+    fn from(c: ModelConfig) -> Self {
+        let p = c.plan.clone().unwrap_or_else(PlanConfig::off);
+        ModelKeys {
+            siamese: c.siamese,
+            fusion: c.fusion,
+            zero_start_attention: c.zero_start_attention,
+            matching: c.matching,
+            scope: c.scope,
+            encoder_attention: c.encoder_attention,
+            decoder_attention: c.decoder_attention,
+            attention_reduction: c.attention_reduction,
+            sinkhorn_iters: c.sinkhorn_iters,
+            sinkhorn_eps: c.sinkhorn_eps,
+            disp_head_bias: c.disp_head_bias,
+            min_depth: c.min_depth,
+            max_depth: c.max_depth,
+            disparity_band: c.disparity_band,
+            plan_readout: c.plan.map(|p| p.readout_level),
+            residual_range: p.residual_range,
+            refine_radius: p.refine_radius,
+            refine_image_patch: p.refine_image_patch,
+            propagation_rounds: p.propagation_rounds,
+            propagation_jumps: p.propagation_jumps,
+            fine_features: p.fine_features,
+            fine_propagation_rounds: p.fine_propagation_rounds,
+            border_fill: p.border_fill,
+            occlusion_bin: c.occlusion_bin,
+            side_padding: c.side_padding,
+            median_filter: p.median_filter,
+            lr_check: p.lr_check,
+        }
+    }
+}
+
+impl PlanConfig {
+    /// Every stage off: what the keys of a network without a plan hold (level 0 is unused).
+    fn off() -> Self {
+        PlanConfig {
+            readout_level: 0,
+            residual_range: default_residual_range(),
+            refine_radius: 0,
+            fine_features: 0,
+            fine_propagation_rounds: 0,
+            refine_image_patch: 0,
+            propagation_rounds: 0,
+            propagation_jumps: default_propagation_jumps(),
+            border_fill: false,
+            median_filter: 0,
+            lr_check: 0.0,
+        }
+    }
+
+    /// Checks the plan stages' ranges and dependencies; errors name the offending key.
+    fn validate(&self) -> Result<()> {
+        if !(0..=8).contains(&self.refine_radius) {
+            bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
+        }
+        let patch = self.refine_image_patch;
+        if !(patch == 0 || (3..=9).contains(&patch) && patch % 2 == 1) {
+            bail!("model.refine_image_patch must be 0 (off) or odd in 3..=9, got {patch}");
+        }
+        if !(0..=8).contains(&self.propagation_rounds) {
+            bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
+        }
+        if self.propagation_jumps.is_empty()
+            || self.propagation_jumps.len() > 8
+            || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j))
+        {
+            bail!(
+                "model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}",
+                self.propagation_jumps
+            );
+        }
+        if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
+            bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
+        }
+        if self.refine_image_patch > 0 && self.refine_radius == 0 {
+            bail!("model.refine_image_patch refines the read-out at full resolution: set model.refine_radius");
+        }
+        if !(0..=64).contains(&self.fine_features) {
+            bail!("model.fine_features must be in 0..=64 channels, got {}", self.fine_features);
+        }
+        if self.fine_features > 0 && self.refine_radius == 0 {
+            bail!("model.fine_features refines the read-out at full resolution: set model.refine_radius");
+        }
+        if !(0..=8).contains(&self.fine_propagation_rounds) {
+            bail!("model.fine_propagation_rounds must be in 0..=8, got {}", self.fine_propagation_rounds);
+        }
+        if self.fine_propagation_rounds > 0 && self.fine_features == 0 {
+            bail!("model.fine_propagation_rounds compares learned features: set model.fine_features");
+        }
+        let k = self.median_filter;
+        if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {
+            bail!("model.median_filter must be 0 (off) or odd in 3..=9, got {k}");
+        }
+        if !(self.lr_check >= 0.0 && self.lr_check.is_finite()) {
+            bail!("model.lr_check must be 0 (off) or a positive number of pixels, got {}", self.lr_check);
+        }
+        if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
+            bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);
+        }
+        Ok(())
+    }
+
+    /// True when any stage without trained weights post-processes the network's output.
+    pub fn has_post_processing(&self) -> bool {
+        self.refine_image_patch > 0
+            || self.propagation_rounds > 0
+            || self.lr_check > 0.0
+            || self.median_filter > 0
+            || self.border_fill
+    }
 }
 
 fn default_true() -> bool {
@@ -233,19 +452,9 @@ impl ModelConfig {
             min_depth: 0.1,
             max_depth: 100.0,
             disparity_band: 0.0,
-            plan_readout: None,
-            residual_range: default_residual_range(),
-            refine_radius: 0,
-            refine_image_patch: 0,
-            propagation_rounds: 0,
-            propagation_jumps: default_propagation_jumps(),
-            fine_features: 0,
-            fine_propagation_rounds: 0,
-            side_padding: 0,
-            median_filter: 0,
-            lr_check: 0.0,
-            border_fill: false,
             occlusion_bin: false,
+            side_padding: 0,
+            plan: None,
         };
         let with = |matching, scope, enc: &[usize], dec: &[usize]| ModelConfig {
             matching,
@@ -272,16 +481,19 @@ impl ModelConfig {
             // sees it, instead of decoder blocks (docs/hnet-plan.md).
             Variant::HnetPlan => ModelConfig {
                 disparity_band: 0.2,
-                plan_readout: Some(2),
-                refine_radius: 2,
-                refine_image_patch: 5,
-                propagation_rounds: 2,
-                propagation_jumps: vec![32, 16, 8, 4, 2],
                 side_padding: 32,
-                median_filter: 5,
-                lr_check: 1.0,
-                border_fill: true,
                 occlusion_bin: true,
+                plan: Some(PlanConfig {
+                    readout_level: 2,
+                    refine_radius: 2,
+                    refine_image_patch: 5,
+                    propagation_rounds: 2,
+                    propagation_jumps: vec![32, 16, 8, 4, 2],
+                    median_filter: 5,
+                    lr_check: 1.0,
+                    border_fill: true,
+                    ..PlanConfig::off()
+                }),
                 ..with(Matching::Ot, Scope::Mea, &[2, 3, 4], &[])
             },
         }
@@ -320,98 +532,43 @@ impl ModelConfig {
         if self.disparity_band > 0.0 && self.scope != Scope::Mea {
             bail!("model.disparity_band needs model.scope \"mea\" (a band is a part of one row)");
         }
-        if let Some(l) = self.plan_readout {
-            if !self.encoder_attention.contains(&l) {
-                bail!("model.plan_readout level {l} has no attention block: add it to model.encoder_attention");
-            }
-            if self.scope != Scope::Mea || self.disparity_band <= 0.0 {
-                bail!("model.plan_readout needs model.scope \"mea\" and a model.disparity_band > 0 (an unbanded read-out starts at the row centre)");
-            }
-        }
-        if !(0..=8).contains(&self.refine_radius) {
-            bail!("model.refine_radius must be in 0..=8, got {}", self.refine_radius);
-        }
         if !(0..=256).contains(&self.side_padding) || self.side_padding % 32 != 0 {
             bail!("model.side_padding must be a multiple of 32 in 0..=256, got {}", self.side_padding);
         }
         if self.side_padding > 0 && self.scope == Scope::Mnl && self.has_attention() {
             bail!("model.side_padding works with MEA attention (row matching), not MNL");
         }
-        let patch = self.refine_image_patch;
-        if !(patch == 0 || (3..=9).contains(&patch) && patch % 2 == 1) {
-            bail!("model.refine_image_patch must be 0 (off) or odd in 3..=9, got {patch}");
-        }
-        if !(0..=8).contains(&self.propagation_rounds) {
-            bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
-        }
-        if self.propagation_jumps.is_empty()
-            || self.propagation_jumps.len() > 8
-            || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j))
-        {
-            bail!(
-                "model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}",
-                self.propagation_jumps
-            );
-        }
-        if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
-            bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
-        }
-        if self.refine_image_patch > 0 && self.refine_radius == 0 {
-            bail!("model.refine_image_patch refines the read-out at full resolution: set model.refine_radius");
-        }
-        if self.refine_radius > 0 && self.plan_readout.is_none() {
-            bail!("model.refine_radius refines the plan's read-out: set model.plan_readout");
-        }
-        if !(0..=64).contains(&self.fine_features) {
-            bail!("model.fine_features must be in 0..=64 channels, got {}", self.fine_features);
-        }
-        if self.fine_features > 0 && self.refine_radius == 0 {
-            bail!("model.fine_features refines the read-out at full resolution: set model.refine_radius");
-        }
-        if !(0..=8).contains(&self.fine_propagation_rounds) {
-            bail!("model.fine_propagation_rounds must be in 0..=8, got {}", self.fine_propagation_rounds);
-        }
-        if self.fine_propagation_rounds > 0 && self.fine_features == 0 {
-            bail!("model.fine_propagation_rounds compares learned features: set model.fine_features");
-        }
-        let k = self.median_filter;
-        if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {
-            bail!("model.median_filter must be 0 (off) or odd in 3..=9, got {k}");
-        }
-        if k > 0 && self.plan_readout.is_none() {
-            bail!("model.median_filter filters the plan's read-out: set model.plan_readout");
-        }
-        if !(self.lr_check >= 0.0 && self.lr_check.is_finite()) {
-            bail!("model.lr_check must be 0 (off) or a positive number of pixels, got {}", self.lr_check);
-        }
-        if self.lr_check > 0.0 && self.plan_readout.is_none() {
-            bail!("model.lr_check checks the plan's read-out: set model.plan_readout");
-        }
         if self.occlusion_bin && self.matching != Matching::Ot {
             bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");
         }
-        if self.border_fill && self.plan_readout.is_none() {
-            bail!("model.border_fill fills the plan's read-out: set model.plan_readout");
-        }
-        if !(self.residual_range > 0.0 && self.residual_range <= 1.0) {
-            bail!("model.residual_range must be in (0, 1], got {}", self.residual_range);
+        if let Some(plan) = &self.plan {
+            let l = plan.readout_level;
+            if !self.encoder_attention.contains(&l) {
+                bail!("model.plan_readout level {l} has no attention block: add it to model.encoder_attention");
+            }
+            if self.scope != Scope::Mea || self.disparity_band <= 0.0 {
+                bail!("model.plan_readout needs model.scope \"mea\" and a model.disparity_band > 0 (an unbanded read-out starts at the row centre)");
+            }
+            plan.validate()?;
         }
         Ok(())
     }
 
     /// This network with every stage that has no trained weights switched off (`--network-only`):
-    /// no ZNCC step on image windows, no propagation, no medians, no left-right check, no
+    /// no ZNCC step on image windows, no propagation on them, no medians, no left-right check, no
     /// border fill. What remains is learned: the encoder, the attention plans and their
-    /// read-out, its refinement on the learned feature grids, and the decoder.
+    /// read-out, its refinement on the learned feature grids, the decoder, and the learned
+    /// full-resolution features' propagation and step.
     pub fn network_only(&self) -> Self {
-        ModelConfig {
+        let plan = self.plan.as_ref().map(|p| PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
             lr_check: 0.0,
             median_filter: 0,
             border_fill: false,
-            ..self.clone()
-        }
+            ..p.clone()
+        });
+        ModelConfig { plan, ..self.clone() }
     }
 
     /// This config for images `width` pixels wide when it was trained at `trained_width`: the
@@ -428,18 +585,28 @@ impl ModelConfig {
         } else {
             (((self.side_padding as f64 * k) / 32.0).round().max(1.0) as i64 * 32).min(256)
         };
-        let propagation_jumps =
-            self.propagation_jumps.iter().map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64)).collect();
-        ModelConfig { side_padding, propagation_jumps, ..self.clone() }
+        let plan = self.plan.as_ref().map(|p| PlanConfig {
+            propagation_jumps: p
+                .propagation_jumps
+                .iter()
+                .map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64))
+                .collect(),
+            ..p.clone()
+        });
+        ModelConfig { side_padding, plan, ..self.clone() }
     }
 
     /// True when any stage without trained weights post-processes the network's output.
     pub fn has_post_processing(&self) -> bool {
-        self.refine_image_patch > 0
-            || self.propagation_rounds > 0
-            || self.lr_check > 0.0
-            || self.median_filter > 0
-            || self.border_fill
+        self.plan.as_ref().is_some_and(PlanConfig::has_post_processing)
+    }
+
+    /// This config with `change` applied to its plan, if it has one.
+    pub fn with_plan(mut self, change: impl FnOnce(&mut PlanConfig)) -> Self {
+        if let Some(p) = self.plan.as_mut() {
+            change(p);
+        }
+        self
     }
 
     /// True when attention blocks are built.

@@ -5,7 +5,7 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
-use super::config::ModelConfig;
+use super::config::{ModelConfig, PlanConfig};
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
@@ -14,12 +14,12 @@ use super::fusion::StereoFusion;
 use super::layers::split_views;
 use super::plan::band::band_pixels;
 use super::plan::consistency::fill_inconsistent;
-use super::plan::fine::FineFeatures;
+use super::plan::fine::{FineFeatures, WINDOW};
 use super::plan::median::median_filter;
 use super::plan::occlusion::fill_border_occlusions;
 use super::plan::padding::SidePadding;
 use super::plan::readout::plan_disparity;
-use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images};
+use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images, refine_windowed};
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
@@ -174,12 +174,16 @@ impl HNet {
             fusion,
             encoder_attention,
             // hnet-plan's heads start at a zero residual: the first estimate is the plan's.
-            decoder: match cfg.plan_readout {
+            decoder: match cfg.plan {
                 None => DepthDecoder::new(vs / "decoder", (cfg.disp_head_bias, 0.01), 0),
                 Some(_) => DepthDecoder::new(vs / "decoder", (0.0, 0.0), 1),
             },
             decoder_attention,
-            fine: (cfg.fine_features > 0).then(|| FineFeatures::new(vs / "fine", cfg.fine_features)),
+            fine: cfg
+                .plan
+                .as_ref()
+                .filter(|p| p.fine_features > 0)
+                .map(|p| FineFeatures::new(vs / "fine", p.fine_features)),
         }
     }
 
@@ -276,8 +280,9 @@ impl HNet {
         };
         let mut attend = Attend { sides: &sides, batch, record: attention };
         let (feats, plan_px) = self.encode(&x, mode, stages, &mut attend);
-        let readout = plan_px.map(|px| {
-            let px = self.refine_on_features(&feats, px, stages.refine_radius);
+        let plan = stages.plan.as_ref();
+        let readout = plan_px.zip(plan).map(|(px, plan)| {
+            let px = self.refine_on_features(&feats, px, plan.refine_radius);
             let unit = units.per_pixel(px.size()[3]);
             px * unit
         });
@@ -287,17 +292,19 @@ impl HNet {
         };
         let mut disps =
             self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
-        if let Some(fine) = &self.fine {
-            disps[0] = self.match_on_fine_features(fine, &x, &disps[0], stages, &units);
+        if let (Some(fine), Some(plan)) = (&self.fine, plan) {
+            disps[0] = self.match_on_fine_features(fine, &x, &disps[0], plan, &units);
         }
-        if let Some(Recording::Teacher(t)) = &mut record {
-            let teacher_stages = ModelConfig { lr_check: 0.0, ..stages.clone() };
-            **t = stages.has_post_processing().then(|| {
-                sides.crop(tch::no_grad(|| self.post_process(&x, &disps[0].detach(), &teacher_stages, &sides, &units)))
-            });
+        let post = plan.filter(|p| p.has_post_processing());
+        if let (Some(Recording::Teacher(t)), Some(plan)) = (&mut record, post) {
+            let teacher = PlanConfig { lr_check: 0.0, ..plan.clone() };
+            let band = stages.disparity_band;
+            **t = Some(
+                sides.crop(tch::no_grad(|| self.post_process(&x, &disps[0].detach(), &teacher, band, &sides, &units))),
+            );
         }
-        if mode == Mode::Infer && stages.has_post_processing() {
-            disps[0] = self.post_process(&x, &disps[0], stages, &sides, &units);
+        if let (Mode::Infer, Some(plan)) = (mode, post) {
+            disps[0] = self.post_process(&x, &disps[0], plan, stages.disparity_band, &sides, &units);
         }
         HNetOutput {
             disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
@@ -321,7 +328,7 @@ impl HNet {
             let mut f = time("encoder", || self.encoder.stage(level, &feats[level - 1], train));
             if let Some(att) = &self.encoder_attention[level] {
                 let (y, m) = attend.run(att, &f, format!("encoder level {level} (1/{})", 1 << (level + 1)));
-                if stages.plan_readout == Some(level) {
+                if stages.plan.as_ref().map(|p| p.readout_level) == Some(level) {
                     plan_px = Some(time("read-out", || plan_disparity(&m, x.size()[0], f.size()[2])));
                 }
                 f = y;
@@ -335,7 +342,7 @@ impl HNet {
     /// the cosine of the learned features (`model/plan/refine.rs`); pixels of the 1/2 grid.
     fn refine_on_features(&self, feats: &[Tensor], mut px: Tensor, radius: i64) -> Tensor {
         if radius > 0 {
-            for f in feats[..self.cfg.plan_readout.unwrap_or(0)].iter().rev() {
+            for f in feats[..self.cfg.plan.as_ref().map_or(0, |p| p.readout_level)].iter().rev() {
                 px = time("refinement", || refine(f, &upsample_px(&px, f.size()[2], f.size()[3]), radius));
             }
         }
@@ -368,12 +375,12 @@ impl HNet {
             if i < NUM_SCALES {
                 let _decoder = Section::new("decoder");
                 let head = self.decoder.disp_head(i, &y);
-                disps[i] = match readout {
+                disps[i] = match readout.zip(stages.plan.as_ref()) {
                     None => sigmoid_to_disp(&head.sigmoid(), stages.min_depth, stages.max_depth),
-                    Some(r) => {
+                    Some((r, plan)) => {
                         let base = r.upsample_bilinear2d([head.size()[2], head.size()[3]], false, None, None);
                         let residual =
-                            head.tanh() * (stages.residual_range * image_w as f64 * units.per_pixel(units.padded_w));
+                            head.tanh() * (plan.residual_range * image_w as f64 * units.per_pixel(units.padded_w));
                         (base + residual).clamp_min(1.0 / stages.max_depth)
                     }
                 };
@@ -389,14 +396,14 @@ impl HNet {
         fine: &FineFeatures,
         x: &Tensor,
         disp: &Tensor,
-        stages: &ModelConfig,
+        plan: &PlanConfig,
         units: &Units,
     ) -> Tensor {
         let feats = time("fine features", || fine.forward(x));
         let unit = units.per_pixel(units.padded_w);
-        let (jumps, rounds) = (&stages.propagation_jumps, stages.fine_propagation_rounds);
-        let px = time("propagation", || propagate_on_features(&feats, &(disp / unit), jumps, rounds));
-        time("refinement", || refine(&feats, &px, stages.refine_radius)) * unit
+        let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
+        let px = time("propagation", || propagate_on_features(&feats, &(disp / unit), WINDOW, jumps, rounds));
+        time("refinement", || refine_windowed(&feats, &px, plan.refine_radius, WINDOW)) * unit
     }
 
     /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,
@@ -409,17 +416,16 @@ impl HNet {
         &self,
         x: &Tensor,
         disp: &Tensor,
-        stages: &ModelConfig,
+        stages: &PlanConfig,
+        disparity_band: f64,
         sides: &SidePadding,
         units: &Units,
     ) -> Tensor {
-        let fill = |px: Tensor| match (
-            stages.border_fill,
-            band_pixels(stages.disparity_band, sides.real_columns(px.size()[3]).1),
-        ) {
-            (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
-            _ => px,
-        };
+        let fill =
+            |px: Tensor| match (stages.border_fill, band_pixels(disparity_band, sides.real_columns(px.size()[3]).1)) {
+                (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
+                _ => px,
+            };
         let clean = |px: Tensor| match stages.median_filter {
             0 => fill(px),
             k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
@@ -507,7 +513,8 @@ mod tests {
     fn output_shapes_for_every_variant_and_odd_sizes() {
         tch::manual_seed(0);
         // Every preset, and hnet-plan padded at the sides and refined on the image grid.
-        let padded = ModelConfig { side_padding: 32, refine_image_patch: 5, ..ModelConfig::preset(Variant::HnetPlan) };
+        let padded = ModelConfig { side_padding: 32, ..ModelConfig::preset(Variant::HnetPlan) }
+            .with_plan(|p| p.refine_image_patch = 5);
         let configs =
             Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
         for (v, cfg) in configs {
@@ -689,7 +696,7 @@ mod tests {
             // continuous path, which bf16 changes, is what this compares.
             tch::manual_seed(8);
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = ModelConfig { propagation_rounds: 0, lr_check: 0.0, ..ModelConfig::preset(v) };
+            let cfg = ModelConfig::preset(v).with_plan(|p| (p.propagation_rounds, p.lr_check) = (0, 0.0));
             let net = HNet::new(&vs.root(), &cfg);
             perturb_zero_init(&vs);
             let (l, r) = images(1, 64, 96);
@@ -706,7 +713,7 @@ mod tests {
         tch::manual_seed(11);
         let vs = nn::VarStore::new(Device::Cpu);
         let cfg =
-            ModelConfig { fine_features: 8, fine_propagation_rounds: 1, ..ModelConfig::preset(Variant::HnetPlan) };
+            ModelConfig::preset(Variant::HnetPlan).with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
         let net = HNet::new(&vs.root(), &cfg);
         let (l, r) = images(1, 64, 128);
         // The full-resolution output (what the loss sees) carries a gradient to every fine weight.
@@ -719,7 +726,7 @@ mod tests {
             assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name} gets no gradient");
         }
         // The stage moves the output off the decoder's: without it the same weights read otherwise.
-        let plain = ModelConfig { fine_features: 0, fine_propagation_rounds: 0, ..cfg.clone() };
+        let plain = cfg.clone().with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (0, 0));
         let with = tch::no_grad(|| net.forward_inner(&cfg, &l, &r, Mode::Infer, 128, None)).disps[0].copy();
         let without = {
             let stripped = HNet { fine: None, ..net };

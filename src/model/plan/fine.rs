@@ -1,11 +1,15 @@
 //! Beyond the paper (`hnet-plan`): learned full-resolution matching features, as MC-CNN learns the
 //! matching cost (Žbontar & LeCun 2016). A small Siamese CNN (four 3×3 convolutions, a 9×9 pixel
 //! receptive field) gives each pixel a feature vector; propagation and the last sub-pixel step
-//! compare the two views' vectors by their cosine (`model/plan/refine.rs`). Both run in training as at
+//! compare the two views' vectors by their cosine, averaged over a window (`model/plan/refine.rs`). Both run in training as at
 //! inference, so the finest matching is learned from the photometric and proxy losses instead of
 //! being fixed windows of the raw images.
 use crate::model::layers::{ConvBlock, ReflectConv3x3};
 use tch::{nn, nn::Module, Tensor};
+
+/// Side of the window the two views' cosines are averaged over before propagation and the step
+/// compare them: per-pixel cosines choose with one speckle per pixel (docs/experiments.md).
+pub const WINDOW: i64 = 5;
 
 /// Convolutions of the feature CNN (each 3×3): four give a 9×9 receptive field, MC-CNN's patch.
 const LAYERS: usize = 4;

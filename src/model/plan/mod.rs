@@ -9,5 +9,6 @@ pub mod fine;
 pub mod median;
 pub mod occlusion;
 pub mod padding;
+pub mod propagation;
 pub mod readout;
 pub mod refine;

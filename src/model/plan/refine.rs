@@ -12,18 +12,40 @@ pub const SIMILARITY_SCALE: f64 = 10.0;
 /// `feats [2B, C, h, w]` (left views first), `disp_px [2B, 1, h, w]` in pixels of this grid;
 /// returns the refined disparity in the same units. Similarity: the features' cosine.
 pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
-    step_towards_best_match(disp_px, radius, feature_cosine(feats))
+    step_towards_best_match(disp_px, radius, feature_cosine(feats, 1))
+}
+
+/// [`refine`] with each pixel's cosine averaged over a `window`×`window` neighbourhood (cost
+/// aggregation, as block matching averages over a window): per-pixel cosines of learned
+/// full-resolution features choose noisily, one speckle per pixel.
+pub fn refine_windowed(feats: &Tensor, disp_px: &Tensor, radius: i64, window: i64) -> Tensor {
+    step_towards_best_match(disp_px, radius, feature_cosine(feats, window))
 }
 
 /// The cosine of each pixel's feature vector with the other view's at its match x ∓ d (sampled
-/// bilinearly): `similarity(left_view, d [B, 1, h, w], target) → [B, 1, h, w]` in [−1, 1].
-fn feature_cosine(feats: &Tensor) -> impl Fn(bool, &Tensor, Target) -> Tensor {
+/// bilinearly), averaged over a `window`×`window` neighbourhood (1 = none):
+/// `similarity(left_view, d [B, 1, h, w], target) → [B, 1, h, w]` in [−1, 1].
+fn feature_cosine(feats: &Tensor, window: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = feats.size()[0] / 2;
-    let f = feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
+    let f = unit_vectors(feats);
     let (fl, fr) = (f.narrow(0, 0, b), f.narrow(0, b, b));
     move |left_view, d, target| {
         let (own, other) = if left_view { (&fl, &fr) } else { (&fr, &fl) };
-        (own * reconstruct(other, d, target)).sum_dim_intlist(1i64, true, Kind::Float)
+        box_mean((own * reconstruct(other, d, target)).sum_dim_intlist(1i64, true, Kind::Float), window)
+    }
+}
+
+/// Each pixel's feature vector `[N, C, H, W]` scaled to unit length.
+pub(super) fn unit_vectors(feats: &Tensor) -> Tensor {
+    feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt()
+}
+
+/// The mean of `t [N, C, H, W]` over each `window`×`window` neighbourhood (those cut by the
+/// border average what they hold); 1 = `t` itself.
+pub(super) fn box_mean(t: Tensor, window: i64) -> Tensor {
+    match window {
+        1 => t,
+        k => t.avg_pool2d([k, k], [1, 1], [k / 2, k / 2], false, false, None::<i64>),
     }
 }
 
@@ -38,8 +60,7 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
 /// x ∓ d: `similarity(left_view, d [B, 1, H, W], target) → [B, 1, H, W]` in [−1, 1].
 fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = images.size()[0] / 2;
-    let window_mean =
-        move |t: &Tensor| t.avg_pool2d([patch, patch], [1, 1], [patch / 2, patch / 2], false, false, None::<i64>);
+    let window_mean = move |t: &Tensor| box_mean(t.shallow_clone(), patch);
     let sum_channels = |t: Tensor| t.sum_dim_intlist(1i64, true, Kind::Float);
     let (il, ir) = (images.narrow(0, 0, b), images.narrow(0, b, b));
     // Each view's own window statistics: mean and variance (summed over channels).
@@ -75,9 +96,24 @@ pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps:
 }
 
 /// [`propagate_on_images`] with learned features `[2B, C, H, W]` (`model/plan/fine.rs`) compared by
-/// their cosine instead of image windows.
-pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, jumps: &[i64], sweeps: i64) -> Tensor {
-    propagate(&feature_cosine(feats), disp_px, jumps, sweeps)
+/// their cosine averaged over `window`×`window` pixels instead of image windows; on the CPU by
+/// one pass per round (`model/plan/propagation.rs`).
+pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, window: i64, jumps: &[i64], sweeps: i64) -> Tensor {
+    match feats.device() {
+        tch::Device::Cpu => super::propagation::propagate_cosine_cpu(feats, disp_px, window, jumps, sweeps),
+        _ => propagate_with_libtorch(feats, disp_px, window, jumps, sweeps),
+    }
+}
+
+/// [`propagate_on_features`] through libtorch's ops (any device).
+pub(super) fn propagate_with_libtorch(
+    feats: &Tensor,
+    disp_px: &Tensor,
+    window: i64,
+    jumps: &[i64],
+    sweeps: i64,
+) -> Tensor {
+    propagate(&feature_cosine(feats, window), disp_px, jumps, sweeps)
 }
 
 fn propagate(
@@ -225,7 +261,7 @@ mod tests {
             let e = (d.get(0).get(0) - &truth).abs();
             Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1).mean(Kind::Float).double_value(&[])
         };
-        let out = propagate_on_features(&feats, &disp, &[4], 3);
+        let out = propagate_on_features(&feats, &disp, 1, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.05, "mean error near the edge {before:.2} px → {after:.2} px");
     }
