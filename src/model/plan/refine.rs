@@ -3,6 +3,7 @@
 //! pixels (bilinear, along the epipolar line), compared with the pixel's own features (cosine), and
 //! the disparity moves by the softmax-weighted mean δ: a local cost volume around the estimate, as
 //! coarse-to-fine stereo networks refine, which gives sub-pixel steps the 1/4 plan cannot.
+use super::propagation::{propagate_cpu, Similarity};
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
 
@@ -90,7 +91,22 @@ fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) ->
 /// One round per entry of `jumps`, in order, and `sweeps` passes over them: long jumps first reach
 /// across a wide halo (a wheel's spokes), short ones settle the edge, as jump flooding does.
 /// `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
+/// On the CPU by one pass per round (`model/plan/propagation.rs`).
 pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps: &[i64], sweeps: i64) -> Tensor {
+    match images.device() {
+        tch::Device::Cpu => propagate_cpu(images, disp_px, Similarity::Zncc { patch }, jumps, sweeps),
+        _ => propagate_on_images_with_libtorch(images, disp_px, patch, jumps, sweeps),
+    }
+}
+
+/// [`propagate_on_images`] through libtorch's ops (any device).
+pub(super) fn propagate_on_images_with_libtorch(
+    images: &Tensor,
+    disp_px: &Tensor,
+    patch: i64,
+    jumps: &[i64],
+    sweeps: i64,
+) -> Tensor {
     // The images' own window statistics are the same in every round: computed once.
     propagate(&window_zncc(images, patch), disp_px, jumps, sweeps)
 }
@@ -100,7 +116,7 @@ pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps:
 /// one pass per round (`model/plan/propagation.rs`).
 pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, window: i64, jumps: &[i64], sweeps: i64) -> Tensor {
     match feats.device() {
-        tch::Device::Cpu => super::propagation::propagate_cosine_cpu(feats, disp_px, window, jumps, sweeps),
+        tch::Device::Cpu => propagate_cpu(feats, disp_px, Similarity::Cosine { window }, jumps, sweeps),
         _ => propagate_with_libtorch(feats, disp_px, window, jumps, sweeps),
     }
 }
