@@ -7,6 +7,7 @@
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
 use crate::model::plan::consistency::consistent;
+use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
 
 /// How strongly, and from which matches, the network learns from the teacher.
@@ -55,6 +56,41 @@ impl Proxy {
     }
 }
 
+impl Proxy {
+    /// MC-CNN's training of matching features (Žbontar & LeCun 2016) with the teacher's confident
+    /// matches for labels: on each confident pixel, the cosine of its feature vector with the
+    /// other view's at the teacher's match must beat the cosine at each of [`NEGATIVE_OFFSETS`]
+    /// from it by [`FEATURE_MARGIN`] (a hinge). Propagation compares candidates from anywhere in
+    /// the band, which a loss on the last ±2 px step alone never teaches the features to tell
+    /// apart. `feats [2B, C, H, W]` at the teacher's size.
+    pub fn feature_margin(&self, feats: &Tensor) -> Tensor {
+        let px = disp_to_pixels(&self.disp, self.width);
+        let f = feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
+        let b = f.size()[0] / 2;
+        let (views, others) = (f.shallow_clone(), Tensor::cat(&[f.narrow(0, b, b), f.narrow(0, 0, b)], 0));
+        let cosine_at = |offset: f64| {
+            let sample = |target, range: (i64, i64)| {
+                let d = px.narrow(0, range.0, range.1) + offset;
+                reconstruct(&others.narrow(0, range.0, range.1), &d, target)
+            };
+            let sampled = Tensor::cat(&[sample(Target::Left, (0, b)), sample(Target::Right, (b, b))], 0);
+            (&views * sampled).sum_dim_intlist(1i64, true, Kind::Float)
+        };
+        let positive = cosine_at(0.0);
+        let hinge = NEGATIVE_OFFSETS
+            .iter()
+            .map(|&o| (cosine_at(o) - &positive + FEATURE_MARGIN).relu())
+            .fold(Tensor::zeros_like(&positive), |a, h| a + h);
+        let pixels = self.mask.sum(Kind::Float).clamp_min(1.0);
+        (hinge * &self.mask).sum(Kind::Float) / pixels / NEGATIVE_OFFSETS.len() as f64
+    }
+}
+
+/// Wrong disparities, in pixels from the teacher's, that the features must score below it.
+pub const NEGATIVE_OFFSETS: [f64; 6] = [-16.0, -6.0, -3.0, 3.0, 6.0, 16.0];
+/// How much more the true match's cosine must be than a wrong one's.
+pub const FEATURE_MARGIN: f64 = 0.2;
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -80,5 +116,28 @@ mod tests {
         // whatever the others read.
         let off = (&same.0 * 1.5, &same.1 * 1.5);
         assert!((teacher.loss(&[off]).double_value(&[]) - 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn features_that_tell_the_match_from_wrong_ones_cost_nothing_and_constant_ones_cost_the_margin() {
+        // A constant 4 px shift: right(x) = left(x + 4), in 64 random channels.
+        tch::manual_seed(12);
+        let (h, w) = (2, 48);
+        let o = (Kind::Float, Device::Cpu);
+        let wide = Tensor::randn([1, 64, h, w + 4], o);
+        let feats = Tensor::cat(&[wide.narrow(3, 0, w), wide.narrow(3, 4, w)], 0);
+        let unit = crate::model::depth::pixels_to_disp(1.0, w);
+        let teacher = Proxy::new(&Tensor::full([2, 1, h, w], 4.0 * unit, o), w, 1.0);
+        let distinct = teacher.feature_margin(&feats).double_value(&[]);
+        // Next to the sides a wrong offset can sample the same border column as the match.
+        assert!(distinct < 0.02, "distinct features cost {distinct}");
+        let constant = teacher.feature_margin(&Tensor::ones([2, 64, h, w], o)).double_value(&[]);
+        assert!((constant - FEATURE_MARGIN).abs() < 1e-5, "constant features cost {constant}");
+        // Unrelated views cost something, and the gradient reaches the features.
+        let unrelated = Tensor::randn([2, 64, h, w], o).set_requires_grad(true);
+        let loss = teacher.feature_margin(&unrelated);
+        loss.backward();
+        assert!(loss.double_value(&[]) > 0.05);
+        assert!(unrelated.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0, "no gradient to the features");
     }
 }

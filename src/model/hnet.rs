@@ -57,6 +57,8 @@ pub struct AttentionRecord {
 pub struct HNetOutput {
     pub disps: Vec<Tensor>,
     pub readout: Option<Tensor>,
+    /// The learned full-resolution matching features `[2B, C, H, W]`, when the network has them.
+    pub fine_features: Option<Tensor>,
 }
 
 impl HNetOutput {
@@ -292,8 +294,11 @@ impl HNet {
         };
         let mut disps =
             self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
+        let mut fine_features = None;
         if let (Some(fine), Some(plan)) = (&self.fine, plan) {
-            disps[0] = self.match_on_fine_features(fine, &x, &disps[0], plan, &units);
+            let feats = time("fine features", || fine.forward(&x));
+            disps[0] = self.match_on_fine_features(&feats, &disps[0], plan, &units);
+            fine_features = Some(sides.crop(feats));
         }
         let post = plan.filter(|p| p.has_post_processing());
         if let (Some(Recording::Teacher(t)), Some(plan)) = (&mut record, post) {
@@ -309,6 +314,7 @@ impl HNet {
         HNetOutput {
             disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
             readout: readout.map(|r| sides.crop(r)),
+            fine_features,
         }
     }
 
@@ -391,19 +397,11 @@ impl HNet {
 
     /// The decoder's full-resolution disparity (network units, padded grid) propagated and stepped
     /// on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
-    fn match_on_fine_features(
-        &self,
-        fine: &FineFeatures,
-        x: &Tensor,
-        disp: &Tensor,
-        plan: &PlanConfig,
-        units: &Units,
-    ) -> Tensor {
-        let feats = time("fine features", || fine.forward(x));
+    fn match_on_fine_features(&self, feats: &Tensor, disp: &Tensor, plan: &PlanConfig, units: &Units) -> Tensor {
         let unit = units.per_pixel(units.padded_w);
         let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
-        let px = time("propagation", || propagate_on_features(&feats, &(disp / unit), WINDOW, jumps, rounds));
-        time("refinement", || refine_windowed(&feats, &px, plan.refine_radius, WINDOW)) * unit
+        let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
+        time("refinement", || refine_windowed(feats, &px, plan.refine_radius, WINDOW)) * unit
     }
 
     /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,

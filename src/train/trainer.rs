@@ -47,7 +47,10 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
     let disps = out.loss_disps(loss_cfg.scales);
     let mut terms = time("loss", || stereo_loss(loss_cfg, &disps, &batch.left, &batch.right));
     let proxy = proxy.map(|(p, teacher)| {
-        let term = teacher.loss(&disps);
+        let mut term = teacher.loss(&disps);
+        if let Some(feats) = &out.fine_features {
+            term = term + teacher.feature_margin(feats);
+        }
         let value = term.double_value(&[]);
         terms.total = &terms.total + term * p.weight;
         (value, teacher.coverage())
