@@ -45,7 +45,7 @@ fn candidate_offsets(jump: i64) -> [(i64, i64); CANDIDATES] {
 pub fn propagate_cpu(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, jumps: &[i64], sweeps: i64) -> Tensor {
     let s = maps.size();
     let g = Grid { n: s[0] as usize, c: s[1] as usize, h: s[2] as usize, w: s[3] as usize };
-    let (n, c, h, w) = (s[0], s[1], s[2], s[3]);
+    let n = s[0];
     let maps = maps.detach().to_kind(Kind::Float);
     let (maps, window, stats) = match similarity {
         Similarity::Cosine { window } => (unit_vectors(&maps), window, false),
@@ -55,11 +55,12 @@ pub fn propagate_cpu(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, ju
     // the sum of their squares and their dot with the pixel's own.
     let planes_per = if stats { g.c + 2 } else { 1 };
     let hwc = values(&maps.permute([0, 2, 3, 1]));
-    // ZNCC's own-window statistics are the same in every round.
+    // ZNCC's own-window statistics are the same in every round: means `[n, C, h, w]` and the
+    // variance summed over channels `[n, h, w]`.
     let own = stats.then(|| {
         let mean = box_mean(maps.shallow_clone(), window);
-        let var = (box_mean(maps.square(), window) - mean.square()).sum_dim_intlist(1i64, true, Kind::Float);
-        (mean.unsqueeze(1), var.clamp_min(0.0))
+        let var = (box_mean(maps.square(), window) - mean.square()).sum_dim_intlist(1i64, false, Kind::Float);
+        (values(&mean), values(&var.clamp_min(0.0)))
     });
     let mut disp = values(&disp_px.detach());
     let plane = g.h * g.w;
@@ -71,8 +72,8 @@ pub fn propagate_cpu(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, ju
             sample_row(&hwc, &disp, g, (i, y), jump, stats, &mut row);
             row
         });
-        // Each row's [5 · planes, w] into its place in [n, 5 · planes, h, w], which is averaged
-        // over the window in one pooling.
+        // Each row's [5 · planes, w] into its place in [n, 5 · planes, h, w], each plane averaged
+        // over the window, and each pixel's first best candidate.
         let k = CANDIDATES * planes_per;
         let mut all = Scratch::new(g.n * k * plane);
         for ((i, y), row) in rows.iter().zip(&sampled) {
@@ -81,24 +82,42 @@ pub fn propagate_cpu(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, ju
                 all[at..at + g.w].copy_from_slice(part);
             }
         }
-        let planes = Tensor::from_slice(&all).view([n, k as i64, h, w]);
-        let planes = box_mean(planes, window).view([n, CANDIDATES as i64, planes_per as i64, h, w]);
-        let score = match &own {
-            None => planes.select(2, 0),
-            Some((own_mean, own_var)) => {
-                let j_mean = planes.narrow(2, 0, c);
-                let sum_channels = |t: Tensor| t.sum_dim_intlist(2i64, false, Kind::Float);
-                let j_var = (planes.select(2, c) - sum_channels(j_mean.square())).clamp_min(0.0);
-                let cov = planes.select(2, c + 1) - sum_channels(&j_mean * own_mean);
-                cov / (own_var * j_var).clamp_min(1e-6).sqrt()
-            }
-        };
-        let best = Vec::<i64>::try_from(score.argmax(1, false).reshape([-1])).expect("an int64 index tensor");
+        let averaged = parallel_map(all.chunks_exact(plane).collect(), |p| window_mean(p, g, window as usize));
+        let best = parallel_map(rows.clone(), |(i, y)| {
+            let planes = &averaged[i * k..(i + 1) * k];
+            let at = |candidate: usize, j: usize, x: usize| planes[candidate * planes_per + j][y * g.w + x];
+            (0..g.w)
+                .map(|x| {
+                    let score = |candidate: usize| match &own {
+                        None => at(candidate, 0, x),
+                        Some((mean, var)) => {
+                            let q = y * g.w + x;
+                            let (mut jj, mut cov) = (at(candidate, g.c, x), at(candidate, g.c + 1, x));
+                            for ch in 0..g.c {
+                                let m = at(candidate, ch, x);
+                                jj -= m * m;
+                                cov -= m * mean[(i * g.c + ch) * plane + q];
+                            }
+                            cov / (var[i * plane + q] * jj.max(0.0)).max(1e-6).sqrt()
+                        }
+                    };
+                    let (mut best, mut chosen) = (score(0), 0);
+                    for candidate in 1..CANDIDATES {
+                        let s = score(candidate);
+                        if s > best {
+                            (best, chosen) = (s, candidate);
+                        }
+                    }
+                    chosen
+                })
+                .collect::<Vec<usize>>()
+        });
+        let best: Vec<usize> = best.concat();
         let offsets = candidate_offsets(jump);
         let (prev_disp, prev_source) = (disp.to_vec(), source.clone());
         for (p, &k) in best.iter().enumerate() {
             let (i, y, x) = (p / plane, (p % plane) / g.w, p % g.w);
-            let q = i * plane + neighbour(g, y, x, offsets[k as usize]);
+            let q = i * plane + neighbour(g, y, x, offsets[k]);
             (disp[p], source[p]) = (prev_disp[q], prev_source[q]);
         }
     }
@@ -113,6 +132,51 @@ fn neighbour(g: Grid, y: usize, x: usize, (dy, dx): (i64, i64)) -> usize {
     let yy = (y as i64 + dy).clamp(0, g.h as i64 - 1) as usize;
     let xx = (x as i64 + dx).clamp(0, g.w as i64 - 1) as usize;
     yy * g.w + xx
+}
+
+with_avx2!(window_mean, window_mean_avx2, window_mean_body, (p: &[f32], g: Grid, window: usize) -> Vec<f32>);
+
+/// The mean of a `g.h`×`g.w` plane over each `window`×`window` neighbourhood, those cut by the
+/// border averaging what they hold (libtorch's `avg_pool2d` without counting the padding): a sum
+/// along the rows, then down the columns, each over shifted slices that vectorise.
+#[inline(always)]
+fn window_mean_body(p: &[f32], g: Grid, window: usize) -> Vec<f32> {
+    let r = window / 2;
+    let span = |i: usize, n: usize| (i.saturating_sub(r), (i + r + 1).min(n));
+    let inverse_count =
+        |n: usize| -> Vec<f32> { (0..n).map(|i| span(i, n)).map(|(a, b)| 1.0 / (b - a) as f32).collect() };
+    let (per_column, per_row) = (inverse_count(g.w), inverse_count(g.h));
+    let mut rows = vec![0f32; p.len()];
+    for y in 0..g.h {
+        let (src, dst) = (&p[y * g.w..(y + 1) * g.w], &mut rows[y * g.w..(y + 1) * g.w]);
+        if g.w > 2 * r {
+            for t in 0..window {
+                for (o, v) in dst[r..g.w - r].iter_mut().zip(&src[t..t + g.w - 2 * r]) {
+                    *o += v;
+                }
+            }
+        }
+        for x in (0..r.min(g.w)).chain(g.w.saturating_sub(r).max(r)..g.w) {
+            let (a, b) = span(x, g.w);
+            dst[x] = src[a..b].iter().sum();
+        }
+        for (o, s) in dst.iter_mut().zip(&per_column) {
+            *o *= s;
+        }
+    }
+    let mut out = vec![0f32; p.len()];
+    for y in 0..g.h {
+        let (a, b) = span(y, g.h);
+        let dst = &mut out[y * g.w..(y + 1) * g.w];
+        for yy in a..b {
+            for (o, v) in dst.iter_mut().zip(&rows[yy * g.w..(yy + 1) * g.w]) {
+                *o += v;
+            }
+        }
+        let scale = per_row[y];
+        dst.iter_mut().for_each(|o| *o *= scale);
+    }
+    out
 }
 
 /// A float tensor's values, row-major (contiguous copy), in a scratch buffer.
@@ -220,6 +284,19 @@ mod tests {
         let reference = super::super::refine::propagate_on_images_with_libtorch(&images, &disp, 5, &[8, 2], 2);
         let differ = (fast - reference).abs().gt(1e-6).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
         assert!(differ < 0.005, "{:.2} % of the pixels chose otherwise", 100.0 * differ);
+    }
+
+    #[test]
+    fn window_means_equal_libtorchs_pooling_at_every_border() {
+        tch::manual_seed(9);
+        for (h, w, window) in [(7, 11, 5), (3, 4, 5), (6, 9, 3), (5, 5, 1)] {
+            let t = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu));
+            let g = Grid { n: 1, c: 1, h: h as usize, w: w as usize };
+            let ours = window_mean(&values(&t), g, window as usize);
+            let theirs = Vec::<f32>::try_from(box_mean(t, window).reshape([-1])).unwrap();
+            let worst = ours.iter().zip(&theirs).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+            assert!(worst < 1e-5, "{h}x{w} window {window}: off by {worst}");
+        }
     }
 
     #[test]
