@@ -270,7 +270,12 @@ mod tests {
         let (feats, disp) = inputs();
         let fast = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2);
         let reference = super::super::refine::propagate_with_libtorch(&feats, &disp, 3, &[8, 2], 2);
-        // Scores computed in another order may differ in the last bit and flip a near tie.
+        assert_choices_agree(&fast, &reference);
+    }
+
+    /// Scores computed in another order may differ in the last bit and flip a near tie: at most
+    /// 0.5 % of the pixels may end with another disparity.
+    fn assert_choices_agree(fast: &Tensor, reference: &Tensor) {
         let differ = (fast - reference).abs().gt(1e-6).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
         assert!(differ < 0.005, "{:.2} % of the pixels chose otherwise", 100.0 * differ);
     }
@@ -282,8 +287,7 @@ mod tests {
         let (images, disp) = (Tensor::rand([4, 3, 12, 40], o), Tensor::rand([4, 1, 12, 40], o) * 12.0);
         let fast = propagate_cpu(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2);
         let reference = super::super::refine::propagate_on_images_with_libtorch(&images, &disp, 5, &[8, 2], 2);
-        let differ = (fast - reference).abs().gt(1e-6).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        assert!(differ < 0.005, "{:.2} % of the pixels chose otherwise", 100.0 * differ);
+        assert_choices_agree(&fast, &reference);
     }
 
     #[test]

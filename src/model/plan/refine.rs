@@ -231,28 +231,39 @@ mod tests {
     /// matches).
     fn edge_scene(h: i64, w: i64) -> Tensor {
         tch::manual_seed(4);
-        let bg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
-        let fg = Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        let texture = || Tensor::rand([1, 3, h, w + 8], (Kind::Float, Device::Cpu));
+        edge_scene_of(&texture(), &texture(), w)
+    }
+
+    /// The edge scene's layout `[2, C, h, w]` from a background and a near surface `[1, C, h, w + 8]`.
+    fn edge_scene_of(bg: &Tensor, fg: &Tensor, w: i64) -> Tensor {
         let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
         let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3); // x_r = x − d
         Tensor::cat(&[&left, &right], 0)
+    }
+
+    /// The edge scene's coarse start `[2, 1, h, w]`, a ramp 2 → 8 over x 18..30 as upsampling a
+    /// coarse map blends an edge (the right view's half is not checked), and the left view's
+    /// mean error near the edge (x 12..18 and 24..30) over `rows`.
+    fn blended_edge(h: i64, w: i64, rows: (i64, i64)) -> (Tensor, impl Fn(&Tensor) -> f64) {
+        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
+        let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
+        let disp = ramp.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();
+        let truth = x.ge(24.0).to_kind(Kind::Float) * 6.0 + 2.0;
+        let err = move |d: &Tensor| {
+            let e = (d.get(0).get(0).narrow(0, rows.0, rows.1) - &truth).abs();
+            let near_edge = Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1);
+            near_edge.mean(Kind::Float).double_value(&[])
+        };
+        (disp, err)
     }
 
     #[test]
     fn propagation_sharpens_a_blended_edge() {
         let (h, w) = (16i64, 64i64);
         let images = edge_scene(h, w);
-        // The coarse start: a ramp 2 → 8 over x 18..30, as upsampling a coarse map blends an edge.
-        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
-        let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
-        let disp = ramp.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous(); // the right view's half is not checked
-        let truth = x.ge(24.0).to_kind(Kind::Float) * 6.0 + 2.0;
         // Visible pixels near the edge, away from the image sides and the rows' ends.
-        let err = |d: &Tensor| {
-            let e = (d.get(0).get(0).narrow(0, 3, h - 6) - &truth).abs();
-            let near_edge = Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1);
-            near_edge.mean(Kind::Float).double_value(&[])
-        };
+        let (disp, err) = blended_edge(h, w, (3, h - 6));
         let out = propagate_on_images(&images, &disp, 5, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
@@ -264,19 +275,9 @@ mod tests {
         // pixels' own vectors, no windows.
         let (h, w) = (8i64, 64i64);
         tch::manual_seed(5);
-        let bg = Tensor::randn([1, 16, h, w + 8], (Kind::Float, Device::Cpu));
-        let fg = Tensor::randn([1, 16, h, w + 8], (Kind::Float, Device::Cpu));
-        let left = Tensor::cat(&[bg.narrow(3, 0, 24), fg.narrow(3, 24, w - 24)], 3);
-        let right = Tensor::cat(&[bg.narrow(3, 2, 16), fg.narrow(3, 24, w - 16)], 3);
-        let feats = Tensor::cat(&[&left, &right], 0);
-        let x = Tensor::arange(w, (Kind::Float, Device::Cpu));
-        let ramp = ((&x - 18.0) / 12.0).clamp(0.0, 1.0) * 6.0 + 2.0;
-        let disp = ramp.view([1, 1, 1, w]).expand([2, 1, h, w], false).contiguous();
-        let truth = x.ge(24.0).to_kind(Kind::Float) * 6.0 + 2.0;
-        let err = |d: &Tensor| {
-            let e = (d.get(0).get(0) - &truth).abs();
-            Tensor::cat(&[e.narrow(1, 12, 6), e.narrow(1, 24, 6)], 1).mean(Kind::Float).double_value(&[])
-        };
+        let texture = || Tensor::randn([1, 16, h, w + 8], (Kind::Float, Device::Cpu));
+        let feats = edge_scene_of(&texture(), &texture(), w);
+        let (disp, err) = blended_edge(h, w, (0, h));
         let out = propagate_on_features(&feats, &disp, 1, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.05, "mean error near the edge {before:.2} px → {after:.2} px");
