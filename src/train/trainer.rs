@@ -49,7 +49,7 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
     let proxy = proxy.map(|(p, teacher)| {
         let mut term = teacher.loss(&disps);
         if let Some(feats) = &out.fine_features {
-            term = term + teacher.feature_margin(feats);
+            term += teacher.feature_margin(feats);
         }
         let value = term.double_value(&[]);
         terms.total = &terms.total + term * p.weight;
