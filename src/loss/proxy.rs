@@ -7,6 +7,7 @@
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
 use crate::model::plan::consistency::consistent;
+use crate::model::plan::window::unit_vectors;
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
 
@@ -65,7 +66,7 @@ impl Proxy {
     /// apart. `feats [2B, C, H, W]` at the teacher's size.
     pub fn feature_margin(&self, feats: &Tensor) -> Tensor {
         let px = disp_to_pixels(&self.disp, self.width);
-        let f = feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt();
+        let f = unit_vectors(feats);
         let b = f.size()[0] / 2;
         let (views, others) = (f.shallow_clone(), Tensor::cat(&[f.narrow(0, b, b), f.narrow(0, 0, b)], 0));
         let cosine_at = |offset: f64| {

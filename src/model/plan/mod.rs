@@ -12,3 +12,4 @@ pub mod padding;
 pub mod propagation;
 pub mod readout;
 pub mod refine;
+pub mod window;

@@ -9,7 +9,7 @@
 //! Propagation only copies disparities between pixels, so the result is the input disparity at a
 //! source pixel that the rounds track; gathering it from the input keeps the gradient the
 //! libtorch path gives (to the chosen pixel's disparity, none through the choice).
-use super::refine::{box_mean, unit_vectors};
+use super::window::{box_mean, unit_vectors};
 use crate::cpu_kernel::{parallel_map, with_avx2, Scratch};
 use tch::{Kind, Tensor};
 

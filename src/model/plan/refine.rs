@@ -4,6 +4,7 @@
 //! the disparity moves by the softmax-weighted mean δ: a local cost volume around the estimate, as
 //! coarse-to-fine stereo networks refine, which gives sub-pixel steps the 1/4 plan cannot.
 use super::propagation::{propagate_cpu, Similarity};
+use super::window::{box_mean, unit_vectors};
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
 
@@ -33,20 +34,6 @@ fn feature_cosine(feats: &Tensor, window: i64) -> impl Fn(bool, &Tensor, Target)
     move |left_view, d, target| {
         let (own, other) = if left_view { (&fl, &fr) } else { (&fr, &fl) };
         box_mean((own * reconstruct(other, d, target)).sum_dim_intlist(1i64, true, Kind::Float), window)
-    }
-}
-
-/// Each pixel's feature vector `[N, C, H, W]` scaled to unit length.
-pub(super) fn unit_vectors(feats: &Tensor) -> Tensor {
-    feats / feats.square().sum_dim_intlist(1i64, true, Kind::Float).clamp_min(1e-12).sqrt()
-}
-
-/// The mean of `t [N, C, H, W]` over each `window`×`window` neighbourhood (those cut by the
-/// border average what they hold); 1 = `t` itself.
-pub(super) fn box_mean(t: Tensor, window: i64) -> Tensor {
-    match window {
-        1 => t,
-        k => t.avg_pool2d([k, k], [1, 1], [k / 2, k / 2], false, false, None::<i64>),
     }
 }
 
