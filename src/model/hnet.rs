@@ -192,29 +192,14 @@ impl HNet {
     /// Rejects a pair `[3, H, W]` the network cannot take, naming the problem (smaller than
     /// 64×64 is fine: [`Self::predict_pair_with`] pads it).
     pub fn check_pair(left: &Tensor, right: &Tensor) -> Result<()> {
-        Self::check_shapes(&left.size(), &right.size(), 3).map(|_| ())
-    }
-
-    /// Rejects a batch `[B, 3, H, W]` the network cannot take (training, `forward_t`), naming the
-    /// problem.
-    pub fn check_input(left: &Tensor, right: &Tensor) -> Result<()> {
-        let ls = Self::check_shapes(&left.size(), &right.size(), 4)?;
-        if ls[2] < MIN_INPUT_SIDE || ls[3] < MIN_INPUT_SIDE {
-            bail!("images must be at least {MIN_INPUT_SIDE}×{MIN_INPUT_SIDE} pixels, got {}×{}", ls[3], ls[2]);
-        }
-        Ok(())
-    }
-
-    /// The one size check: `dims`-d RGB images (channels third from the end) of equal sizes.
-    fn check_shapes(ls: &[i64], rs: &[i64], dims: usize) -> Result<Vec<i64>> {
-        let layout = if dims == 3 { "[3, H, W]" } else { "[B, 3, H, W]" };
-        if ls.len() != dims || ls[dims - 3] != 3 {
-            bail!("expected images as {layout}, got {ls:?}");
+        let (ls, rs) = (left.size(), right.size());
+        if ls.len() != 3 || ls[0] != 3 {
+            bail!("expected images as [3, H, W], got {ls:?}");
         }
         if ls != rs {
             bail!("left and right images differ in size: {ls:?} vs {rs:?}");
         }
-        Ok(ls.to_vec())
+        Ok(())
     }
 
     /// Disparity maps for both views at all scales. Sizes need not be multiples of 32.
@@ -735,10 +720,12 @@ mod tests {
 
     #[test]
     fn mismatched_inputs_are_rejected() {
-        let (l, _) = images(1, 64, 64);
-        let (_, r) = images(1, 64, 96);
-        assert!(format!("{}", HNet::check_input(&l, &r).unwrap_err()).contains("differ"));
-        let (s, t) = images(1, 48, 64);
-        assert!(HNet::check_input(&s, &t).is_err());
+        let o = (Kind::Float, Device::Cpu);
+        let (l, r) = (Tensor::rand([3, 64, 64], o), Tensor::rand([3, 64, 96], o));
+        assert!(format!("{}", HNet::check_pair(&l, &r).unwrap_err()).contains("differ"));
+        let gray = Tensor::rand([1, 64, 64], o);
+        assert!(format!("{}", HNet::check_pair(&gray, &gray).unwrap_err()).contains("[3, H, W]"));
+        let small = Tensor::rand([3, 20, 30], o);
+        assert!(HNet::check_pair(&small, &small).is_ok(), "small pairs are padded, not refused");
     }
 }
