@@ -1,5 +1,6 @@
-//! What the hand-written CPU kernels (`loss/fused.rs`) share: reusable scratch buffers, a
-//! parallel map on libtorch's thread count, and dispatch to an AVX2/FMA build of a function.
+//! What the hand-written CPU kernels (`loss/fused.rs`, `model/plan/propagation.rs`) share: reusable
+//! scratch buffers, a parallel map on libtorch's thread count, and dispatch to an AVX2/FMA build of a
+//! function.
 use std::ops::{Deref, DerefMut};
 use std::sync::Mutex;
 
