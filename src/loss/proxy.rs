@@ -7,8 +7,8 @@
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
 use crate::model::plan::consistency::consistent;
-use crate::model::plan::window::unit_vectors;
-use crate::warp::{reconstruct, Target};
+use crate::model::plan::refine::feature_cosine;
+use crate::warp::Target;
 use tch::{Kind, Tensor};
 
 /// How strongly, and from which matches, the network learns from the teacher.
@@ -66,16 +66,14 @@ impl Proxy {
     /// apart. `feats [2B, C, H, W]` at the teacher's size.
     pub fn feature_margin(&self, feats: &Tensor) -> Tensor {
         let px = disp_to_pixels(&self.disp, self.width);
-        let f = unit_vectors(feats);
-        let b = f.size()[0] / 2;
-        let (views, others) = (f.shallow_clone(), Tensor::cat(&[f.narrow(0, b, b), f.narrow(0, 0, b)], 0));
+        let b = px.size()[0] / 2;
+        let (left, right) = (px.narrow(0, 0, b), px.narrow(0, b, b));
+        let cosine = feature_cosine(feats, 1);
         let cosine_at = |offset: f64| {
-            let sample = |target, range: (i64, i64)| {
-                let d = px.narrow(0, range.0, range.1) + offset;
-                reconstruct(&others.narrow(0, range.0, range.1), &d, target)
-            };
-            let sampled = Tensor::cat(&[sample(Target::Left, (0, b)), sample(Target::Right, (b, b))], 0);
-            (&views * sampled).sum_dim_intlist(1i64, true, Kind::Float)
+            Tensor::cat(
+                &[cosine(true, &(&left + offset), Target::Left), cosine(false, &(&right + offset), Target::Right)],
+                0,
+            )
         };
         let positive = cosine_at(0.0);
         let hinge = NEGATIVE_OFFSETS

@@ -19,7 +19,7 @@ use super::plan::median::median_filter;
 use super::plan::occlusion::fill_border_occlusions;
 use super::plan::padding::SidePadding;
 use super::plan::readout::plan_disparity;
-use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images, refine_windowed};
+use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images};
 use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
@@ -334,7 +334,7 @@ impl HNet {
     fn refine_on_features(&self, feats: &[Tensor], mut px: Tensor, radius: i64) -> Tensor {
         if radius > 0 {
             for f in feats[..self.cfg.plan.as_ref().map_or(0, |p| p.readout_level)].iter().rev() {
-                px = time("refinement", || refine(f, &upsample_px(&px, f.size()[2], f.size()[3]), radius));
+                px = time("refinement", || refine(f, &upsample_px(&px, f.size()[2], f.size()[3]), radius, 1));
             }
         }
         px
@@ -386,7 +386,7 @@ impl HNet {
         let unit = units.per_pixel(units.padded_w);
         let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
-        time("refinement", || refine_windowed(feats, &px, plan.refine_radius, WINDOW)) * unit
+        time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
     }
 
     /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,

@@ -269,7 +269,8 @@ mod tests {
     fn the_kernel_chooses_as_the_libtorch_rounds_do() {
         let (feats, disp) = inputs();
         let fast = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2);
-        let reference = super::super::refine::propagate_with_libtorch(&feats, &disp, 3, &[8, 2], 2);
+        let reference =
+            super::super::refine::propagate_with_libtorch(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2);
         assert_choices_agree(&fast, &reference);
     }
 
@@ -286,7 +287,8 @@ mod tests {
         let o = (Kind::Float, Device::Cpu);
         let (images, disp) = (Tensor::rand([4, 3, 12, 40], o), Tensor::rand([4, 1, 12, 40], o) * 12.0);
         let fast = propagate_cpu(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2);
-        let reference = super::super::refine::propagate_on_images_with_libtorch(&images, &disp, 5, &[8, 2], 2);
+        let reference =
+            super::super::refine::propagate_with_libtorch(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2);
         assert_choices_agree(&fast, &reference);
     }
 

@@ -12,22 +12,18 @@ use tch::{Kind, Tensor};
 pub const SIMILARITY_SCALE: f64 = 10.0;
 
 /// `feats [2B, C, h, w]` (left views first), `disp_px [2B, 1, h, w]` in pixels of this grid;
-/// returns the refined disparity in the same units. Similarity: the features' cosine.
-pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
-    step_towards_best_match(disp_px, radius, feature_cosine(feats, 1))
-}
-
-/// [`refine`] with each pixel's cosine averaged over a `window`×`window` neighbourhood (cost
-/// aggregation, as block matching averages over a window): per-pixel cosines of learned
-/// full-resolution features choose noisily, one speckle per pixel.
-pub fn refine_windowed(feats: &Tensor, disp_px: &Tensor, radius: i64, window: i64) -> Tensor {
+/// returns the refined disparity in the same units. Similarity: the features' cosine, averaged over
+/// a `window`×`window` neighbourhood (1 = none; cost aggregation, as block matching averages over a
+/// window: per-pixel cosines of learned full-resolution features choose noisily, one speckle per
+/// pixel).
+pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64, window: i64) -> Tensor {
     step_towards_best_match(disp_px, radius, feature_cosine(feats, window))
 }
 
 /// The cosine of each pixel's feature vector with the other view's at its match x ∓ d (sampled
 /// bilinearly), averaged over a `window`×`window` neighbourhood (1 = none):
 /// `similarity(left_view, d [B, 1, h, w], target) → [B, 1, h, w]` in [−1, 1].
-fn feature_cosine(feats: &Tensor, window: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
+pub(crate) fn feature_cosine(feats: &Tensor, window: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = feats.size()[0] / 2;
     let f = unit_vectors(feats);
     let (fl, fr) = (f.narrow(0, 0, b), f.narrow(0, b, b));
@@ -78,48 +74,41 @@ fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) ->
 /// One round per entry of `jumps`, in order, and `sweeps` passes over them: long jumps first reach
 /// across a wide halo (a wheel's spokes), short ones settle the edge, as jump flooding does.
 /// `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
-/// On the CPU by one pass per round (`model/plan/propagation.rs`).
 pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps: &[i64], sweeps: i64) -> Tensor {
-    match images.device() {
-        tch::Device::Cpu => propagate_cpu(images, disp_px, Similarity::Zncc { patch }, jumps, sweeps),
-        _ => propagate_on_images_with_libtorch(images, disp_px, patch, jumps, sweeps),
-    }
-}
-
-/// [`propagate_on_images`] through libtorch's ops (any device).
-pub(super) fn propagate_on_images_with_libtorch(
-    images: &Tensor,
-    disp_px: &Tensor,
-    patch: i64,
-    jumps: &[i64],
-    sweeps: i64,
-) -> Tensor {
-    // The images' own window statistics are the same in every round: computed once.
-    propagate(&window_zncc(images, patch), disp_px, jumps, sweeps)
+    propagate(images, disp_px, Similarity::Zncc { patch }, jumps, sweeps)
 }
 
 /// [`propagate_on_images`] with learned features `[2B, C, H, W]` (`model/plan/fine.rs`) compared by
-/// their cosine averaged over `window`×`window` pixels instead of image windows; on the CPU by
-/// one pass per round (`model/plan/propagation.rs`).
+/// their cosine averaged over `window`×`window` pixels instead of image windows.
 pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, window: i64, jumps: &[i64], sweeps: i64) -> Tensor {
-    match feats.device() {
-        tch::Device::Cpu => propagate_cpu(feats, disp_px, Similarity::Cosine { window }, jumps, sweeps),
-        _ => propagate_with_libtorch(feats, disp_px, window, jumps, sweeps),
+    propagate(feats, disp_px, Similarity::Cosine { window }, jumps, sweeps)
+}
+
+/// Propagation on the CPU by one pass per round (`model/plan/propagation.rs`), elsewhere through
+/// libtorch's ops.
+fn propagate(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, jumps: &[i64], sweeps: i64) -> Tensor {
+    match maps.device() {
+        tch::Device::Cpu => propagate_cpu(maps, disp_px, similarity, jumps, sweeps),
+        _ => propagate_with_libtorch(maps, disp_px, similarity, jumps, sweeps),
     }
 }
 
-/// [`propagate_on_features`] through libtorch's ops (any device).
+/// [`propagate_on_images`] or [`propagate_on_features`] through libtorch's ops (any device).
 pub(super) fn propagate_with_libtorch(
-    feats: &Tensor,
+    maps: &Tensor,
     disp_px: &Tensor,
-    window: i64,
+    similarity: Similarity,
     jumps: &[i64],
     sweeps: i64,
 ) -> Tensor {
-    propagate(&feature_cosine(feats, window), disp_px, jumps, sweeps)
+    // The maps' own window statistics are the same in every round: computed once.
+    match similarity {
+        Similarity::Zncc { patch } => rounds(&window_zncc(maps, patch), disp_px, jumps, sweeps),
+        Similarity::Cosine { window } => rounds(&feature_cosine(maps, window), disp_px, jumps, sweeps),
+    }
 }
 
-fn propagate(
+fn rounds(
     similarity: &impl Fn(bool, &Tensor, Target) -> Tensor,
     disp_px: &Tensor,
     jumps: &[i64],
@@ -189,7 +178,7 @@ mod tests {
         let wide = Tensor::randn([1, 16, 4, 48 + d], (Kind::Float, Device::Cpu));
         let feats = Tensor::cat(&[wide.narrow(3, 0, 48), wide.narrow(3, d, 48)], 0); // left x ↔ right x − 6
         let coarse = Tensor::full([2, 1, 4, 48], 4.0, (Kind::Float, Device::Cpu)); // 2 px off
-        let fine = refine(&feats, &coarse, 3);
+        let fine = refine(&feats, &coarse, 3, 1);
         let left = fine.get(0).narrow(2, 8, 40);
         let right = fine.get(1).narrow(2, 0, 40);
         for t in [left, right] {
