@@ -207,6 +207,10 @@ impl RunConfig {
         if self.train.proxy_weight > 0.0 && !has_teacher {
             bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan)");
         }
+        let fine_features = self.model.plan.as_ref().is_some_and(|p| p.fine_features > 0);
+        if fine_features && self.train.proxy_weight == 0.0 {
+            bail!("model.fine_features learn from the proxy's confident matches: set train.proxy_weight");
+        }
         Ok(())
     }
 }
@@ -336,6 +340,9 @@ mod tests {
             (r#"{"variant":"hnet-plan","model":{"propagation_jumps":[]}}"#, "model.propagation_jumps"),
             (r#"{"variant":"hnet-plan","model":{"lr_check":-1}}"#, "model.lr_check"),
             (r#"{"variant":"hnet","model":{"lr_check":1}}"#, "model.lr_check"),
+            (r#"{"variant":"hnet","model":{"edge_refinement":16}}"#, "model.edge_refinement"),
+            (r#"{"variant":"hnet-plan","model":{"edge_refinement":65}}"#, "model.edge_refinement"),
+            (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
         ] {
             let e = err(json);
             assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");

@@ -7,6 +7,7 @@
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
 use crate::model::plan::consistency::consistent;
+use crate::model::plan::fine::WINDOW;
 use crate::model::plan::refine::feature_cosine;
 use crate::warp::Target;
 use tch::{Kind, Tensor};
@@ -60,15 +61,16 @@ impl Proxy {
 impl Proxy {
     /// MC-CNN's training of matching features (Žbontar & LeCun 2016) with the teacher's confident
     /// matches for labels: on each confident pixel, the cosine of its feature vector with the
-    /// other view's at the teacher's match must beat the cosine at each of [`NEGATIVE_OFFSETS`]
-    /// from it by [`FEATURE_MARGIN`] (a hinge). Propagation compares candidates from anywhere in
+    /// other view's at the teacher's match, averaged over the window propagation compares
+    /// ([`WINDOW`]), must beat the cosine at each of [`NEGATIVE_OFFSETS`] from it by
+    /// [`FEATURE_MARGIN`] (a hinge). Propagation compares candidates from anywhere in
     /// the band, which a loss on the last ±2 px step alone never teaches the features to tell
     /// apart. `feats [2B, C, H, W]` at the teacher's size.
     pub fn feature_margin(&self, feats: &Tensor) -> Tensor {
         let px = disp_to_pixels(&self.disp, self.width);
         let b = px.size()[0] / 2;
         let (left, right) = (px.narrow(0, 0, b), px.narrow(0, b, b));
-        let cosine = feature_cosine(feats, 1);
+        let cosine = feature_cosine(feats, WINDOW);
         let cosine_at = |offset: f64| {
             Tensor::cat(
                 &[cosine(true, &(&left + offset), Target::Left), cosine(false, &(&right + offset), Target::Right)],

@@ -175,6 +175,12 @@ struct ModelKeys {
     /// step; 0..=8, needs `fine_features`.
     #[serde(default)]
     fine_propagation_rounds: i64,
+    /// Learned edge-aware refinement of the full-resolution disparity (`model/plan/edge.rs`,
+    /// StereoNet's), this many channels: a dilated residual network sees each view's image, its
+    /// disparity and the photometric error of the other view warped by it, and corrects the
+    /// disparity, in training as at inference. 0 = off; 0..=64.
+    #[serde(default)]
+    edge_refinement: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -237,6 +243,7 @@ pub struct PlanConfig {
     pub refine_radius: i64,
     pub fine_features: i64,
     pub fine_propagation_rounds: i64,
+    pub edge_refinement: i64,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -255,6 +262,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 refine_radius: k.refine_radius,
                 fine_features: k.fine_features,
                 fine_propagation_rounds: k.fine_propagation_rounds,
+                edge_refinement: k.edge_refinement,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -267,6 +275,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("refine_radius", k.refine_radius != 0),
                     ("fine_features", k.fine_features != 0),
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
+                    ("edge_refinement", k.edge_refinement != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("border_fill", k.border_fill),
@@ -329,6 +338,7 @@ impl From<ModelConfig> for ModelKeys {
             propagation_jumps: p.propagation_jumps,
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,
+            edge_refinement: p.edge_refinement,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,
@@ -347,6 +357,7 @@ impl PlanConfig {
             refine_radius: 0,
             fine_features: 0,
             fine_propagation_rounds: 0,
+            edge_refinement: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
@@ -394,6 +405,9 @@ impl PlanConfig {
         }
         if self.fine_propagation_rounds > 0 && self.fine_features == 0 {
             bail!("model.fine_propagation_rounds compares learned features: set model.fine_features");
+        }
+        if !(0..=64).contains(&self.edge_refinement) {
+            bail!("model.edge_refinement must be in 0..=64 channels, got {}", self.edge_refinement);
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

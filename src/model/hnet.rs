@@ -14,6 +14,7 @@ use super::fusion::StereoFusion;
 use super::layers::split_views;
 use super::plan::band::band_pixels;
 use super::plan::consistency::fill_inconsistent;
+use super::plan::edge::EdgeRefinement;
 use super::plan::fine::{FineFeatures, WINDOW};
 use super::plan::median::median_filter;
 use super::plan::occlusion::fill_border_occlusions;
@@ -40,6 +41,8 @@ pub struct HNet {
     decoder_attention: Vec<Option<MutualAttention>>,
     /// `hnet-plan`'s learned full-resolution matching features, when `model.fine_features` > 0.
     fine: Option<FineFeatures>,
+    /// `hnet-plan`'s learned edge refinement, when `model.edge_refinement` > 0.
+    edge: Option<EdgeRefinement>,
 }
 
 /// One attention block's matching matrix M^{l→r} for the first pair of a batch: `[h, w, w]`
@@ -59,6 +62,9 @@ pub struct HNetOutput {
     pub readout: Option<Tensor>,
     /// The learned full-resolution matching features `[2B, C, H, W]`, when the network has them.
     pub fine_features: Option<Tensor>,
+    /// The decoder's own full-resolution disparity when the learned features' matching replaced
+    /// it in `disps[0]`: that matching passes it no gradient, so the loss sees it as well.
+    pub decoder_full: Option<Tensor>,
 }
 
 impl HNetOutput {
@@ -68,10 +74,12 @@ impl HNetOutput {
     }
 
     /// What the loss of Eq. 9 sees: the (left, right) disparities of the first `scales` scales,
-    /// then the plan's read-out (trained by view synthesis too, so the matching learns directly).
+    /// then the plan's read-out (trained by view synthesis too, so the matching learns directly) and
+    /// the decoder's own full-resolution output where learned features' matching replaced it.
     pub fn loss_disps(&self, scales: usize) -> Vec<(Tensor, Tensor)> {
         let mut v: Vec<_> = (0..scales.min(self.disps.len())).map(|s| self.views(s)).collect();
         v.extend(self.readout.as_ref().map(split_views));
+        v.extend(self.decoder_full.as_ref().map(split_views));
         v
     }
 }
@@ -186,6 +194,11 @@ impl HNet {
                 .as_ref()
                 .filter(|p| p.fine_features > 0)
                 .map(|p| FineFeatures::new(vs / "fine", p.fine_features)),
+            edge: cfg
+                .plan
+                .as_ref()
+                .filter(|p| p.edge_refinement > 0)
+                .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement)),
         }
     }
 
@@ -279,11 +292,17 @@ impl HNet {
         };
         let mut disps =
             self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
-        let mut fine_features = None;
+        let (mut fine_features, mut decoder_full) = (None, None);
         if let (Some(fine), Some(plan)) = (&self.fine, plan) {
             let feats = time("fine features", || fine.forward(&x));
-            disps[0] = self.match_on_fine_features(&feats, &disps[0], plan, &units);
+            let matched = self.match_on_fine_features(&feats, &disps[0], plan, &units);
+            decoder_full = Some(sides.crop(std::mem::replace(&mut disps[0], matched)));
             fine_features = Some(sides.crop(feats));
+        }
+        if let Some(edge) = &self.edge {
+            let unit = units.per_pixel(units.padded_w);
+            let refined = time("edge refinement", || edge.forward(&x, &(&disps[0] / unit))) * unit;
+            disps[0] = refined.clamp_min(1.0 / stages.max_depth);
         }
         let post = plan.filter(|p| p.has_post_processing());
         if let (Some(Recording::Teacher(t)), Some(plan)) = (&mut record, post) {
@@ -300,6 +319,7 @@ impl HNet {
             disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
             readout: readout.map(|r| sides.crop(r)),
             fine_features,
+            decoder_full,
         }
     }
 
@@ -382,8 +402,14 @@ impl HNet {
 
     /// The decoder's full-resolution disparity (network units, padded grid) propagated and stepped
     /// on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
+    /// Features and disparity are detached here. The features learn from the proxy's hinge alone
+    /// ([`crate::loss::proxy::Proxy::feature_margin`]), as MC-CNN's from labelled matches: the
+    /// photometric loss reached them only through the last ±2 px step and made them worse. Through
+    /// propagation a source pixel's disparity took the loss of every pixel that copied it, and the
+    /// decoder's output turned to speckle within 50 steps (docs/experiments.md §15, §16).
     fn match_on_fine_features(&self, feats: &Tensor, disp: &Tensor, plan: &PlanConfig, units: &Units) -> Tensor {
         let unit = units.per_pixel(units.padded_w);
+        let (feats, disp) = (&feats.detach(), &disp.detach());
         let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
         time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
@@ -692,21 +718,29 @@ mod tests {
     }
 
     #[test]
-    fn learned_full_resolution_features_are_trained_through_the_output_and_change_it() {
+    fn learned_full_resolution_features_learn_from_the_hinge_alone_and_change_the_output() {
         tch::manual_seed(11);
         let vs = nn::VarStore::new(Device::Cpu);
         let cfg =
             ModelConfig::preset(Variant::HnetPlan).with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
         let net = HNet::new(&vs.root(), &cfg);
         let (l, r) = images(1, 64, 128);
-        // The full-resolution output (what the loss sees) carries a gradient to every fine weight.
-        let out = net.forward_t(&l, &r, Mode::Train);
-        out.disps[0].sum(Kind::Float).backward();
         let fine: Vec<_> = vs.variables().into_iter().filter(|(n, _)| n.starts_with("fine.")).collect();
         assert_eq!(fine.len(), 8, "four convolutions' weights and biases");
+        let grad = |t: &Tensor| match t.grad() {
+            g if g.defined() => g.abs().sum(Kind::Float).double_value(&[]),
+            _ => 0.0,
+        };
+        let fine_grad = || fine.iter().map(|(_, t)| grad(t)).sum::<f64>();
+        // The full-resolution output's loss does not reach the features; the hinge on them reaches
+        // every fine weight.
+        let (out, teacher) = net.forward_with_teacher(&l, &r, 128);
+        out.disps[0].sum(Kind::Float).backward();
+        assert_eq!(fine_grad(), 0.0, "the output's loss reached the fine features");
+        let teacher = crate::loss::proxy::Proxy::new(&teacher, 128, 1.0);
+        teacher.feature_margin(out.fine_features.as_ref().unwrap()).backward();
         for (name, t) in &fine {
-            let g = t.grad();
-            assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name} gets no gradient");
+            assert!(grad(t) > 0.0, "{name} gets no gradient from the hinge");
         }
         // The stage moves the output off the decoder's: without it the same weights read otherwise.
         let plain = cfg.clone().with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (0, 0));

@@ -16,12 +16,13 @@ pub struct Conv2d {
     pub conv: nn::Conv2D,
     stride: i64,
     padding: i64,
+    dilation: i64,
 }
 
 impl Conv2d {
     pub fn new(vs: nn::Path, c_in: i64, c_out: i64, k: i64, cfg: nn::ConvConfig) -> Self {
-        let (stride, padding) = (cfg.stride, cfg.padding);
-        Conv2d { conv: nn::conv2d(vs, c_in, c_out, k, cfg), stride, padding }
+        let (stride, padding, dilation) = (cfg.stride, cfg.padding, cfg.dilation);
+        Conv2d { conv: nn::conv2d(vs, c_in, c_out, k, cfg), stride, padding, dilation }
     }
 }
 
@@ -30,12 +31,12 @@ impl Conv2d {
     /// precision.
     fn forward_with(&self, x: &Tensor, ws: &Tensor, bs: Option<&Tensor>) -> Tensor {
         match current() {
-            Precision::Fp32 => x.conv2d(ws, bs, [self.stride], [self.padding], [1], 1),
+            Precision::Fp32 => x.conv2d(ws, bs, [self.stride], [self.padding], [self.dilation], 1),
             Precision::Bf16 => {
                 let bf = |t: &Tensor| t.to_kind(Kind::BFloat16);
                 let (xb, wb) = (channels_last(&bf(x)), channels_last(&bf(ws)));
                 let bias = bs.map(bf);
-                xb.conv2d(&wb, bias.as_ref(), [self.stride], [self.padding], [1], 1).to_kind(Kind::Float)
+                xb.conv2d(&wb, bias.as_ref(), [self.stride], [self.padding], [self.dilation], 1).to_kind(Kind::Float)
             }
         }
     }
