@@ -5,7 +5,8 @@ given and with OpenCV SGBM (blockSize 5, 3-way mode, holes filled from the left)
 table of the standard depth metrics (per-image means, ground truth in (1e-3, 80) m, predictions
 clamped to that range, as `hnet eval` does).
 
-    scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--network-only] [--json out.json] RUN...
+    scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--network-only] [--json out.json]
+                        [--pictures out.png] RUN...
 """
 import argparse, json, os, subprocess, sys, tempfile
 import numpy as np
@@ -85,6 +86,25 @@ def sgbm_disparity(left, right, num_disp):
     return fill_from_left(d)
 
 
+def colour(depth, fb):
+    """Disparity (fb / depth) as a magma picture, 0 to the nearest object's (3 m) disparity."""
+    d = np.clip(fb / np.maximum(np.nan_to_num(depth, nan=MAX_D), MIN_D) / (fb / 3.0), 0.0, 1.0)
+    return cv2.applyColorMap((d * 255).astype(np.uint8), cv2.COLORMAP_MAGMA)
+
+
+def pictures(path, lefts, columns, fb, rows=4):
+    """One row per pair (the first `rows`): the left image, then each column's depth, labelled."""
+    out = []
+    for i in range(min(rows, len(lefts))):
+        out.append(np.concatenate([lefts[i]] + [colour(c[1][i], fb) for c in columns], 1))
+    grid = np.concatenate(out, 0)
+    w = lefts[0].shape[1]
+    head = np.zeros((18, grid.shape[1], 3), np.uint8)
+    for k, label in enumerate(["left image"] + [c[0] for c in columns]):
+        cv2.putText(head, label[-40:], (k * w + 3, 13), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (255, 255, 255), 1)
+    cv2.imwrite(path, np.concatenate([head, grid], 0))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", nargs="*", help="hnet run or checkpoint folders")
@@ -98,6 +118,7 @@ def main():
                     help="also score each run with only its trained stages (hnet predict --network-only)")
     ap.add_argument("--breakdown", action="store_true", help="also print where each run's abs_rel comes from")
     ap.add_argument("--json", help="write the table as JSON here")
+    ap.add_argument("--pictures", help="write the first 4 pairs' depth, truth, SGBM and each run, to this PNG")
     ap.add_argument("--work", help="folder for the rendered pairs and predictions (default: a temporary one)")
     a = ap.parse_args()
     work = a.work or tempfile.mkdtemp(prefix="hnet-accuracy-")
@@ -109,16 +130,19 @@ def main():
     names = sorted(f[:-4] for f in os.listdir(os.path.join(data, "left")) if f.endswith(".png"))
     gts = [cv2.imread(os.path.join(data, "depth_left", n + ".png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0 for n in names]
     rows = {}
+    columns = [("ground truth", [np.where(g > 0, g, MAX_D) for g in gts])]
     if not a.no_sgbm:
         max_disp = fx * baseline / 3.0  # nearest object 3 m
         num_disp = int(np.ceil((max_disp + 8) / 16.0) * 16)
-        ms = []
+        ms, sgbm = [], []
         for n, gt in zip(names, gts):
             l = cv2.imread(os.path.join(data, "left", n + ".png"))
             r = cv2.imread(os.path.join(data, "right", n + ".png"))
             d = sgbm_disparity(l, r, num_disp)
-            ms.append(metrics(gt, fx * baseline / np.maximum(d, 0.1)))
+            sgbm.append(fx * baseline / np.maximum(d, 0.1))
+            ms.append(metrics(gt, sgbm[-1]))
         rows[f"SGBM (blockSize 5, 3-way, {num_disp} disparities)"] = mean(ms)
+        columns.append(("SGBM", sgbm))
     modes = [("", [])] + ([(" (network only)", ["--network-only"])] if a.network_only else [])
     for i, run in enumerate(a.runs):
         for j, (label, flags) in enumerate(modes):
@@ -129,6 +153,7 @@ def main():
             preds = [np.load(os.path.join(out, n + "_depth.npy")) for n in names]
             name = run + label
             rows[name] = mean([metrics(gt, p) for gt, p in zip(gts, preds)])
+            columns.append((os.path.basename(os.path.normpath(run)) + label, preds))
             if a.breakdown:
                 print(f"\nwhere {name}'s abs_rel {rows[name]['abs_rel']:.4f} comes from:")
                 for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline).items():
@@ -141,6 +166,10 @@ def main():
         print(f"| {name} | " + " | ".join(f"{m[k]:.4f}" if k != "sq_rel" else f"{m[k]:.3f}" for k in keys) + " |")
     if a.json:
         json.dump(rows, open(a.json, "w"), indent=2)
+    if a.pictures:
+        lefts = [cv2.imread(os.path.join(data, "left", n + ".png")) for n in names]
+        pictures(a.pictures, lefts, columns, fx * baseline)
+        print(f"\npictures: {a.pictures}")
 
 
 if __name__ == "__main__":
