@@ -718,7 +718,7 @@ mod tests {
     }
 
     #[test]
-    fn learned_full_resolution_features_learn_from_the_hinge_alone_and_change_the_output() {
+    fn learned_features_learn_from_the_hinge_alone_the_decoder_from_its_own_output() {
         tch::manual_seed(11);
         let vs = nn::VarStore::new(Device::Cpu);
         let cfg =
@@ -732,11 +732,18 @@ mod tests {
             _ => 0.0,
         };
         let fine_grad = || fine.iter().map(|(_, t)| grad(t)).sum::<f64>();
-        // The full-resolution output's loss does not reach the features; the hinge on them reaches
-        // every fine weight.
+        // The matched output passes no gradient, to the features or to the decoder (without an
+        // edge refinement after it, nothing of it trains), so the loss also sees the decoder's own
+        // full-resolution output: four scales, the read-out and that one.
         let (out, teacher) = net.forward_with_teacher(&l, &r, 128);
-        out.disps[0].sum(Kind::Float).backward();
-        assert_eq!(fine_grad(), 0.0, "the output's loss reached the fine features");
+        assert!(!out.disps[0].requires_grad(), "the matched output passes a gradient");
+        let head = vs.variables().into_iter().find(|(n, _)| n == "decoder.dispconv_0.conv.weight").unwrap().1;
+        let outputs = out.loss_disps(4);
+        assert_eq!(outputs.len(), 6);
+        outputs[5].0.sum(Kind::Float).backward();
+        assert!(grad(&head) > 0.0, "the decoder's own output is not in the loss");
+        assert_eq!(fine_grad(), 0.0, "the decoder's output passed a gradient to the fine features");
+        // The hinge on the features reaches every fine weight.
         let teacher = crate::loss::proxy::Proxy::new(&teacher, 128, 1.0);
         teacher.feature_margin(out.fine_features.as_ref().unwrap()).backward();
         for (name, t) in &fine {
