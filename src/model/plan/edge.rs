@@ -4,7 +4,7 @@
 //! a correction in pixels. It learns in training what the weightless post-processing does at
 //! inference (snapping disparity edges to image edges, replacing isolated wrong matches, filling
 //! the side without a match), from the photometric and proxy losses.
-use super::super::layers::Conv2d;
+use super::super::layers::{split_views, Conv2d};
 use crate::warp::{reconstruct, Target};
 use tch::{nn, nn::Module, Tensor};
 
@@ -54,9 +54,7 @@ impl EdgeRefinement {
     /// `images [2B, 3, H, W]` in [0, 1] and `disp_px [2B, 1, H, W]` in pixels (left views first);
     /// returns the refined disparity in pixels.
     pub fn forward(&self, images: &Tensor, disp_px: &Tensor) -> Tensor {
-        let b = images.size()[0] / 2;
-        let (left, right) = (images.narrow(0, 0, b), images.narrow(0, b, b));
-        let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
+        let ((left, right), (dl, dr)) = (split_views(images), split_views(disp_px));
         let warped = Tensor::cat(&[reconstruct(&right, &dl, Target::Left), reconstruct(&left, &dr, Target::Right)], 0);
         let x = Tensor::cat(&[(images - 0.45) / 0.225, disp_px * DISPARITY_SCALE, (images - warped) / 0.225], 1);
         let mut y = self.stem.forward(&x).leaky_relu();
@@ -72,6 +70,11 @@ mod tests {
     use super::*;
     use tch::{Device, Kind};
 
+    /// The output convolution as after some training (it starts at zero).
+    fn start_moved(net: &mut EdgeRefinement) {
+        tch::no_grad(|| net.out.conv.ws.copy_(&(Tensor::randn_like(&net.out.conv.ws) * 0.1)));
+    }
+
     #[test]
     fn starts_as_the_identity_and_every_weight_learns_once_it_moves() {
         tch::manual_seed(3);
@@ -83,9 +86,7 @@ mod tests {
         let fresh = net.forward(&images, &disp);
         assert!((&fresh - &disp).abs().max().double_value(&[]) < 1e-7, "a fresh refinement changes the disparity");
         // Once the output convolution is not zero, the loss reaches every weight and the disparity.
-        tch::no_grad(|| {
-            let _ = net.out.conv.ws.copy_(&(Tensor::randn_like(&net.out.conv.ws) * 0.1));
-        });
+        start_moved(&mut net);
         let disp = disp.set_requires_grad(true);
         net.forward(&images, &disp).square().sum(Kind::Float).backward();
         for (name, t) in vs.variables() {
@@ -100,9 +101,7 @@ mod tests {
         tch::manual_seed(4);
         let vs = nn::VarStore::new(Device::Cpu);
         let mut net = EdgeRefinement::new(vs.root(), 8);
-        tch::no_grad(|| {
-            let _ = net.out.conv.ws.copy_(&(Tensor::randn_like(&net.out.conv.ws) * 0.1));
-        });
+        start_moved(&mut net);
         let o = (Kind::Float, Device::Cpu);
         let left = Tensor::rand([1, 3, 16, 32], o);
         let disp = Tensor::full([2, 1, 16, 32], 3.0, o);
