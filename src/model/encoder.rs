@@ -2,7 +2,7 @@
 //! (`conv1`, `bn1`, `layer1.0.conv1`, …, `layer4.1.downsample.1`) so a torchvision `resnet18`
 //! state dict saved as safetensors loads with `VarStore::load`. Multi-scale features as in
 //! monodepth2: 1/2 (64), 1/4 (64), 1/8 (128), 1/16 (256), 1/32 (512) channels.
-use super::layers::Conv2d;
+use super::layers::{normalise_image, Conv2d};
 use tch::{nn, nn::ModuleT, Tensor};
 
 /// Channels of the five feature levels.
@@ -82,7 +82,7 @@ impl ResnetEncoder {
 
     /// Level 0 (1/2 resolution) from an image in [0, 1], normalised as (x − 0.45) / 0.225.
     pub fn stem(&self, image: &Tensor, train: bool) -> Tensor {
-        let x = (image - 0.45) / 0.225;
+        let x = normalise_image(image);
         x.apply(&self.conv1).apply_t(&self.bn1, train).relu()
     }
 

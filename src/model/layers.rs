@@ -123,6 +123,14 @@ pub fn upsample_nearest_to(x: &Tensor, h: i64, w: i64) -> Tensor {
     x.upsample_nearest2d([h, w], None, None)
 }
 
+/// Images in [0, 1] normalised as monodepth2's encoder expects: (x − 0.45) / 0.225.
+pub fn normalise_image(image: &Tensor) -> Tensor {
+    (image - 0.45) / IMAGE_STD
+}
+
+/// The spread [`normalise_image`] divides by (also the scale of image differences fed to a network).
+pub const IMAGE_STD: f64 = 0.225;
+
 /// Splits a batch `[2B, …]` holding (left, right) into its halves.
 pub fn split_views(x: &Tensor) -> (Tensor, Tensor) {
     let b = x.size()[0] / 2;

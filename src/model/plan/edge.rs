@@ -4,7 +4,7 @@
 //! a correction in pixels. It learns in training what the weightless post-processing does at
 //! inference (snapping disparity edges to image edges, replacing isolated wrong matches, filling
 //! the side without a match), from the photometric and proxy losses.
-use super::super::layers::{split_views, Conv2d};
+use super::super::layers::{normalise_image, split_views, Conv2d, IMAGE_STD};
 use crate::warp::{reconstruct, Target};
 use tch::{nn, nn::Module, Tensor};
 
@@ -56,7 +56,7 @@ impl EdgeRefinement {
     pub fn forward(&self, images: &Tensor, disp_px: &Tensor) -> Tensor {
         let ((left, right), (dl, dr)) = (split_views(images), split_views(disp_px));
         let warped = Tensor::cat(&[reconstruct(&right, &dl, Target::Left), reconstruct(&left, &dr, Target::Right)], 0);
-        let x = Tensor::cat(&[(images - 0.45) / 0.225, disp_px * DISPARITY_SCALE, (images - warped) / 0.225], 1);
+        let x = Tensor::cat(&[normalise_image(images), disp_px * DISPARITY_SCALE, (images - warped) / IMAGE_STD], 1);
         let mut y = self.stem.forward(&x).leaky_relu();
         for (a, b) in &self.blocks {
             y = (&y + b.forward(&a.forward(&y).leaky_relu())).leaky_relu();

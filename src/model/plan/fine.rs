@@ -4,7 +4,7 @@
 //! compare the two views' vectors by their cosine, averaged over a window (`model/plan/refine.rs`). Both run in training as at
 //! inference, so the finest matching is learned from the photometric and proxy losses instead of
 //! being fixed windows of the raw images.
-use crate::model::layers::{ConvBlock, ReflectConv3x3};
+use crate::model::layers::{normalise_image, ConvBlock, ReflectConv3x3};
 use tch::{nn, nn::Module, Tensor};
 
 /// Side of the window the two views' cosines are averaged over before propagation and the step
@@ -31,7 +31,7 @@ impl FineFeatures {
 
     /// Features `[N, C, H, W]` of images `[N, 3, H, W]` in [0, 1] (normalised as the encoder's).
     pub fn forward(&self, images: &Tensor) -> Tensor {
-        let x = (images - 0.45) / 0.225;
+        let x = normalise_image(images);
         let x = self.blocks.iter().fold(x, |x, b| b.forward(&x));
         self.out.forward(&x)
     }
