@@ -53,6 +53,10 @@ pub struct TrainConfig {
     pub proxy_weight: f64,
     /// The left-right check threshold in pixels for the proxy's confident matches.
     pub proxy_check_px: f64,
+    /// The proxy's teacher is the full inference, its left-right check's fill included, and it
+    /// teaches every pixel: the side one camera does not see learns the background's disparity
+    /// that the fill gives it, where view synthesis has nothing to say.
+    pub proxy_fill: bool,
 }
 
 impl Default for TrainConfig {
@@ -81,6 +85,7 @@ impl Default for TrainConfig {
             checkpoint_every: 0,
             proxy_weight: 0.0,
             proxy_check_px: 1.0,
+            proxy_fill: false,
         }
     }
 }
@@ -210,6 +215,13 @@ impl RunConfig {
         let fine_features = self.model.plan.as_ref().is_some_and(|p| p.fine_features > 0);
         if fine_features && self.train.proxy_weight == 0.0 {
             bail!("model.fine_features learn from the proxy's confident matches: set train.proxy_weight");
+        }
+        if self.train.proxy_fill && self.train.proxy_weight == 0.0 {
+            bail!("train.proxy_fill is a setting of proxy supervision: set train.proxy_weight");
+        }
+        let lr_check = self.model.plan.as_ref().is_some_and(|p| p.lr_check > 0.0);
+        if self.train.proxy_fill && !lr_check {
+            bail!("train.proxy_fill fills what the left-right check fails: set model.lr_check");
         }
         Ok(())
     }
@@ -343,6 +355,13 @@ mod tests {
             (r#"{"variant":"hnet","model":{"edge_refinement":16}}"#, "model.edge_refinement"),
             (r#"{"variant":"hnet-plan","model":{"edge_refinement":65}}"#, "model.edge_refinement"),
             (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
+            (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),
+            (
+                r#"{"variant":"hnet-plan","train":{"proxy_fill":true,"proxy_weight":1},"model":{"lr_check":0}}"#,
+                "model.lr_check",
+            ),
+            (r#"{"variant":"hnet-plan","model":{"edge_cost_radius":2}}"#, "model.edge_refinement"),
+            (r#"{"variant":"hnet-plan","model":{"edge_refinement":8,"edge_cost_radius":9}}"#, "model.edge_cost_radius"),
         ] {
             let e = err(json);
             assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");

@@ -196,6 +196,13 @@ fn resume_keeps_the_flags_given_and_refuses_a_new_image_size() {
         .map(|v| v["step"].as_i64().unwrap())
         .collect();
     assert_eq!(steps, vec![1, 2, 3, 4]);
+    // A fresh run into the same folder would overwrite its checkpoints: refused, nothing touched.
+    let before = std::fs::read_to_string(run.join("checkpoints/latest")).unwrap();
+    let out = train(&cfg, &run, false).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--resume") && !err.contains("panicked"), "{err}");
+    assert_eq!(std::fs::read_to_string(run.join("checkpoints/latest")).unwrap(), before);
+    assert_eq!(std::fs::read_to_string(run.join("metrics.jsonl")).unwrap(), log);
     let mut resized = train(&cfg, &run, true);
     resized.args(["--width", "128"]);
     let out = resized.output().unwrap();

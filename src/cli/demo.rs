@@ -72,6 +72,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     let steps = (cfg.train.epochs * cfg.train.steps_per_epoch.max(1)) as i64;
     let run_dir = args.run_dir.clone().unwrap_or_else(|| crate::train::default_run_dir("demo"));
     let _lock = crate::train::lock::lock_run_dir(&run_dir)?;
+    crate::train::refuse_existing_run(&run_dir)?;
     let (train_set, val_set) = source::synthetic(&cfg.train);
     let val_set = val_set.expect("synthetic data has a validation set");
     println!(

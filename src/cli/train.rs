@@ -4,7 +4,7 @@ use crate::data::pairs::PairsOptions;
 use crate::train::checkpoint::resume_point;
 use crate::train::lock::lock_run_dir;
 use crate::train::source::{self, DataSource};
-use crate::train::{default_run_dir, install_interrupt_handler, train, TrainOptions, Trainer};
+use crate::train::{default_run_dir, install_interrupt_handler, refuse_existing_run, train, TrainOptions, Trainer};
 use anyhow::{bail, Context, Result};
 use clap::Args;
 use std::path::PathBuf;
@@ -122,6 +122,7 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let _lock = lock_run_dir(&run_dir)?;
     let (cfg, mut trainer) = match (&args.resume, fresh_cfg) {
         (None, Some(cfg)) => {
+            refuse_existing_run(&run_dir)?;
             let trainer = Trainer::new(&cfg, device)?;
             (cfg, trainer)
         }

@@ -19,6 +19,8 @@ pub struct ProxyConfig {
     pub weight: f64,
     /// Left-right check threshold (image pixels) a teacher pixel must pass to be used.
     pub check_px: f64,
+    /// The teacher fills the pixels that fail the check and teaches all of them (`train.proxy_fill`).
+    pub fill: bool,
 }
 
 /// The teacher's disparities and which of their pixels are confident.
@@ -37,6 +39,12 @@ impl Proxy {
     pub fn new(disp: &Tensor, disparity_width: i64, check_px: f64) -> Self {
         let px = disp_to_pixels(disp, disparity_width);
         Proxy { disp: disp.detach(), mask: consistent(&px, check_px).to_kind(Kind::Float), width: disparity_width }
+    }
+
+    /// From a teacher whose left-right check has already filled the pixels it failed: every pixel
+    /// is taught.
+    pub fn everywhere(disp: &Tensor, disparity_width: i64) -> Self {
+        Proxy { disp: disp.detach(), mask: disp.ones_like(), width: disparity_width }
     }
 
     /// Fraction of pixels the teacher is sure of.
@@ -117,6 +125,24 @@ mod tests {
         // whatever the others read.
         let off = (&same.0 * 1.5, &same.1 * 1.5);
         assert!((teacher.loss(&[off]).double_value(&[]) - 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn a_filled_teacher_teaches_every_pixel() {
+        // The teacher of the test above, its inconsistent pixels taken as filled: a student 1.5×
+        // off everywhere costs 2 px on every pixel, those the check would fail included, and the
+        // coverage is whole.
+        let (h, w) = (2, 16);
+        let o = (Kind::Float, Device::Cpu);
+        let px = Tensor::full([2, 1, h, w], 4.0, o);
+        let _ = px.narrow(0, 1, 1).narrow(3, 8, 1).fill_(9.0);
+        let unit = crate::model::depth::pixels_to_disp(1.0, w);
+        let teacher = Proxy::everywhere(&(&px * unit), w);
+        assert_eq!(teacher.coverage(), 1.0);
+        let student = (teacher.disp.narrow(0, 0, 1) * 1.5, teacher.disp.narrow(0, 1, 1) * 1.5);
+        // Mean of 0.5 · d over all pixels: 2 px, but 4.5 px at the right view's 9 px column.
+        let expected = (2.0 * (2 * h * w - h) as f64 + 4.5 * h as f64) / (2 * h * w) as f64;
+        assert!((teacher.loss(&[student]).double_value(&[]) - expected).abs() < 1e-4);
     }
 
     #[test]

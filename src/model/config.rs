@@ -181,6 +181,11 @@ struct ModelKeys {
     /// disparity, in training as at inference. 0 = off; 0..=64.
     #[serde(default)]
     edge_refinement: i64,
+    /// The edge refinement also sees a local cost volume: the ZNCC of 5×5 image windows with the
+    /// other view's at the match shifted by −R … R pixels (`model/plan/edge.rs`), as RAFT-Stereo
+    /// looks its correlation up around the estimate. 0 = off; 0..=8, needs `edge_refinement`.
+    #[serde(default)]
+    edge_cost_radius: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -244,6 +249,7 @@ pub struct PlanConfig {
     pub fine_features: i64,
     pub fine_propagation_rounds: i64,
     pub edge_refinement: i64,
+    pub edge_cost_radius: i64,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -263,6 +269,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 fine_features: k.fine_features,
                 fine_propagation_rounds: k.fine_propagation_rounds,
                 edge_refinement: k.edge_refinement,
+                edge_cost_radius: k.edge_cost_radius,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -276,6 +283,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("fine_features", k.fine_features != 0),
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
                     ("edge_refinement", k.edge_refinement != 0),
+                    ("edge_cost_radius", k.edge_cost_radius != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("border_fill", k.border_fill),
@@ -339,6 +347,7 @@ impl From<ModelConfig> for ModelKeys {
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,
             edge_refinement: p.edge_refinement,
+            edge_cost_radius: p.edge_cost_radius,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,
@@ -358,6 +367,7 @@ impl PlanConfig {
             fine_features: 0,
             fine_propagation_rounds: 0,
             edge_refinement: 0,
+            edge_cost_radius: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
@@ -408,6 +418,12 @@ impl PlanConfig {
         }
         if !(0..=64).contains(&self.edge_refinement) {
             bail!("model.edge_refinement must be in 0..=64 channels, got {}", self.edge_refinement);
+        }
+        if !(0..=8).contains(&self.edge_cost_radius) {
+            bail!("model.edge_cost_radius must be in 0..=8 pixels, got {}", self.edge_cost_radius);
+        }
+        if self.edge_cost_radius > 0 && self.edge_refinement == 0 {
+            bail!("model.edge_cost_radius is an input of the edge refinement: set model.edge_refinement");
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

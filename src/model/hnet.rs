@@ -96,7 +96,7 @@ enum Recording<'a> {
     /// Every attention block's matching matrix (for pictures).
     Attention(&'a mut Vec<AttentionRecord>),
     /// The teacher of proxy supervision.
-    Teacher(&'a mut Option<Tensor>),
+    Teacher { disp: &'a mut Option<Tensor>, fill: bool },
 }
 
 /// Network disparity units on the padded input: d = 1/D of an image `disparity_width` wide.
@@ -198,7 +198,7 @@ impl HNet {
                 .plan
                 .as_ref()
                 .filter(|p| p.edge_refinement > 0)
-                .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement)),
+                .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement, p.edge_cost_radius)),
         }
     }
 
@@ -227,9 +227,16 @@ impl HNet {
     }
 
     /// A training forward that also returns the teacher of proxy supervision (`loss/proxy.rs`):
-    /// the network's own full-resolution disparity, post-processed as at inference without the
-    /// left-right fill (the loss checks the views itself), computed without a graph.
-    pub fn forward_with_teacher(&self, left: &Tensor, right: &Tensor, disparity_width: i64) -> (HNetOutput, Tensor) {
+    /// the network's own full-resolution disparity, post-processed as at inference, computed
+    /// without a graph. Without `fill` the left-right check is left out (the loss checks the views
+    /// itself); with it, the teacher is the full inference, the check's fill included.
+    pub fn forward_with_teacher(
+        &self,
+        left: &Tensor,
+        right: &Tensor,
+        disparity_width: i64,
+        fill: bool,
+    ) -> (HNetOutput, Tensor) {
         let mut teacher = None;
         let out = self.forward_inner(
             &self.cfg,
@@ -237,7 +244,7 @@ impl HNet {
             right,
             Mode::Train,
             disparity_width,
-            Some(Recording::Teacher(&mut teacher)),
+            Some(Recording::Teacher { disp: &mut teacher, fill }),
         );
         (out, teacher.expect("proxy supervision needs post-processing stages (checked with the config)"))
     }
@@ -305,8 +312,8 @@ impl HNet {
             disps[0] = refined.clamp_min(1.0 / stages.max_depth);
         }
         let post = plan.filter(|p| p.has_post_processing());
-        if let (Some(Recording::Teacher(t)), Some(plan)) = (&mut record, post) {
-            let teacher = PlanConfig { lr_check: 0.0, ..plan.clone() };
+        if let (Some(Recording::Teacher { disp: t, fill }), Some(plan)) = (&mut record, post) {
+            let teacher = PlanConfig { lr_check: if *fill { plan.lr_check } else { 0.0 }, ..plan.clone() };
             let band = stages.disparity_band;
             **t = Some(
                 sides.crop(tch::no_grad(|| self.post_process(&x, &disps[0].detach(), &teacher, band, &sides, &units))),
@@ -735,7 +742,7 @@ mod tests {
         // The matched output passes no gradient, to the features or to the decoder (without an
         // edge refinement after it, nothing of it trains), so the loss also sees the decoder's own
         // full-resolution output: four scales, the read-out and that one.
-        let (out, teacher) = net.forward_with_teacher(&l, &r, 128);
+        let (out, teacher) = net.forward_with_teacher(&l, &r, 128, false);
         assert!(!out.disps[0].requires_grad(), "the matched output passes a gradient");
         let head = vs.variables().into_iter().find(|(n, _)| n == "decoder.dispconv_0.conv.weight").unwrap().1;
         let outputs = out.loss_disps(4);

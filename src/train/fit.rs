@@ -41,6 +41,19 @@ pub struct TrainOptions {
 }
 
 /// A new run's folder when none is named: `runs/<name>-<unix time>`.
+/// A fresh run may not start in a folder that holds a run's checkpoints: it would overwrite them
+/// and mix its metrics into theirs.
+pub fn refuse_existing_run(run_dir: &Path) -> Result<()> {
+    if run_dir.join("checkpoints").join("latest").is_file() {
+        bail!(
+            "run folder {} already holds a run's checkpoints: continue it with `--resume {}`, or give another --run-dir",
+            run_dir.display(),
+            run_dir.display()
+        );
+    }
+    Ok(())
+}
+
 pub fn default_run_dir(name: &str) -> PathBuf {
     let secs = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map(|d| d.as_secs()).unwrap_or(0);
     PathBuf::from("runs").join(format!("{name}-{secs}"))

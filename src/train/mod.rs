@@ -8,5 +8,5 @@ pub mod source;
 pub mod trainer;
 pub mod validate;
 
-pub use fit::{default_run_dir, install_interrupt_handler, train, TrainOptions, TrainSummary};
+pub use fit::{default_run_dir, install_interrupt_handler, refuse_existing_run, train, TrainOptions, TrainSummary};
 pub use trainer::{Batch, StepLoss, Trainer};

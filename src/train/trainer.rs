@@ -40,8 +40,12 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
     let (out, proxy) = match loss_cfg.proxy {
         None => (net.forward_crop(&batch.left_in, &batch.right_in, Mode::Train, width), None),
         Some(p) => {
-            let (out, teacher) = net.forward_with_teacher(&batch.left_in, &batch.right_in, width);
-            (out, Some((p, Proxy::new(&teacher, width, p.check_px))))
+            let (out, teacher) = net.forward_with_teacher(&batch.left_in, &batch.right_in, width, p.fill);
+            let teacher = match p.fill {
+                true => Proxy::everywhere(&teacher, width),
+                false => Proxy::new(&teacher, width, p.check_px),
+            };
+            (out, Some((p, teacher)))
         }
     };
     let disps = out.loss_disps(loss_cfg.scales);
@@ -65,8 +69,11 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
 }
 
 pub fn loss_config(cfg: &RunConfig) -> LossConfig {
-    let proxy = (cfg.train.proxy_weight > 0.0)
-        .then_some(ProxyConfig { weight: cfg.train.proxy_weight, check_px: cfg.train.proxy_check_px });
+    let proxy = (cfg.train.proxy_weight > 0.0).then_some(ProxyConfig {
+        weight: cfg.train.proxy_weight,
+        check_px: cfg.train.proxy_check_px,
+        fill: cfg.train.proxy_fill,
+    });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,
         smoothness: cfg.train.smoothness,

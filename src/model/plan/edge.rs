@@ -3,8 +3,12 @@
 //! view's image, its disparity and the photometric error of the other view warped by it, and adds
 //! a correction in pixels. It learns in training what the weightless post-processing does at
 //! inference (snapping disparity edges to image edges, replacing isolated wrong matches, filling
-//! the side without a match), from the photometric and proxy losses.
+//! the side without a match), from the photometric and proxy losses. Optionally it also sees a
+//! local cost volume around its disparity, the ZNCC of image windows at −R … R pixels from the
+//! match, so that it can learn to match to a fraction of a pixel, as RAFT-Stereo's update reads
+//! its correlation looked up around the estimate.
 use super::super::layers::{normalise_image, split_views, Conv2d, IMAGE_STD};
+use super::refine::window_zncc;
 use crate::warp::{reconstruct, Target};
 use tch::{nn, nn::Module, Tensor};
 
@@ -13,8 +17,11 @@ use tch::{nn, nn::Module, Tensor};
 const DILATIONS: [i64; 6] = [1, 2, 4, 8, 1, 1];
 
 /// Input planes: the view's image (3), its disparity (1) and the photometric error of the other
-/// view warped to it (3).
+/// view warped to it (3); the cost volume's 2R + 1 come after them.
 const INPUTS: i64 = 7;
+
+/// Side of the image windows whose ZNCC makes the cost volume (the post-processing step's).
+const COST_PATCH: i64 = 5;
 
 /// Disparity in pixels → the network's input scale (of order one for the synthetic world's and
 /// KITTI's disparities at 320 wide).
@@ -25,6 +32,8 @@ pub struct EdgeRefinement {
     stem: Conv2d,
     blocks: Vec<(Conv2d, Conv2d)>,
     out: Conv2d,
+    /// R of the cost volume's −R … R shifts; 0 = none.
+    cost_radius: i64,
 }
 
 fn conv3x3(vs: nn::Path, c_in: i64, c_out: i64, dilation: i64) -> Conv2d {
@@ -32,9 +41,9 @@ fn conv3x3(vs: nn::Path, c_in: i64, c_out: i64, dilation: i64) -> Conv2d {
 }
 
 impl EdgeRefinement {
-    /// `channels` wide throughout; the output convolution starts at zero, so a fresh network's
-    /// disparity is the decoder's.
-    pub fn new(vs: nn::Path, channels: i64) -> Self {
+    /// `channels` wide throughout, with a cost volume of `cost_radius` (0 = none); the output
+    /// convolution starts at zero, so a fresh network's disparity is the decoder's.
+    pub fn new(vs: nn::Path, channels: i64, cost_radius: i64) -> Self {
         let blocks = DILATIONS
             .iter()
             .enumerate()
@@ -45,9 +54,10 @@ impl EdgeRefinement {
             .collect();
         let zero = nn::ConvConfig { padding: 1, ws_init: nn::Init::Const(0.0), ..Default::default() };
         EdgeRefinement {
-            stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
+            stem: conv3x3(&vs / "stem", INPUTS + cost_planes(cost_radius), channels, 1),
             blocks,
             out: Conv2d::new(&vs / "out", channels, 1, 3, zero),
+            cost_radius,
         }
     }
 
@@ -56,13 +66,41 @@ impl EdgeRefinement {
     pub fn forward(&self, images: &Tensor, disp_px: &Tensor) -> Tensor {
         let ((left, right), (dl, dr)) = (split_views(images), split_views(disp_px));
         let warped = Tensor::cat(&[reconstruct(&right, &dl, Target::Left), reconstruct(&left, &dr, Target::Right)], 0);
-        let x = Tensor::cat(&[normalise_image(images), disp_px * DISPARITY_SCALE, (images - warped) / IMAGE_STD], 1);
+        let mut planes = vec![normalise_image(images), disp_px * DISPARITY_SCALE, (images - warped) / IMAGE_STD];
+        if self.cost_radius > 0 {
+            planes.push(tch::no_grad(|| local_cost_volume(images, &disp_px.detach(), self.cost_radius)));
+        }
+        let x = Tensor::cat(&planes, 1);
         let mut y = self.stem.forward(&x).leaky_relu();
         for (a, b) in &self.blocks {
             y = (&y + b.forward(&a.forward(&y).leaky_relu())).leaky_relu();
         }
         disp_px + self.out.forward(&y)
     }
+}
+
+/// Planes of a cost volume of radius `radius` (0 = none).
+fn cost_planes(radius: i64) -> i64 {
+    match radius {
+        0 => 0,
+        r => 2 * r + 1,
+    }
+}
+
+/// For each view of `images [2B, 3, H, W]` and its disparity `disp_px [2B, 1, H, W]` (pixels, left
+/// views first), the ZNCC of each pixel's window with the other view's at its match moved by
+/// δ = −`radius` … `radius` pixels: `[2B, 2·radius + 1, H, W]` in [−1, 1]. A lookup without a
+/// gradient (RAFT-Stereo's too): what it teaches is where to move, not how to move the lookup.
+pub fn local_cost_volume(images: &Tensor, disp_px: &Tensor, radius: i64) -> Tensor {
+    let zncc = window_zncc(images, COST_PATCH);
+    let (dl, dr) = split_views(disp_px);
+    let view = |left_view: bool, d: &Tensor, target: Target| {
+        Tensor::cat(
+            &(-radius..=radius).map(|delta| zncc(left_view, &(d + delta as f64), target)).collect::<Vec<_>>(),
+            1,
+        )
+    };
+    Tensor::cat(&[view(true, &dl, Target::Left), view(false, &dr, Target::Right)], 0)
 }
 
 #[cfg(test)]
@@ -79,7 +117,7 @@ mod tests {
     fn starts_as_the_identity_and_every_weight_learns_once_it_moves() {
         tch::manual_seed(3);
         let vs = nn::VarStore::new(Device::Cpu);
-        let mut net = EdgeRefinement::new(vs.root(), 8);
+        let mut net = EdgeRefinement::new(vs.root(), 8, 0);
         let o = (Kind::Float, Device::Cpu);
         let images = Tensor::rand([4, 3, 24, 40], o);
         let disp = Tensor::rand([4, 1, 24, 40], o) * 6.0;
@@ -96,11 +134,52 @@ mod tests {
     }
 
     #[test]
+    fn the_cost_volume_peaks_at_the_true_match() {
+        // Right view = left shifted by 5 px; from a 3 px estimate the best window is at δ = +2
+        // (left view: match at x − 3 − 2) and, for the right view, at δ = +2 too (x + 3 + 2).
+        tch::manual_seed(5);
+        let o = (Kind::Float, Device::Cpu);
+        let wide = Tensor::rand([1, 3, 12, 64 + 5], o);
+        let pair = Tensor::cat(&[wide.narrow(3, 0, 64), wide.narrow(3, 5, 64)], 0);
+        let cost = local_cost_volume(&pair, &Tensor::full([2, 1, 12, 64], 3.0, o), 3);
+        assert_eq!(cost.size(), [2, 7, 12, 64]);
+        // Inside, away from the sides where a match falls off the image and the rows' ends.
+        let best = cost.narrow(2, 3, 6).narrow(3, 12, 40).argmax(1, false);
+        let at_plus_two = best.eq(3 + 2).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+        assert!(at_plus_two > 0.99, "only {at_plus_two:.3} of the pixels peak at δ = +2");
+        let peak = cost.narrow(1, 5, 1).narrow(2, 3, 6).narrow(3, 12, 40).mean(Kind::Float).double_value(&[]);
+        assert!(peak > 0.99, "ZNCC at the true match is {peak:.3}, not 1");
+    }
+
+    #[test]
+    fn with_a_cost_volume_every_weight_learns_and_the_correction_depends_on_it() {
+        tch::manual_seed(6);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let mut net = EdgeRefinement::new(vs.root(), 8, 2);
+        start_moved(&mut net);
+        let o = (Kind::Float, Device::Cpu);
+        let images = Tensor::rand([2, 3, 16, 32], o);
+        let disp = Tensor::full([2, 1, 16, 32], 3.0, o);
+        net.forward(&images, &disp).square().sum(Kind::Float).backward();
+        for (name, t) in vs.variables() {
+            assert!(t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name} gets no gradient");
+        }
+        // The stem's weights on the cost planes (the last 5 inputs) are what reads them: zeroed,
+        // the output changes.
+        let with = net.forward(&images, &disp);
+        tch::no_grad(|| {
+            let _ = net.stem.conv.ws.narrow(1, INPUTS, 5).zero_();
+        });
+        let without = net.forward(&images, &disp);
+        assert!((with - without).abs().max().double_value(&[]) > 1e-5, "the cost volume does not reach the output");
+    }
+
+    #[test]
     fn sees_the_other_view_through_the_photometric_error() {
         // The same left image and disparity with two different right images give different outputs.
         tch::manual_seed(4);
         let vs = nn::VarStore::new(Device::Cpu);
-        let mut net = EdgeRefinement::new(vs.root(), 8);
+        let mut net = EdgeRefinement::new(vs.root(), 8, 0);
         start_moved(&mut net);
         let o = (Kind::Float, Device::Cpu);
         let left = Tensor::rand([1, 3, 16, 32], o);

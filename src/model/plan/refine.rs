@@ -42,7 +42,7 @@ pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i
 
 /// The ZNCC of each pixel's `patch`×`patch` window with the other view's window at its match
 /// x ∓ d: `similarity(left_view, d [B, 1, H, W], target) → [B, 1, H, W]` in [−1, 1].
-fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
+pub(crate) fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor, Target) -> Tensor {
     let b = images.size()[0] / 2;
     let window_mean = move |t: &Tensor| box_mean(t.shallow_clone(), patch);
     let sum_channels = |t: Tensor| t.sum_dim_intlist(1i64, true, Kind::Float);
