@@ -57,6 +57,9 @@ pub struct TrainConfig {
     /// teaches every pixel: the side one camera does not see learns the background's disparity
     /// that the fill gives it, where view synthesis has nothing to say.
     pub proxy_fill: bool,
+    /// The proxy term pulls only the full-resolution output, the one `--network-only` returns,
+    /// instead of the mean over every output scale and the read-out (where it is one part in five).
+    pub proxy_full_only: bool,
 }
 
 impl Default for TrainConfig {
@@ -86,6 +89,7 @@ impl Default for TrainConfig {
             proxy_weight: 0.0,
             proxy_check_px: 1.0,
             proxy_fill: false,
+            proxy_full_only: false,
         }
     }
 }
@@ -216,8 +220,10 @@ impl RunConfig {
         if fine_features && self.train.proxy_weight == 0.0 {
             bail!("model.fine_features learn from the proxy's confident matches: set train.proxy_weight");
         }
-        if self.train.proxy_fill && self.train.proxy_weight == 0.0 {
-            bail!("train.proxy_fill is a setting of proxy supervision: set train.proxy_weight");
+        for (key, on) in [("proxy_fill", self.train.proxy_fill), ("proxy_full_only", self.train.proxy_full_only)] {
+            if on && self.train.proxy_weight == 0.0 {
+                bail!("train.{key} is a setting of proxy supervision: set train.proxy_weight");
+            }
         }
         let lr_check = self.model.plan.as_ref().is_some_and(|p| p.lr_check > 0.0);
         if self.train.proxy_fill && !lr_check {
@@ -356,6 +362,7 @@ mod tests {
             (r#"{"variant":"hnet-plan","model":{"edge_refinement":65}}"#, "model.edge_refinement"),
             (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
             (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),
+            (r#"{"variant":"hnet-plan","train":{"proxy_full_only":true}}"#, "train.proxy_weight"),
             (
                 r#"{"variant":"hnet-plan","train":{"proxy_fill":true,"proxy_weight":1},"model":{"lr_check":0}}"#,
                 "model.lr_check",

@@ -6,6 +6,7 @@ use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
+use hnet::loss::proxy::Proxy;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
@@ -209,4 +210,38 @@ fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
     assert!(err.contains("step-00000000"), "names the last good checkpoint: {err}");
     let m = load_model(dir.path(), Device::Cpu).unwrap();
     assert_eq!(m.meta.step, 0);
+}
+
+#[test]
+fn with_proxy_full_only_the_proxy_term_measures_the_full_resolution_output_alone() {
+    // The first step's proxy term, against the teacher's distance to the full-resolution output
+    // alone and to every output, computed here from the same start.
+    let setup = |full_only: bool| {
+        tch::manual_seed(0);
+        let mut cfg = tiny(Variant::HnetPlan);
+        cfg.train.proxy_weight = 0.5;
+        cfg.train.proxy_full_only = full_only;
+        cfg.validate().unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &cfg.model);
+        (cfg, vs, net)
+    };
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let stepped = |full_only: bool| {
+        let (cfg, vs, net) = setup(full_only);
+        let mut opt = Adam::new(&vs, 1e-4);
+        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap().0
+    };
+    let (cfg, _vs, net) = setup(false);
+    let (out, teacher) = net.forward_with_teacher(&l, &r, 96, false);
+    let teacher = Proxy::new(&teacher, 96, cfg.train.proxy_check_px);
+    let outputs = out.loss_disps(cfg.train.scales);
+    let by_hand = |o: &[(Tensor, Tensor)]| teacher.loss(o).double_value(&[]);
+    let (full, all) = (by_hand(&outputs[..1]), by_hand(&outputs));
+    assert!((full - all).abs() > 1e-3, "the outputs are equally far from the teacher: {full} px");
+    for (full_only, expected) in [(true, full), (false, all)] {
+        let got = stepped(full_only);
+        assert!((got - expected).abs() < 1e-4, "proxy_full_only {full_only}: {got} px, by hand {expected} px");
+    }
 }

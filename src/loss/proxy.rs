@@ -21,6 +21,8 @@ pub struct ProxyConfig {
     pub check_px: f64,
     /// The teacher fills the pixels that fail the check and teaches all of them (`train.proxy_fill`).
     pub fill: bool,
+    /// Only the full-resolution output is pulled (`train.proxy_full_only`).
+    pub full_only: bool,
 }
 
 /// The teacher's disparities and which of their pixels are confident.

@@ -51,7 +51,8 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
     let disps = out.loss_disps(loss_cfg.scales);
     let mut terms = time("loss", || stereo_loss(loss_cfg, &disps, &batch.left, &batch.right));
     let proxy = proxy.map(|(p, teacher)| {
-        let mut term = teacher.loss(&disps);
+        // The full-resolution output is the first of the outputs.
+        let mut term = teacher.loss(if p.full_only { &disps[..1] } else { &disps });
         if let Some(feats) = &out.fine_features {
             term += teacher.feature_margin(feats);
         }
@@ -73,6 +74,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         weight: cfg.train.proxy_weight,
         check_px: cfg.train.proxy_check_px,
         fill: cfg.train.proxy_fill,
+        full_only: cfg.train.proxy_full_only,
     });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,
