@@ -107,16 +107,22 @@ mod tests {
     use super::*;
     use tch::Device;
 
+    const H: i64 = 2;
+    const W: i64 = 16;
+
+    /// Left and right views `[2, 1, H, W]` (network units) of a constant 4 px shift, except the
+    /// right view's column 8, which reads 9 px.
+    fn shift_with_an_outlier() -> Tensor {
+        let px = Tensor::full([2, 1, H, W], 4.0, (Kind::Float, Device::Cpu));
+        let _ = px.narrow(0, 1, 1).narrow(3, 8, 1).fill_(9.0);
+        px * crate::model::depth::pixels_to_disp(1.0, W)
+    }
+
     #[test]
     fn only_confident_pixels_pull_and_a_perfect_student_costs_nothing() {
-        // Left and right views of a constant 4 px shift agree; a right view that reads 9 px at one
-        // column makes the left pixels that land there fail the check.
-        let (h, w) = (2, 16);
-        let o = (Kind::Float, Device::Cpu);
-        let px = Tensor::full([2, 1, h, w], 4.0, o);
-        let _ = px.narrow(0, 1, 1).narrow(3, 8, 1).fill_(9.0);
-        let unit = crate::model::depth::pixels_to_disp(1.0, w);
-        let teacher = Proxy::new(&(&px * unit), w, 1.0);
+        // The views agree but at the right view's outlier: the left pixels that land there fail
+        // the check.
+        let teacher = Proxy::new(&shift_with_an_outlier(), W, 1.0);
         let mask = teacher.mask.get(0).get(0);
         assert_eq!(mask.get(0).int64_value(&[12]), 0, "left x 12 lands on the right view's outlier at 8");
         assert_eq!(mask.get(0).int64_value(&[6]), 1);
@@ -134,16 +140,11 @@ mod tests {
         // The teacher of the test above, its inconsistent pixels taken as filled: a student 1.5×
         // off everywhere costs 2 px on every pixel, those the check would fail included, and the
         // coverage is whole.
-        let (h, w) = (2, 16);
-        let o = (Kind::Float, Device::Cpu);
-        let px = Tensor::full([2, 1, h, w], 4.0, o);
-        let _ = px.narrow(0, 1, 1).narrow(3, 8, 1).fill_(9.0);
-        let unit = crate::model::depth::pixels_to_disp(1.0, w);
-        let teacher = Proxy::everywhere(&(&px * unit), w);
+        let teacher = Proxy::everywhere(&shift_with_an_outlier(), W);
         assert_eq!(teacher.coverage(), 1.0);
         let student = (teacher.disp.narrow(0, 0, 1) * 1.5, teacher.disp.narrow(0, 1, 1) * 1.5);
         // Mean of 0.5 · d over all pixels: 2 px, but 4.5 px at the right view's 9 px column.
-        let expected = (2.0 * (2 * h * w - h) as f64 + 4.5 * h as f64) / (2 * h * w) as f64;
+        let expected = (2.0 * (2 * H * W - H) as f64 + 4.5 * H as f64) / (2 * H * W) as f64;
         assert!((teacher.loss(&[student]).double_value(&[]) - expected).abs() < 1e-4);
     }
 
