@@ -272,8 +272,11 @@ fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
         .status
         .success());
     let data = format!("pairs:{}", pairs.display());
+    let runs = std::cell::Cell::new(0);
     let train = |extra: &[&str]| {
-        let run = dir.path().join("run");
+        // A run folder each: a fresh run may not start where another left its checkpoints.
+        runs.set(runs.get() + 1);
+        let run = dir.path().join(format!("run{}", runs.get()));
         let mut a = vec![
             "train",
             "--variant",
