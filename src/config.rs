@@ -369,6 +369,8 @@ mod tests {
             ),
             (r#"{"variant":"hnet-plan","model":{"edge_cost_radius":2}}"#, "model.edge_refinement"),
             (r#"{"variant":"hnet-plan","model":{"edge_refinement":8,"edge_cost_radius":9}}"#, "model.edge_cost_radius"),
+            (r#"{"variant":"hnet-plan","model":{"gru_iterations":9}}"#, "model.gru_iterations"),
+            (r#"{"variant":"hnet","model":{"gru_iterations":2}}"#, "model.gru_iterations"),
         ] {
             let e = err(json);
             assert!(e.contains(key) && e.contains("cfg.json"), "{json}: {e}");

@@ -186,6 +186,12 @@ struct ModelKeys {
     /// looks its correlation up around the estimate. 0 = off; 0..=8, needs `edge_refinement`.
     #[serde(default)]
     edge_cost_radius: i64,
+    /// Iterations of RAFT-Stereo's refinement on the 1/4 grid (`model/plan/iterative.rs`): a
+    /// ConvGRU reads the correlation of learned features looked up around the decoder's 1/4
+    /// disparity, moves it, and upsamples it by learned convex weights; its last iteration is the
+    /// full-resolution output, and the loss sees every iteration. 0 = off; 0..=8.
+    #[serde(default)]
+    gru_iterations: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -250,6 +256,7 @@ pub struct PlanConfig {
     pub fine_propagation_rounds: i64,
     pub edge_refinement: i64,
     pub edge_cost_radius: i64,
+    pub gru_iterations: i64,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -270,6 +277,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 fine_propagation_rounds: k.fine_propagation_rounds,
                 edge_refinement: k.edge_refinement,
                 edge_cost_radius: k.edge_cost_radius,
+                gru_iterations: k.gru_iterations,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -284,6 +292,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
                     ("edge_refinement", k.edge_refinement != 0),
                     ("edge_cost_radius", k.edge_cost_radius != 0),
+                    ("gru_iterations", k.gru_iterations != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("border_fill", k.border_fill),
@@ -348,6 +357,7 @@ impl From<ModelConfig> for ModelKeys {
             fine_propagation_rounds: p.fine_propagation_rounds,
             edge_refinement: p.edge_refinement,
             edge_cost_radius: p.edge_cost_radius,
+            gru_iterations: p.gru_iterations,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,
@@ -368,6 +378,7 @@ impl PlanConfig {
             fine_propagation_rounds: 0,
             edge_refinement: 0,
             edge_cost_radius: 0,
+            gru_iterations: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
@@ -424,6 +435,9 @@ impl PlanConfig {
         }
         if self.edge_cost_radius > 0 && self.edge_refinement == 0 {
             bail!("model.edge_cost_radius is an input of the edge refinement: set model.edge_refinement");
+        }
+        if !(0..=8).contains(&self.gru_iterations) {
+            bail!("model.gru_iterations must be in 0..=8, got {}", self.gru_iterations);
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

@@ -16,6 +16,7 @@ use super::plan::band::band_pixels;
 use super::plan::consistency::fill_inconsistent;
 use super::plan::edge::EdgeRefinement;
 use super::plan::fine::{FineFeatures, WINDOW};
+use super::plan::iterative::{IterativeRefinement, FACTOR};
 use super::plan::median::median_filter;
 use super::plan::occlusion::fill_border_occlusions;
 use super::plan::padding::SidePadding;
@@ -25,6 +26,11 @@ use crate::image_io::resize_bilinear;
 use crate::profile::{time, Section};
 use anyhow::{bail, Result};
 use tch::{nn, nn::Module, Tensor};
+
+/// The decoder scale (1/4) whose features and disparity the iterative refinement starts from; the
+/// encoder level before it (`feats[ITERATIVE_SCALE - 1]`) is on the same grid.
+const ITERATIVE_SCALE: usize = 2;
+const _: () = assert!(1 << ITERATIVE_SCALE == FACTOR);
 
 /// Smallest input side: the 1/32 level must keep 2 pixels for the decoder's reflection padding.
 pub const MIN_INPUT_SIDE: i64 = 64;
@@ -43,6 +49,8 @@ pub struct HNet {
     fine: Option<FineFeatures>,
     /// `hnet-plan`'s learned edge refinement, when `model.edge_refinement` > 0.
     edge: Option<EdgeRefinement>,
+    /// `hnet-plan`'s iterative refinement on the 1/4 grid, when `model.gru_iterations` > 0.
+    iterative: Option<IterativeRefinement>,
 }
 
 /// One attention block's matching matrix M^{l→r} for the first pair of a batch: `[h, w, w]`
@@ -65,6 +73,8 @@ pub struct HNetOutput {
     /// The decoder's own full-resolution disparity when the learned features' matching replaced
     /// it in `disps[0]`: that matching passes it no gradient, so the loss sees it as well.
     pub decoder_full: Option<Tensor>,
+    /// The iterative refinement's full-resolution outputs before its last (which is `disps[0]`).
+    pub iterations: Vec<Tensor>,
 }
 
 impl HNetOutput {
@@ -75,11 +85,13 @@ impl HNetOutput {
 
     /// What the loss of Eq. 9 sees: the (left, right) disparities of the first `scales` scales,
     /// then the plan's read-out (trained by view synthesis too, so the matching learns directly) and
-    /// the decoder's own full-resolution output where learned features' matching replaced it.
+    /// the decoder's own full-resolution output where learned features' matching replaced it, and
+    /// the iterative refinement's earlier iterations (RAFT-Stereo's loss on every iteration).
     pub fn loss_disps(&self, scales: usize) -> Vec<(Tensor, Tensor)> {
         let mut v: Vec<_> = (0..scales.min(self.disps.len())).map(|s| self.views(s)).collect();
         v.extend(self.readout.as_ref().map(split_views));
         v.extend(self.decoder_full.as_ref().map(split_views));
+        v.extend(self.iterations.iter().map(split_views));
         v
     }
 }
@@ -199,6 +211,15 @@ impl HNet {
                 .as_ref()
                 .filter(|p| p.edge_refinement > 0)
                 .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement, p.edge_cost_radius)),
+            iterative: cfg.plan.as_ref().filter(|p| p.gru_iterations > 0).map(|p| {
+                let level = ITERATIVE_SCALE;
+                IterativeRefinement::new(
+                    vs / "iterative",
+                    ENCODER_CHANNELS[level - 1],
+                    DECODER_CHANNELS[level],
+                    p.gru_iterations,
+                )
+            }),
         }
     }
 
@@ -293,12 +314,26 @@ impl HNet {
             let unit = units.per_pixel(px.size()[3]);
             px * unit
         });
+        // Each view's own features on the 1/4 grid, before fusion mixes the views: what the
+        // iterative refinement's correlation compares.
+        let matching = feats[ITERATIVE_SCALE - 1].shallow_clone();
         let feats = match self.cfg.siamese {
             true => time("fusion", || feats.iter().zip(&self.fusion).map(|(f, fuse)| fuse.forward(f)).collect()),
             false => feats,
         };
-        let mut disps =
-            self.decode(&feats, readout.as_ref(), (x.size()[2], units.padded_w), image_w, stages, &units, &mut attend);
+        let full = (x.size()[2], units.padded_w);
+        let (mut disps, context) = self.decode(&feats, readout.as_ref(), full, image_w, stages, &units, &mut attend);
+        let mut iterations = Vec::new();
+        if let Some(gru) = &self.iterative {
+            let start = &disps[ITERATIVE_SCALE] / units.per_pixel(disps[ITERATIVE_SCALE].size()[3]);
+            let unit = units.per_pixel(units.padded_w);
+            let to_full = |px: Tensor| (upsample_px(&px, full.0, full.1) * unit).clamp_min(1.0 / stages.max_depth);
+            iterations = time("iterative refinement", || gru.forward(&matching, &context, &start))
+                .into_iter()
+                .map(to_full)
+                .collect();
+            disps[0] = iterations.pop().expect("at least one iteration (checked with the config)");
+        }
         let (mut fine_features, mut decoder_full) = (None, None);
         if let (Some(fine), Some(plan)) = (&self.fine, plan) {
             let feats = time("fine features", || fine.forward(&x));
@@ -327,6 +362,7 @@ impl HNet {
             readout: readout.map(|r| sides.crop(r)),
             fine_features,
             decoder_full,
+            iterations: iterations.into_iter().map(|d| sides.crop(d)).collect(),
         }
     }
 
@@ -368,7 +404,8 @@ impl HNet {
     }
 
     /// The Siamese decoder and its heads: sigmoid disparities (§3.1), or for `hnet-plan` the
-    /// read-out plus a bounded residual. Scales 0 … 3, on the padded grid.
+    /// read-out plus a bounded residual. Scales 0 … 3, on the padded grid, and the decoder's
+    /// features at scale [`ITERATIVE_SCALE`].
     #[allow(clippy::too_many_arguments)]
     fn decode(
         &self,
@@ -379,16 +416,20 @@ impl HNet {
         stages: &ModelConfig,
         units: &Units,
         attend: &mut Attend,
-    ) -> Vec<Tensor> {
+    ) -> (Vec<Tensor>, Tensor) {
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
         let guide = readout.map(|d| d * (10.0 / (image_w as f64 * units.per_pixel(units.padded_w))));
         let mut y = feats[4].shallow_clone();
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
+        let mut context = Tensor::new();
         for i in (0..5).rev() {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
             y = time("decoder", || self.decoder.up_block(i, &y, skip, full, guide.as_ref()));
             if let Some(att) = &self.decoder_attention[i] {
                 y = attend.run(att, &y, format!("decoder block {i} (1/{})", 1 << i)).0;
+            }
+            if i == ITERATIVE_SCALE {
+                context = y.shallow_clone();
             }
             if i < NUM_SCALES {
                 let _decoder = Section::new("decoder");
@@ -404,7 +445,7 @@ impl HNet {
                 };
             }
         }
-        disps
+        (disps, context)
     }
 
     /// The decoder's full-resolution disparity (network units, padded grid) propagated and stepped
@@ -531,8 +572,11 @@ mod tests {
         // Every preset, and hnet-plan padded at the sides and refined on the image grid.
         let padded = ModelConfig { side_padding: 32, ..ModelConfig::preset(Variant::HnetPlan) }
             .with_plan(|p| p.refine_image_patch = 5);
-        let configs =
-            Variant::ALL.map(|v| (v.name(), ModelConfig::preset(v))).into_iter().chain([("hnet-plan padded", padded)]);
+        let iterative = ModelConfig::preset(Variant::HnetPlan).with_plan(|p| p.gru_iterations = 2);
+        let configs = Variant::ALL
+            .map(|v| (v.name(), ModelConfig::preset(v)))
+            .into_iter()
+            .chain([("hnet-plan padded", padded), ("hnet-plan iterative", iterative)]);
         for (v, cfg) in configs {
             let vs = nn::VarStore::new(Device::Cpu);
             let net = HNet::new(&vs.root(), &cfg);
@@ -764,6 +808,44 @@ mod tests {
             tch::no_grad(|| stripped.forward_inner(&plain, &l, &r, Mode::Infer, 128, None)).disps[0].copy()
         };
         assert!((with - without).abs().max().double_value(&[]) > 1e-4, "fine features left the output unchanged");
+    }
+
+    #[test]
+    fn the_iterative_refinement_gives_the_output_and_every_iteration_reaches_the_loss() {
+        tch::manual_seed(13);
+        let vs = nn::VarStore::new(Device::Cpu);
+        // No side padding, so that the cropped 1/4 output is the grid the refinement started on.
+        let cfg = ModelConfig { side_padding: 0, ..ModelConfig::preset(Variant::HnetPlan) }
+            .with_plan(|p| p.gru_iterations = 3);
+        let net = HNet::new(&vs.root(), &cfg);
+        let (l, r) = images(1, 64, 128);
+        // Fresh, the output is the decoder's 1/4 disparity, each cell its 3×3 mean (edges
+        // repeated) spread over its 4×4 pixels: network units do not change with the grid.
+        let out = tch::no_grad(|| net.forward_t(&l, &r, Mode::Train));
+        let quarter = out.disps[ITERATIVE_SCALE].pad([1, 1, 1, 1], "replicate", None);
+        let mean = quarter.avg_pool2d([3, 3], [1, 1], [0, 0], false, true, None::<i64>);
+        let expect = mean.upsample_nearest2d([64, 128], None, None);
+        let off = (&out.disps[0] - &expect).abs().max().double_value(&[]);
+        assert!(off < 1e-6, "a fresh refinement moved the 1/4 disparity by up to {off}");
+        // Four scales, the read-out and the two earlier iterations.
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                if name.starts_with("iterative.delta.b") || name.starts_with("iterative.mask.b") {
+                    t.copy_(&(Tensor::randn_like(&t) * 0.1));
+                }
+            }
+        });
+        let out = net.forward_t(&l, &r, Mode::Train);
+        let outputs = out.loss_disps(4);
+        assert_eq!(outputs.len(), 7);
+        let gru: Vec<_> = vs.variables().into_iter().filter(|(n, _)| n.starts_with("iterative.")).collect();
+        outputs[5].0.mean(Kind::Float).backward();
+        for (name, t) in &gru {
+            let g = t.grad();
+            assert!(g.defined() && g.abs().sum(Kind::Float).double_value(&[]) > 0.0, "{name}: no gradient");
+        }
+        let encoder = vs.variables().into_iter().find(|(n, _)| n == "encoder.layer1.0.conv1.weight").unwrap().1;
+        assert!(encoder.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0, "the correlation's gradient stops");
     }
 
     #[test]
