@@ -60,6 +60,10 @@ pub struct TrainConfig {
     /// The proxy term pulls only the full-resolution output, the one `--network-only` returns,
     /// instead of the mean over every output scale and the read-out (where it is one part in five).
     pub proxy_full_only: bool,
+    /// The learned refinement stages after the decoder (`hnet-plan`'s iterative refinement, edge
+    /// refinement and full-resolution features) train at this multiple of the learning rate:
+    /// their last convolutions start at zero and at the backbone's rate move little in a short run.
+    pub refinement_lr_scale: f64,
 }
 
 impl Default for TrainConfig {
@@ -90,6 +94,7 @@ impl Default for TrainConfig {
             proxy_check_px: 1.0,
             proxy_fill: false,
             proxy_full_only: false,
+            refinement_lr_scale: 1.0,
         }
     }
 }
@@ -132,6 +137,9 @@ impl TrainConfig {
         }
         if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
             bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);
+        }
+        if !(self.refinement_lr_scale > 0.0 && self.refinement_lr_scale <= 100.0) {
+            bail!("train.refinement_lr_scale must be in (0, 100], got {}", self.refinement_lr_scale);
         }
         if !(self.proxy_check_px > 0.0 && self.proxy_check_px.is_finite()) {
             bail!("train.proxy_check_px must be a positive number of pixels, got {}", self.proxy_check_px);
@@ -370,6 +378,7 @@ mod tests {
             (r#"{"variant":"hnet-plan","model":{"edge_cost_radius":2}}"#, "model.edge_refinement"),
             (r#"{"variant":"hnet-plan","model":{"edge_refinement":8,"edge_cost_radius":9}}"#, "model.edge_cost_radius"),
             (r#"{"variant":"hnet-plan","model":{"gru_iterations":9}}"#, "model.gru_iterations"),
+            (r#"{"variant":"hnet-plan","train":{"refinement_lr_scale":0}}"#, "train.refinement_lr_scale"),
             (r#"{"variant":"hnet","model":{"gru_iterations":2}}"#, "model.gru_iterations"),
         ] {
             let e = err(json);

@@ -7,6 +7,8 @@ use tch::{nn, Kind, Tensor};
 pub struct Adam {
     /// (name, variable) of every trainable variable, sorted by name.
     params: Vec<(String, Tensor)>,
+    /// Each variable's learning rate as a multiple of `lr` (1 unless [`Adam::scale_lr`] set it).
+    lr_scale: Vec<f64>,
     m: Vec<Tensor>,
     v: Vec<Tensor>,
     pub step: i64,
@@ -22,7 +24,21 @@ impl Adam {
         params.sort_by(|a, b| a.0.cmp(&b.0));
         let m = params.iter().map(|(_, t)| Tensor::zeros_like(t)).collect();
         let v = params.iter().map(|(_, t)| Tensor::zeros_like(t)).collect();
-        Adam { params, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+        let lr_scale = vec![1.0; params.len()];
+        Adam { params, lr_scale, m, v, step: 0, lr, beta1: 0.9, beta2: 0.999, eps: 1e-8 }
+    }
+
+    /// Variables whose names start with one of `prefixes` train at `scale` × the learning rate;
+    /// returns how many there are.
+    pub fn scale_lr(&mut self, prefixes: &[&str], scale: f64) -> usize {
+        let mut n = 0;
+        for ((name, _), s) in self.params.iter().zip(&mut self.lr_scale) {
+            if prefixes.iter().any(|p| name.starts_with(p)) {
+                *s = scale;
+                n += 1;
+            }
+        }
+        n
     }
 
     /// The gradient of `loss` with respect to every variable, in the optimiser's order (undefined
@@ -66,8 +82,8 @@ impl Adam {
         let bc1 = 1.0 - self.beta1.powi(t);
         let bc2 = 1.0 - self.beta2.powi(t);
         tch::no_grad(|| {
-            for (((_, p), g), (m, v)) in self.params.iter_mut().zip(grads).zip(self.m.iter_mut().zip(self.v.iter_mut()))
-            {
+            let moments = self.m.iter_mut().zip(self.v.iter_mut());
+            for ((((_, p), g), (m, v)), scale) in self.params.iter_mut().zip(grads).zip(moments).zip(&self.lr_scale) {
                 if !g.defined() {
                     continue;
                 }
@@ -77,7 +93,7 @@ impl Adam {
                 let _ = v.lerp_(&g.square(), 1.0 - self.beta2);
                 let mut step = v.sqrt();
                 let _ = step.g_mul_scalar_(1.0 / bc2.sqrt()).g_add_scalar_(self.eps).reciprocal_();
-                let _ = step.g_mul_(&*m).g_mul_scalar_(-self.lr / bc1);
+                let _ = step.g_mul_(&*m).g_mul_scalar_(-self.lr * scale / bc1);
                 let _ = p.g_add_(&step);
             }
         });
@@ -122,6 +138,22 @@ impl Adam {
 mod tests {
     use super::*;
     use tch::Device;
+
+    #[test]
+    fn a_scaled_variable_moves_scale_times_as_far() {
+        // Adam's first step moves every entry by lr (the bias-corrected m/√v is ±1).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let a = (vs.root() / "edge").zeros("w", &[3]);
+        let b = (vs.root() / "encoder").zeros("w", &[3]);
+        let mut opt = Adam::new(&vs, 0.01);
+        assert_eq!(opt.scale_lr(&["edge."], 10.0), 1);
+        let loss = (&a + &b).sum(Kind::Float);
+        let grads = opt.gradients(&loss);
+        opt.step(&grads).unwrap();
+        let moved = |t: &Tensor| t.abs().max().double_value(&[]);
+        assert!((moved(&a) - 0.1).abs() < 1e-6, "scaled: {}", moved(&a));
+        assert!((moved(&b) - 0.01).abs() < 1e-6, "unscaled: {}", moved(&b));
+    }
 
     #[test]
     fn minimises_a_quadratic_and_round_trips() {

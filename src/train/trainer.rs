@@ -86,6 +86,20 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
     }
 }
 
+/// The learned refinement stages after the decoder, by their variables' prefixes.
+const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
+
+/// Adam over `vs` at the run's learning rate, the refinement stages at `train.refinement_lr_scale` × it.
+fn optimiser(vs: &nn::VarStore, cfg: &RunConfig) -> Adam {
+    let mut opt = Adam::new(vs, cfg.train.lr);
+    let scale = cfg.train.refinement_lr_scale;
+    if scale != 1.0 {
+        let n = opt.scale_lr(&REFINEMENT_STAGES, scale);
+        tracing::info!("{n} refinement variables train at {scale}× the learning rate");
+    }
+    opt
+}
+
 /// A network in training: its weights, Adam's state and the step count, what `hnet train` and
 /// `hnet demo` drive through [`train`].
 pub struct Trainer {
@@ -111,7 +125,7 @@ impl Trainer {
             let n = crate::model::pretrained::load_encoder(&vs, Path::new(p))?;
             tracing::info!("loaded {n} pretrained encoder tensors from {p}");
         }
-        let opt = Adam::new(&vs, cfg.train.lr);
+        let opt = optimiser(&vs, cfg);
         Ok(Trainer { cfg: cfg.clone(), vs, net, opt, step: 0, resumed_from: None })
     }
 
@@ -145,7 +159,7 @@ impl Trainer {
         let mut vs = nn::VarStore::new(device);
         let net = HNet::new(&vs.root(), &cfg.model);
         vs.load(dir.join(MODEL_FILE)).with_context(|| format!("cannot load weights from {}", dir.display()))?;
-        let mut opt = Adam::new(&vs, cfg.train.lr);
+        let mut opt = optimiser(&vs, &cfg);
         opt.load(&dir.join(OPTIMIZER_FILE))?;
         tracing::info!("resuming from {} at step {}", dir.display(), meta.step);
         Ok(Trainer { cfg, vs, net, opt, step: meta.step, resumed_from: Some(dir.to_path_buf()) })
