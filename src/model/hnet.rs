@@ -212,13 +212,8 @@ impl HNet {
                 .filter(|p| p.edge_refinement > 0)
                 .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement, p.edge_cost_radius)),
             iterative: cfg.plan.as_ref().filter(|p| p.gru_iterations > 0).map(|p| {
-                let level = ITERATIVE_SCALE;
-                IterativeRefinement::new(
-                    vs / "iterative",
-                    ENCODER_CHANNELS[level - 1],
-                    DECODER_CHANNELS[level],
-                    p.gru_iterations,
-                )
+                let (encoder_c, decoder_c) = (ENCODER_CHANNELS[ITERATIVE_SCALE - 1], DECODER_CHANNELS[ITERATIVE_SCALE]);
+                IterativeRefinement::new(vs / "iterative", encoder_c, decoder_c, p.gru_iterations)
             }),
         }
     }

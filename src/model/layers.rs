@@ -117,6 +117,18 @@ pub fn conv1x1_const(vs: nn::Path, c_in: i64, c_out: i64, bias: f64) -> Conv2d {
     Conv2d::new(vs, c_in, c_out, 1, cfg)
 }
 
+/// k×k convolution (odd k, padding k / 2 keeps the size) whose weight starts at zero: the last
+/// layer of a learned correction, so that a fresh network passes its input on unchanged.
+pub fn zero_conv(vs: nn::Path, c_in: i64, c_out: i64, k: i64) -> Conv2d {
+    Conv2d::new(
+        vs,
+        c_in,
+        c_out,
+        k,
+        nn::ConvConfig { padding: k / 2, ws_init: nn::Init::Const(0.0), ..Default::default() },
+    )
+}
+
 /// Resizes `x` to `(h, w)` with nearest-neighbour sampling (the decoder's ×2 upsampling,
 /// generalised so sizes that are not multiples of 32 still line up with the skips).
 pub fn upsample_nearest_to(x: &Tensor, h: i64, w: i64) -> Tensor {

@@ -7,7 +7,7 @@
 //! local cost volume around its disparity, the ZNCC of image windows at −R … R pixels from the
 //! match, so that it can learn to match to a fraction of a pixel, as RAFT-Stereo's update reads
 //! its correlation looked up around the estimate.
-use super::super::layers::{normalise_image, split_views, Conv2d, IMAGE_STD};
+use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d, IMAGE_STD};
 use super::refine::window_zncc;
 use crate::warp::{reconstruct, Target};
 use tch::{nn, nn::Module, Tensor};
@@ -52,11 +52,10 @@ impl EdgeRefinement {
                 (conv3x3(&b / "a", channels, channels, d), conv3x3(&b / "b", channels, channels, d))
             })
             .collect();
-        let zero = nn::ConvConfig { padding: 1, ws_init: nn::Init::Const(0.0), ..Default::default() };
         EdgeRefinement {
             stem: conv3x3(&vs / "stem", INPUTS + cost_planes(cost_radius), channels, 1),
             blocks,
-            out: Conv2d::new(&vs / "out", channels, 1, 3, zero),
+            out: zero_conv(&vs / "out", channels, 1, 3),
             cost_radius,
         }
     }

@@ -5,7 +5,7 @@
 //! (`convex.rs`). The disparity is detached between iterations, as RAFT-Stereo's, so each update
 //! learns to move towards the match from wherever the last one left it; the loss sees every
 //! iteration's output.
-use super::super::layers::Conv2d;
+use super::super::layers::{zero_conv, Conv2d};
 use super::convex::{convex_upsample, mask_channels};
 use super::correlation::{lookup, PLANES};
 use tch::{nn, nn::Module, Tensor};
@@ -36,11 +36,6 @@ pub struct IterativeRefinement {
 
 fn conv(vs: nn::Path, c_in: i64, c_out: i64, k: i64) -> Conv2d {
     Conv2d::new(vs, c_in, c_out, k, nn::ConvConfig { padding: k / 2, ..Default::default() })
-}
-
-fn zero_conv(vs: nn::Path, c_in: i64, c_out: i64, k: i64) -> Conv2d {
-    let cfg = nn::ConvConfig { padding: k / 2, ws_init: nn::Init::Const(0.0), ..Default::default() };
-    Conv2d::new(vs, c_in, c_out, k, cfg)
 }
 
 impl IterativeRefinement {
@@ -84,7 +79,7 @@ impl IterativeRefinement {
             (parts[0].tanh(), parts[1].relu())
         };
         let mut h = h0;
-        let mut disp = disp_px.detach();
+        let mut disp = disp_px.shallow_clone();
         let mut outputs = Vec::with_capacity(self.iterations as usize);
         for _ in 0..self.iterations {
             disp = disp.detach();
