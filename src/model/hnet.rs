@@ -400,7 +400,8 @@ impl HNet {
 
     /// The Siamese decoder and its heads: sigmoid disparities (§3.1), or for `hnet-plan` the
     /// read-out plus a bounded residual. Scales 0 … 3, on the padded grid, and the decoder's
-    /// features at scale [`ITERATIVE_SCALE`].
+    /// features at scale [`ITERATIVE_SCALE`]. With the iterative refinement, whose output replaces
+    /// scale 0, the full-resolution block does not run and scale 0 is left undefined.
     #[allow(clippy::too_many_arguments)]
     fn decode(
         &self,
@@ -417,7 +418,8 @@ impl HNet {
         let mut y = feats[4].shallow_clone();
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         let mut context = Tensor::new();
-        for i in (0..5).rev() {
+        let first_block = usize::from(self.iterative.is_some());
+        for i in (first_block..5).rev() {
             let skip = if i > 0 { Some(&feats[i - 1]) } else { None };
             y = time("decoder", || self.decoder.up_block(i, &y, skip, full, guide.as_ref()));
             if let Some(att) = &self.decoder_attention[i] {
