@@ -12,19 +12,14 @@ use super::depth::{pixels_to_disp, sigmoid_to_disp};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::layers::split_views;
-use super::plan::band::band_pixels;
-use super::plan::consistency::fill_inconsistent;
 use super::plan::edge::EdgeRefinement;
 use super::plan::fine::{FineFeatures, WINDOW};
 use super::plan::iterative::{IterativeRefinement, FACTOR};
-use super::plan::median::median_filter;
-use super::plan::occlusion::fill_border_occlusions;
 use super::plan::padding::SidePadding;
+use super::plan::post::post_process;
 use super::plan::readout::plan_disparity;
-use super::plan::refine::{propagate_on_features, propagate_on_images, refine, refine_on_images};
-use crate::image_io::resize_bilinear;
+use super::plan::refine::{propagate_on_features, refine};
 use crate::profile::{time, Section};
-use anyhow::{bail, Result};
 use tch::{nn, nn::Module, Tensor};
 
 /// The decoder scale (1/4) whose features and disparity the iterative refinement starts from; the
@@ -218,19 +213,6 @@ impl HNet {
         }
     }
 
-    /// Rejects a pair `[3, H, W]` the network cannot take, naming the problem (smaller than
-    /// 64×64 is fine: [`Self::predict_pair_with`] pads it).
-    pub fn check_pair(left: &Tensor, right: &Tensor) -> Result<()> {
-        let (ls, rs) = (left.size(), right.size());
-        if ls.len() != 3 || ls[0] != 3 {
-            bail!("expected images as [3, H, W], got {ls:?}");
-        }
-        if ls != rs {
-            bail!("left and right images differ in size: {ls:?} vs {rs:?}");
-        }
-        Ok(())
-    }
-
     /// Disparity maps for both views at all scales. Sizes need not be multiples of 32.
     pub fn forward_t(&self, left: &Tensor, right: &Tensor, mode: Mode) -> HNetOutput {
         self.forward_inner(&self.cfg, left, right, mode, left.size()[3], None)
@@ -240,6 +222,12 @@ impl HNet {
     /// `disparity_width` pixels wide (what the loss converts them to pixels with).
     pub fn forward_crop(&self, left: &Tensor, right: &Tensor, mode: Mode, disparity_width: i64) -> HNetOutput {
         self.forward_inner(&self.cfg, left, right, mode, disparity_width, None)
+    }
+
+    /// An inference with the stages of `stages`: this network's config or one derived from it
+    /// ([`ModelConfig::network_only`], [`ModelConfig::for_width`]).
+    pub fn infer_with(&self, stages: &ModelConfig, left: &Tensor, right: &Tensor, disparity_width: i64) -> HNetOutput {
+        self.forward_inner(stages, left, right, Mode::Infer, disparity_width, None)
     }
 
     /// A training forward that also returns the teacher of proxy supervision (`loss/proxy.rs`):
@@ -345,12 +333,13 @@ impl HNet {
         if let (Some(Recording::Teacher { disp: t, fill }), Some(plan)) = (&mut record, post) {
             let teacher = PlanConfig { lr_check: if *fill { plan.lr_check } else { 0.0 }, ..plan.clone() };
             let band = stages.disparity_band;
-            **t = Some(
-                sides.crop(tch::no_grad(|| self.post_process(&x, &disps[0].detach(), &teacher, band, &sides, &units))),
-            );
+            **t = Some(sides.crop(tch::no_grad(|| {
+                post_process(&x, &disps[0].detach(), &teacher, band, &sides, units.per_pixel(units.padded_w))
+            })));
         }
         if let (Mode::Infer, Some(plan)) = (mode, post) {
-            disps[0] = self.post_process(&x, &disps[0], plan, stages.disparity_band, &sides, &units);
+            disps[0] =
+                post_process(&x, &disps[0], plan, stages.disparity_band, &sides, units.per_pixel(units.padded_w));
         }
         HNetOutput {
             disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
@@ -458,97 +447,6 @@ impl HNet {
         let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
         time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
-    }
-
-    /// Post-processing of the full-resolution disparity `disp [2B, 1, H, W]` (network units,
-    /// padded grid) by the stages without trained weights, as semi-global matching follows a
-    /// learned cost: edge pixels without a match filled from inside and a median; propagation of
-    /// good matches and a step on the images' own windows (ZNCC); the left-right check; each
-    /// followed by the fill and the median (`model/plan/occlusion.rs`, `median.rs`, `refine.rs`,
-    /// `consistency.rs`).
-    fn post_process(
-        &self,
-        x: &Tensor,
-        disp: &Tensor,
-        stages: &PlanConfig,
-        disparity_band: f64,
-        sides: &SidePadding,
-        units: &Units,
-    ) -> Tensor {
-        let fill =
-            |px: Tensor| match (stages.border_fill, band_pixels(disparity_band, sides.real_columns(px.size()[3]).1)) {
-                (true, Some(d_max)) => sides.on_real_columns(&px, |real| fill_border_occlusions(real, d_max)),
-                _ => px,
-            };
-        let clean = |px: Tensor| match stages.median_filter {
-            0 => fill(px),
-            k => sides.on_real_columns(&fill(px), |real| median_filter(real, k)),
-        };
-        let unit = units.per_pixel(units.padded_w);
-        let mut px = time("post-processing", || clean(disp / unit));
-        let (radius, patch) = (stages.refine_radius, stages.refine_image_patch);
-        if patch > 0 {
-            px = time("propagation", || {
-                propagate_on_images(x, &px, patch, &stages.propagation_jumps, stages.propagation_rounds)
-            });
-            px = time("refinement", || clean(refine_on_images(x, &px, radius, patch)));
-        }
-        if stages.lr_check > 0.0 {
-            px = time("left-right check", || {
-                clean(sides.on_real_columns(&px, |real| fill_inconsistent(real, stages.lr_check)))
-            });
-        }
-        px * unit
-    }
-
-    /// Network disparity d = 1/D (0.1-baseline units) of both views at full resolution, inference mode.
-    pub fn predict_disp(&self, left: &Tensor, right: &Tensor) -> (Tensor, Tensor) {
-        let out = tch::no_grad(|| self.forward_t(left, right, Mode::Infer));
-        out.views(0)
-    }
-
-    /// Network disparity `[H, W]` of both views for one pair `[3, H, W]` (on any device): the
-    /// images are resized to the network input `size` (h, w) on `device`, and the disparities back.
-    pub fn predict_pair_at(
-        &self,
-        left: &Tensor,
-        right: &Tensor,
-        size: (i64, i64),
-        device: tch::Device,
-    ) -> (Tensor, Tensor) {
-        let (h, w) = (left.size()[1], left.size()[2]);
-        let (dl, dr) = self.predict_pair_with(&self.cfg, left, right, size, device);
-        (resize_bilinear(&dl, h, w), resize_bilinear(&dr, h, w))
-    }
-
-    /// [`HNet::predict_pair_at`] without the resize back (both views' disparities at `size`, on the
-    /// CPU), with the stages of `stages`: this network's config, or one derived from it
-    /// ([`ModelConfig::network_only`], [`ModelConfig::for_width`]).
-    /// A side below [`MIN_INPUT_SIDE`] is padded (edge pixels repeated, below and to the right)
-    /// and the output cropped back, in the units of the real width.
-    pub fn predict_pair_with(
-        &self,
-        stages: &ModelConfig,
-        left: &Tensor,
-        right: &Tensor,
-        size: (i64, i64),
-        device: tch::Device,
-    ) -> (Tensor, Tensor) {
-        let (h, w) = size;
-        let (ph, pw) = (h.max(MIN_INPUT_SIDE), w.max(MIN_INPUT_SIDE));
-        let prep = |t: &Tensor| {
-            let t = resize_bilinear(&t.to_device(device), h, w).unsqueeze(0);
-            if (ph, pw) == (h, w) {
-                t
-            } else {
-                t.pad([0, pw - w, 0, ph - h], "replicate", None)
-            }
-        };
-        let out = tch::no_grad(|| self.forward_inner(stages, &prep(left), &prep(right), Mode::Infer, w, None));
-        let (dl, dr) = out.views(0);
-        let cpu =
-            |d: Tensor| d.narrow(2, 0, h).narrow(3, 0, w).squeeze_dim(0).squeeze_dim(0).to_device(tch::Device::Cpu);
-        (cpu(dl), cpu(dr))
     }
 }
 

@@ -11,6 +11,7 @@ pub mod memory;
 pub mod params;
 pub mod plan;
 pub mod precision;
+pub mod predict;
 pub mod pretrained;
 pub mod sinkhorn;
 

@@ -14,6 +14,7 @@ pub mod iterative;
 pub mod median;
 pub mod occlusion;
 pub mod padding;
+pub mod post;
 pub mod propagation;
 pub mod readout;
 pub mod refine;
