@@ -190,10 +190,23 @@ impl RunLog {
         self.append(&line)
     }
 
-    /// A validation after `step` steps, printed with `what` before it.
-    fn validation(&self, step: i64, epoch: usize, m: &DepthMetrics, what: String) -> Result<()> {
+    /// A validation after `step` steps, printed with `what` before it; `network_only` is the same
+    /// validation with the stages that have no trained weights off, for networks that have some.
+    fn validation(
+        &self,
+        step: i64,
+        epoch: usize,
+        m: &DepthMetrics,
+        network_only: Option<&DepthMetrics>,
+        what: String,
+    ) -> Result<()> {
         self.say(format!("{what} validation:\n{}", m.table()));
-        self.append(&json!({"step": step, "epoch": epoch, "val": m}))
+        let mut line = json!({"step": step, "epoch": epoch, "val": m});
+        if let Some(n) = network_only {
+            self.say(format!("the same, network only (--network-only):\n{}", n.table()));
+            line["val_network_only"] = json!(n);
+        }
+        self.append(&line)
     }
 
     fn minutes(&self) -> f64 {
@@ -243,7 +256,11 @@ pub fn train(
     let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<DepthMetrics>> {
         let Some(v) = val_set else { return Ok(None) };
         let m = tr.validate(v)?;
-        log.validation(tr.step, epoch, &m, what)?;
+        let network_only = match tr.net.cfg.has_post_processing() {
+            true => Some(tr.validate_network_only(v)?),
+            false => None,
+        };
+        log.validation(tr.step, epoch, &m, network_only.as_ref(), what)?;
         Ok(Some(m))
     };
     // A fresh run saves its start, so that a crash before the first checkpoint can resume; a

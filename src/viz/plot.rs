@@ -4,12 +4,14 @@ use super::draw::{text_width, Canvas, TextSize};
 use anyhow::{bail, Context, Result};
 use std::path::Path;
 
-/// Training loss per step and validation (abs_rel, a1) per validation pass, read from metrics.jsonl.
+/// Training loss per step and validation (abs_rel, a1) per validation pass, read from metrics.jsonl;
+/// `network_abs_rel` is the validation with `--network-only`, where the run logged one.
 #[derive(Debug, Default)]
 pub struct RunLog {
     pub loss: Vec<(f64, f64)>,
     pub abs_rel: Vec<(f64, f64)>,
     pub a1: Vec<(f64, f64)>,
+    pub network_abs_rel: Vec<(f64, f64)>,
 }
 
 pub fn read_log(path: &Path) -> Result<RunLog> {
@@ -25,6 +27,9 @@ pub fn read_log(path: &Path) -> Result<RunLog> {
         if let (Some(a), Some(b)) = (v["val"]["abs_rel"].as_f64(), v["val"]["a1"].as_f64()) {
             log.abs_rel.push((step, a));
             log.a1.push((step, b));
+        }
+        if let Some(a) = v["val_network_only"]["abs_rel"].as_f64() {
+            log.network_abs_rel.push((step, a));
         }
     }
     if log.loss.is_empty() {
@@ -121,6 +126,9 @@ fn range(points: &[(f64, f64)]) -> (f64, f64) {
     }
 }
 
+/// The network-only abs_rel curve's colour.
+const NETWORK_ONLY_COLOUR: [f32; 3] = [0.95, 0.6, 0.1];
+
 /// Draws the log as an RGB canvas (960 px wide; a second panel when there is validation).
 pub fn plot(log: &RunLog) -> Canvas {
     let has_val = !log.abs_rel.is_empty();
@@ -132,10 +140,15 @@ pub fn plot(log: &RunLog) -> Canvas {
     p.curve(&mut c, &log.loss, [0.75, 0.8, 0.95], 1);
     p.curve(&mut c, &smooth(&log.loss, 15), [0.1, 0.2, 0.7], 2);
     if has_val {
-        let both: Vec<(f64, f64)> = log.abs_rel.iter().chain(&log.a1).copied().collect();
-        let (lo, hi) = range(&both);
+        let all: Vec<(f64, f64)> = log.abs_rel.iter().chain(&log.a1).chain(&log.network_abs_rel).copied().collect();
+        let (lo, hi) = range(&all);
         let v = Panel { x0: 80, y0: 340, w: 840, h: 240, xr: steps, yr: (lo.min(0.0), hi.max(1.0)) };
-        v.axes(&mut c, "Validation: abs_rel (red), a1 = share within 1.25x (green)");
+        let title = match log.network_abs_rel.is_empty() {
+            true => "Validation: abs_rel (red), a1 = share within 1.25x (green)",
+            false => "Validation: abs_rel (red; orange: network only), a1 = share within 1.25x (green)",
+        };
+        v.axes(&mut c, title);
+        v.curve(&mut c, &log.network_abs_rel, NETWORK_ONLY_COLOUR, 2);
         v.curve(&mut c, &log.abs_rel, [0.85, 0.15, 0.1], 2);
         v.curve(&mut c, &log.a1, [0.1, 0.6, 0.2], 2);
     }
@@ -163,6 +176,16 @@ mod tests {
         assert_eq!((img.width, img.height), (960, 620));
         // The dark loss curve is drawn: some pixel is the curve's colour.
         assert!(img.data.chunks(3).any(|px| px == [0.1, 0.2, 0.7]));
+        assert!(log.network_abs_rel.is_empty());
+        assert!(!img.data.chunks(3).any(|px| px == NETWORK_ONLY_COLOUR), "no network-only curve without its log");
+        std::fs::write(
+            &p,
+            "{\"step\":1,\"loss\":0.5}\n{\"step\":1,\"val\":{\"abs_rel\":0.2,\"a1\":0.7},\"val_network_only\":{\"abs_rel\":0.3,\"a1\":0.6}}\n{\"step\":2,\"loss\":0.3}\n{\"step\":2,\"val\":{\"abs_rel\":0.1,\"a1\":0.8},\"val_network_only\":{\"abs_rel\":0.25,\"a1\":0.65}}\n",
+        )
+        .unwrap();
+        let log = read_log(&p).unwrap();
+        assert_eq!(log.network_abs_rel, vec![(1.0, 0.3), (2.0, 0.25)]);
+        assert!(plot(&log).data.chunks(3).any(|px| px == NETWORK_ONLY_COLOUR), "the network-only curve is drawn");
         std::fs::write(&p, "{\"step\":1}\n").unwrap();
         assert!(format!("{:#}", read_log(&p).unwrap_err()).contains("no training steps"));
         std::fs::write(&p, "garbage\n").unwrap();
