@@ -23,6 +23,9 @@ pub struct CheckpointMeta {
     pub width: i64,
     pub hnet_version: String,
     pub libtorch_version: String,
+    /// The steps of the checkpoints whose mean these weights are (`hnet average`), if any.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub averaged_steps: Vec<i64>,
 }
 
 impl CheckpointMeta {
@@ -38,6 +41,7 @@ impl CheckpointMeta {
             width: config.train.width,
             hnet_version: env!("CARGO_PKG_VERSION").into(),
             libtorch_version: "2.13.0".into(),
+            averaged_steps: Vec::new(),
         }
     }
 

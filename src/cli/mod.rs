@@ -3,6 +3,7 @@ use anyhow::Result;
 use clap::{Parser, Subcommand};
 
 mod adapt;
+mod average;
 mod bench;
 mod demo;
 mod diagnose;
@@ -130,6 +131,8 @@ pub enum Command {
     Predict(predict::PredictArgs),
     /// Fine-tune on one pair without labels (test-time adaptation), then predict and score it.
     Adapt(adapt::AdaptArgs),
+    /// Average several checkpoints of one run into one (weights and BatchNorm statistics), for inference.
+    Average(average::AverageArgs),
     /// Draw a run's metrics.jsonl as a PNG (training loss, validation metrics).
     Plot(plot::PlotArgs),
     /// Render the synthetic stereo world to disk (images, 16-bit depth, calib.json).
@@ -162,6 +165,7 @@ pub fn run(cli: Cli) -> Result<()> {
         Command::Synth(a) => synth::run(a),
         Command::Adapt(a) => adapt::run(a),
         Command::Plot(a) => plot::run(a),
+        Command::Average(a) => average::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Params(a) => params::run(a),
         Command::Eval(a) => eval::run(a),

@@ -1,6 +1,7 @@
 //! Training (§3.4, §4.1): the loop, the optimiser with saveable state, checkpoints, validation.
 pub mod adam;
 pub mod adapt;
+pub mod average;
 pub mod checkpoint;
 pub mod fit;
 pub mod lock;
