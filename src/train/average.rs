@@ -92,6 +92,7 @@ pub fn average_checkpoints(paths: &[PathBuf], out: &Path) -> Result<PathBuf> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use std::path::Path;
 
     fn set(pairs: &[(&str, Tensor)]) -> BTreeMap<String, Tensor> {
         pairs.iter().map(|(k, t)| (k.to_string(), t.shallow_clone())).collect()
@@ -106,6 +107,41 @@ mod tests {
         assert_eq!(Vec::<f32>::try_from(&m["w"]).unwrap(), vec![2.0, 4.0]);
         assert_eq!(m["n"].kind(), Kind::Int64);
         assert_eq!(m["n"].int64_value(&[0]), 12, "11.5 rounds to even");
+    }
+
+    /// A checkpoint of a fresh `variant` network drawn with `seed`, at `step`, under `run`.
+    fn checkpoint(run: &Path, variant: crate::config::Variant, seed: i64, step: i64) -> PathBuf {
+        let cfg = crate::config::RunConfig::for_variant(variant);
+        tch::manual_seed(seed);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = HNet::new(&vs.root(), &cfg.model);
+        save(run, &vs, None, &CheckpointMeta::new(&cfg, 0, step)).unwrap()
+    }
+
+    #[test]
+    fn an_averaged_checkpoint_loads_with_the_mean_weights_and_names_its_steps() {
+        use crate::config::Variant;
+        let dir = tempfile::tempdir().unwrap();
+        let (a, b) = (
+            checkpoint(&dir.path().join("a"), Variant::Backbone, 1, 50),
+            checkpoint(&dir.path().join("b"), Variant::Backbone, 2, 100),
+        );
+        let out = dir.path().join("mean");
+        average_checkpoints(&[a.clone(), b.clone()], &out).unwrap();
+        let mean = crate::inference::load_model(&out, Device::Cpu).unwrap();
+        assert_eq!((mean.meta.step, mean.meta.averaged_steps.clone()), (100, vec![50, 100]));
+        let (wa, wb) = (read_weights(&a).unwrap(), read_weights(&b).unwrap());
+        let key = "encoder.conv1.weight";
+        let got = &mean.vs.variables()[key];
+        let want = (&wa[key] + &wb[key]) / 2.0;
+        assert!(wa[key].dist(&wb[key]).double_value(&[]) > 1.0, "two different draws");
+        assert!(got.dist(&want).double_value(&[]) < 1e-5);
+        let again = format!("{:#}", average_checkpoints(&[a.clone(), b], &out).unwrap_err());
+        assert!(again.contains("already holds checkpoints"), "{again}");
+        let other = checkpoint(&dir.path().join("c"), Variant::Hnet, 3, 10);
+        let mixed = format!("{:#}", average_checkpoints(&[a, other], &dir.path().join("mixed")).unwrap_err());
+        assert!(mixed.contains("not a checkpoint of the same network"), "{mixed}");
+        assert!(!dir.path().join("mixed").exists(), "nothing written for a refused average");
     }
 
     #[test]
