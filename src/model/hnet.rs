@@ -117,6 +117,11 @@ impl Units {
     fn per_pixel(&self, fw: i64) -> f64 {
         pixels_to_disp(self.padded_w as f64 / fw as f64, self.disparity_width)
     }
+
+    /// Network disparity per pixel of the full-resolution padded grid.
+    fn full_res(&self) -> f64 {
+        self.per_pixel(self.padded_w)
+    }
 }
 
 /// A disparity in pixels of one grid, upsampled to `fh`×`fw` (and rescaled to its pixels).
@@ -309,7 +314,7 @@ impl HNet {
         let mut iterations = Vec::new();
         if let Some(gru) = &self.iterative {
             let start = &disps[ITERATIVE_SCALE] / units.per_pixel(disps[ITERATIVE_SCALE].size()[3]);
-            let unit = units.per_pixel(units.padded_w);
+            let unit = units.full_res();
             let to_full = |px: Tensor| (upsample_px(&px, full.0, full.1) * unit).clamp_min(1.0 / stages.max_depth);
             iterations = time("iterative refinement", || gru.forward(&matching, &context, &start))
                 .into_iter()
@@ -325,7 +330,7 @@ impl HNet {
             fine_features = Some(sides.crop(feats));
         }
         if let Some(edge) = &self.edge {
-            let unit = units.per_pixel(units.padded_w);
+            let unit = units.full_res();
             let refined = time("edge refinement", || edge.forward(&x, &(&disps[0] / unit))) * unit;
             disps[0] = refined.clamp_min(1.0 / stages.max_depth);
         }
@@ -333,13 +338,13 @@ impl HNet {
         if let (Some(Recording::Teacher { disp: t, fill }), Some(plan)) = (&mut record, post) {
             let teacher = PlanConfig { lr_check: if *fill { plan.lr_check } else { 0.0 }, ..plan.clone() };
             let band = stages.disparity_band;
-            **t = Some(sides.crop(tch::no_grad(|| {
-                post_process(&x, &disps[0].detach(), &teacher, band, &sides, units.per_pixel(units.padded_w))
-            })));
+            **t =
+                Some(sides.crop(tch::no_grad(|| {
+                    post_process(&x, &disps[0].detach(), &teacher, band, &sides, units.full_res())
+                })));
         }
         if let (Mode::Infer, Some(plan)) = (mode, post) {
-            disps[0] =
-                post_process(&x, &disps[0], plan, stages.disparity_band, &sides, units.per_pixel(units.padded_w));
+            disps[0] = post_process(&x, &disps[0], plan, stages.disparity_band, &sides, units.full_res());
         }
         HNetOutput {
             disps: disps.into_iter().map(|d| sides.crop(d)).collect(),
@@ -403,7 +408,7 @@ impl HNet {
         attend: &mut Attend,
     ) -> (Vec<Tensor>, Tensor) {
         // The decoder sees the read-out as a fraction of the width (×10, so it is of order one).
-        let guide = readout.map(|d| d * (10.0 / (image_w as f64 * units.per_pixel(units.padded_w))));
+        let guide = readout.map(|d| d * (10.0 / (image_w as f64 * units.full_res())));
         let mut y = feats[4].shallow_clone();
         let mut disps: Vec<Tensor> = (0..NUM_SCALES).map(|_| Tensor::new()).collect();
         let mut context = Tensor::new();
@@ -424,8 +429,7 @@ impl HNet {
                     None => sigmoid_to_disp(&head.sigmoid(), stages.min_depth, stages.max_depth),
                     Some((r, plan)) => {
                         let base = r.upsample_bilinear2d([head.size()[2], head.size()[3]], false, None, None);
-                        let residual =
-                            head.tanh() * (plan.residual_range * image_w as f64 * units.per_pixel(units.padded_w));
+                        let residual = head.tanh() * (plan.residual_range * image_w as f64 * units.full_res());
                         (base + residual).clamp_min(1.0 / stages.max_depth)
                     }
                 };
@@ -442,7 +446,7 @@ impl HNet {
     /// propagation a source pixel's disparity took the loss of every pixel that copied it, and the
     /// decoder's output turned to speckle within 50 steps (docs/experiments.md §15, §16).
     fn match_on_fine_features(&self, feats: &Tensor, disp: &Tensor, plan: &PlanConfig, units: &Units) -> Tensor {
-        let unit = units.per_pixel(units.padded_w);
+        let unit = units.full_res();
         let (feats, disp) = (&feats.detach(), &disp.detach());
         let (jumps, rounds) = (&plan.propagation_jumps, plan.fine_propagation_rounds);
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));

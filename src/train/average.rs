@@ -70,14 +70,13 @@ pub fn average_checkpoints(paths: &[PathBuf], out: &Path) -> Result<PathBuf> {
     let sets: Vec<_> = dirs.iter().map(|d| read_weights(d)).collect::<Result<_>>()?;
     let mean = mean_weights(&sets, &names)?;
     let newest = metas.iter().max_by_key(|m| m.step).expect("at least two checkpoints");
-    let vs = nn::VarStore::new(Device::Cpu);
+    let mut vs = nn::VarStore::new(Device::Cpu);
     let _net = HNet::new(&vs.root(), &newest.config.model);
+    // Loading the first checkpoint checks its names and shapes against the network; the others
+    // match it (`mean_weights`), so the mean fits too.
+    let first = dirs[0].join(MODEL_FILE);
+    vs.load(&first).with_context(|| format!("the weights {} do not fit their config's network", first.display()))?;
     let variables = vs.variables();
-    if let Some(key) =
-        mean.keys().find(|k| !variables.contains_key(*k)).or(variables.keys().find(|k| !mean.contains_key(*k)))
-    {
-        bail!("the weights of {} do not fit their config's network (`{key}`)", names[0]);
-    }
     tch::no_grad(|| {
         for (key, var) in &variables {
             var.shallow_clone().copy_(&mean[key]);
