@@ -47,6 +47,9 @@ pub struct TrainConfig {
     pub pretrained_encoder: Option<String>,
     /// Save a checkpoint every this many steps (0 = only at epoch ends).
     pub checkpoint_every: usize,
+    /// Checkpoints a run keeps (older ones are removed); 0 = keep every one, e.g. to average the
+    /// last few with `hnet average`.
+    pub keep_checkpoints: usize,
     /// Proxy supervision (`hnet-plan` only, `loss/proxy.rs`): weight of the loss that pulls the
     /// network's own outputs towards its full pipeline where that passes a left-right check;
     /// 0 = off. Training then runs the `--network-only` path.
@@ -90,6 +93,7 @@ impl Default for TrainConfig {
             seed: 0,
             pretrained_encoder: None,
             checkpoint_every: 0,
+            keep_checkpoints: 2,
             proxy_weight: 0.0,
             proxy_check_px: 1.0,
             proxy_fill: false,

@@ -10,11 +10,9 @@ use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 use tch::nn;
 
-/// Checkpoints kept per run (older ones are removed).
-const KEEP: usize = 2;
-
 /// Writes a checkpoint of `vs` (and `opt`) under `run_dir/checkpoints/step-NNNNNNNN` and points
-/// `run_dir/checkpoints/latest` at it. Returns the checkpoint folder.
+/// `run_dir/checkpoints/latest` at it, then removes all but the newest `train.keep_checkpoints` of
+/// `meta`'s config. Returns the checkpoint folder.
 ///
 /// Every file goes into a temporary folder that is synced and then renamed into place; a step
 /// that already exists is moved aside first and removed only after the new one is in place.
@@ -64,12 +62,15 @@ pub fn save(run_dir: &Path, vs: &nn::VarStore, opt: Option<&Adam>, meta: &Checkp
         return Err(e.context(format!("cannot write checkpoint {}", final_dir.display())));
     }
     write_bytes_atomic(&root.join("latest"), &name)?;
-    prune(&root, KEEP, &name);
+    prune(&root, meta.config.train.keep_checkpoints, &name);
     Ok(final_dir)
 }
 
-/// Removes all but the `keep` newest complete checkpoints; never the one named `latest`.
+/// Removes all but the `keep` newest complete checkpoints (0 = none); never the one named `latest`.
 fn prune(root: &Path, keep: usize, latest: &str) {
+    if keep == 0 {
+        return;
+    }
     let complete: Vec<PathBuf> = step_dirs(root).into_iter().map(|(_, p)| p).filter(|p| is_complete(p, true)).collect();
     for old in complete.iter().rev().skip(keep) {
         if old.file_name().is_some_and(|n| n != latest) {
@@ -143,4 +144,32 @@ pub fn resume_point(path: &Path) -> Result<(PathBuf, CheckpointMeta)> {
     let dir = resolve_resume(path)?;
     let meta = crate::checkpoint::load_meta(&dir)?;
     Ok((dir, meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{RunConfig, Variant};
+
+    /// The step folders left in `run` after saving steps 1..=5 with `keep_checkpoints` = `keep`.
+    fn kept_after_five_saves(keep: usize) -> Vec<i64> {
+        let dir = tempfile::tempdir().unwrap();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let _w = vs.root().var("w", &[2], nn::Init::Const(0.5));
+        let mut cfg = RunConfig::for_variant(Variant::Backbone);
+        cfg.train.keep_checkpoints = keep;
+        let opt = Adam::new(&vs, 1e-3);
+        for step in 1..=5 {
+            save(dir.path(), &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, step)).unwrap();
+        }
+        assert_eq!(std::fs::read_to_string(dir.path().join("checkpoints/latest")).unwrap().trim(), "step-00000005");
+        step_dirs(&dir.path().join("checkpoints")).into_iter().map(|(s, _)| s).collect()
+    }
+
+    #[test]
+    fn a_run_keeps_as_many_checkpoints_as_its_config_says() {
+        assert_eq!(kept_after_five_saves(RunConfig::for_variant(Variant::Backbone).train.keep_checkpoints), [4, 5]);
+        assert_eq!(kept_after_five_saves(3), [3, 4, 5]);
+        assert_eq!(kept_after_five_saves(0), [1, 2, 3, 4, 5]);
+    }
 }
