@@ -63,6 +63,10 @@ pub struct TrainConfig {
     /// The proxy term pulls only the full-resolution output, the one `--network-only` returns,
     /// instead of the mean over every output scale and the read-out (where it is one part in five).
     pub proxy_full_only: bool,
+    /// The proxy also teaches the side strips one camera does not see (pixels whose match lies
+    /// outside the other image), with the teacher's border fill; the check's other failures stay
+    /// untaught, unlike `proxy_fill`.
+    pub proxy_unseen_sides: bool,
     /// The learned refinement stages after the decoder (`hnet-plan`'s iterative refinement, edge
     /// refinement and full-resolution features) train at this multiple of the learning rate:
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
@@ -98,6 +102,7 @@ impl Default for TrainConfig {
             proxy_check_px: 1.0,
             proxy_fill: false,
             proxy_full_only: false,
+            proxy_unseen_sides: false,
             refinement_lr_scale: 1.0,
         }
     }

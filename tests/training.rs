@@ -213,14 +213,16 @@ fn non_finite_loss_stops_with_a_clear_message_and_keeps_the_checkpoint() {
 }
 
 #[test]
-fn with_proxy_full_only_the_proxy_term_measures_the_full_resolution_output_alone() {
+fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     // The first step's proxy term, against the teacher's distance to the full-resolution output
-    // alone and to every output, computed here from the same start.
-    let setup = |full_only: bool| {
+    // alone and to every output, computed here from the same start; and with
+    // `proxy_unseen_sides`, the side strips added to what the teacher teaches.
+    let setup = |full_only: bool, unseen_sides: bool| {
         tch::manual_seed(0);
         let mut cfg = tiny(Variant::HnetPlan);
         cfg.train.proxy_weight = 0.5;
         cfg.train.proxy_full_only = full_only;
+        cfg.train.proxy_unseen_sides = unseen_sides;
         cfg.validate().unwrap();
         let vs = nn::VarStore::new(Device::Cpu);
         let net = HNet::new(&vs.root(), &cfg.model);
@@ -228,20 +230,25 @@ fn with_proxy_full_only_the_proxy_term_measures_the_full_resolution_output_alone
     };
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    let stepped = |full_only: bool| {
-        let (cfg, vs, net) = setup(full_only);
+    let stepped = |full_only: bool, unseen_sides: bool| {
+        let (cfg, vs, net) = setup(full_only, unseen_sides);
         let mut opt = Adam::new(&vs, 1e-4);
-        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap().0
+        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap()
     };
-    let (cfg, _vs, net) = setup(false);
+    let (cfg, _vs, net) = setup(false, false);
     let (out, teacher) = net.forward_with_teacher(&l, &r, 96, false);
-    let teacher = Proxy::new(&teacher, 96, cfg.train.proxy_check_px);
+    let checked = Proxy::new(&teacher, 96, cfg.train.proxy_check_px);
     let outputs = out.loss_disps(cfg.train.scales);
-    let by_hand = |o: &[(Tensor, Tensor)]| teacher.loss(o).double_value(&[]);
+    let by_hand = |o: &[(Tensor, Tensor)]| checked.loss(o).double_value(&[]);
     let (full, all) = (by_hand(&outputs[..1]), by_hand(&outputs));
     assert!((full - all).abs() > 1e-3, "the outputs are equally far from the teacher: {full} px");
     for (full_only, expected) in [(true, full), (false, all)] {
-        let got = stepped(full_only);
+        let got = stepped(full_only, false).0;
         assert!((got - expected).abs() < 1e-4, "proxy_full_only {full_only}: {got} px, by hand {expected} px");
     }
+    let with_sides = Proxy::new(&teacher, 96, cfg.train.proxy_check_px).teaching_unseen_sides();
+    let (term, coverage) = stepped(false, true);
+    assert!(coverage > checked.coverage(), "{coverage} vs {}", checked.coverage());
+    assert!((coverage - with_sides.coverage()).abs() < 1e-6, "{coverage} vs {}", with_sides.coverage());
+    assert!((term - with_sides.loss(&outputs).double_value(&[])).abs() < 1e-4, "{term}");
 }

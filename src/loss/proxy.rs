@@ -6,7 +6,7 @@
 //! network learns quickly what the matcher is sure of and, where the matcher fails (occlusions,
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
-use crate::model::plan::consistency::consistent;
+use crate::model::plan::consistency::{consistent, outside_other_view};
 use crate::model::plan::fine::WINDOW;
 use crate::model::plan::refine::feature_cosine;
 use crate::warp::Target;
@@ -23,6 +23,8 @@ pub struct ProxyConfig {
     pub fill: bool,
     /// Only the full-resolution output is pulled (`train.proxy_full_only`).
     pub full_only: bool,
+    /// The side strips one camera does not see are taught too (`train.proxy_unseen_sides`).
+    pub unseen_sides: bool,
 }
 
 /// The teacher's disparities and which of their pixels are confident.
@@ -47,6 +49,15 @@ impl Proxy {
     /// is taught.
     pub fn everywhere(disp: &Tensor, disparity_width: i64) -> Self {
         Proxy { disp: disp.detach(), mask: disp.ones_like(), width: disparity_width }
+    }
+
+    /// Also teaches the pixels whose match lies outside the other view: the side strips one camera
+    /// does not see, where the teacher reads its border fill and view synthesis has nothing to
+    /// say. The pixels inside the image that fail the check stay untaught.
+    pub fn teaching_unseen_sides(mut self) -> Self {
+        let outside = outside_other_view(&disp_to_pixels(&self.disp, self.width));
+        self.mask = self.mask.maximum(&outside.to_kind(Kind::Float));
+        self
     }
 
     /// Fraction of pixels the teacher is sure of.
@@ -133,6 +144,27 @@ mod tests {
         // whatever the others read.
         let off = (&same.0 * 1.5, &same.1 * 1.5);
         assert!((teacher.loss(&[off]).double_value(&[]) - 2.0).abs() < 1e-4);
+    }
+
+    #[test]
+    fn teaching_the_unseen_sides_adds_their_strips_and_nothing_inside() {
+        let checked = Proxy::new(&shift_with_an_outlier(), W, 1.0);
+        let teacher = Proxy::new(&shift_with_an_outlier(), W, 1.0).teaching_unseen_sides();
+        let (left, right) = (teacher.mask.get(0).get(0).get(0), teacher.mask.get(1).get(0).get(0));
+        // 4 px: left columns 0..4 match left of the right image, right columns 12..16 right of
+        // the left one (the right view's 9 px column 8 lands at 17, outside too).
+        for x in 0..4 {
+            assert_eq!(left.int64_value(&[x]), 1, "left x {x}");
+            assert_eq!(right.int64_value(&[W - 1 - x]), 1, "right x {}", W - 1 - x);
+        }
+        assert_eq!(right.int64_value(&[8]), 1, "the outlier's match is outside the left image");
+        assert_eq!(left.int64_value(&[12]), 0, "left x 12 fails the check inside the image and stays untaught");
+        // Nothing the check kept is lost, and only the strips are added.
+        assert!(teacher.mask.ge_tensor(&checked.mask).all().int64_value(&[]) == 1);
+        let added = (&teacher.mask - &checked.mask).sum(Kind::Float).double_value(&[]);
+        let outside = outside_other_view(&disp_to_pixels(&teacher.disp, W)).to_kind(Kind::Float);
+        assert_eq!(added, (&outside - &outside * &checked.mask).sum(Kind::Float).double_value(&[]));
+        assert!(added >= (2 * 4 * H) as f64, "{added}");
     }
 
     #[test]

@@ -43,6 +43,7 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
             let (out, teacher) = net.forward_with_teacher(&batch.left_in, &batch.right_in, width, p.fill);
             let teacher = match p.fill {
                 true => Proxy::everywhere(&teacher, width),
+                false if p.unseen_sides => Proxy::new(&teacher, width, p.check_px).teaching_unseen_sides(),
                 false => Proxy::new(&teacher, width, p.check_px),
             };
             (out, Some((p, teacher)))
@@ -75,6 +76,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         check_px: cfg.train.proxy_check_px,
         fill: cfg.train.proxy_fill,
         full_only: cfg.train.proxy_full_only,
+        unseen_sides: cfg.train.proxy_unseen_sides,
     });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,

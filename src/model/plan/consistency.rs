@@ -28,6 +28,17 @@ pub fn consistent(disp_px: &Tensor, threshold: f64) -> Tensor {
     Tensor::cat(&[l, r], 0)
 }
 
+/// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) have their match outside
+/// the other view (x − d < 0 in a left view, x + d > W − 1 in a right one): the side strips one
+/// camera does not see, which the check can never keep.
+pub fn outside_other_view(disp_px: &Tensor) -> Tensor {
+    let (b, w) = (disp_px.size()[0] / 2, disp_px.size()[3]);
+    let x = Tensor::arange(w, (Kind::Float, disp_px.device())).view([1, 1, 1, w]);
+    let left = (&x - disp_px.narrow(0, 0, b)).lt(0.0);
+    let right = (x + disp_px.narrow(0, b, b)).gt((w - 1) as f64);
+    Tensor::cat(&[left, right], 0)
+}
+
 /// The check for left views `own` against the right views' disparities `other`.
 fn kept_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
     let w = own.size()[3];
