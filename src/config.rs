@@ -67,6 +67,9 @@ pub struct TrainConfig {
     /// outside the other image), with the teacher's border fill; the check's other failures stay
     /// untaught, unlike `proxy_fill`.
     pub proxy_unseen_sides: bool,
+    /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
+    /// in pixels, as the proxy term); 0 = off.
+    pub lr_consistency: f64,
     /// The learned refinement stages after the decoder (`hnet-plan`'s iterative refinement, edge
     /// refinement and full-resolution features) train at this multiple of the learning rate:
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
@@ -103,6 +106,7 @@ impl Default for TrainConfig {
             proxy_fill: false,
             proxy_full_only: false,
             proxy_unseen_sides: false,
+            lr_consistency: 0.0,
             refinement_lr_scale: 1.0,
         }
     }
@@ -146,6 +150,9 @@ impl TrainConfig {
         }
         if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
             bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);
+        }
+        if !(self.lr_consistency >= 0.0 && self.lr_consistency.is_finite()) {
+            bail!("train.lr_consistency must be a finite number ≥ 0, got {}", self.lr_consistency);
         }
         if !(self.refinement_lr_scale > 0.0 && self.refinement_lr_scale <= 100.0) {
             bail!("train.refinement_lr_scale must be in (0, 100], got {}", self.refinement_lr_scale);

@@ -6,6 +6,7 @@ use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
+use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::Proxy;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
@@ -251,4 +252,33 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     assert!(coverage > checked.coverage(), "{coverage} vs {}", checked.coverage());
     assert!((coverage - with_sides.coverage()).abs() < 1e-6, "{coverage} vs {}", with_sides.coverage());
     assert!((term - with_sides.loss(&outputs).double_value(&[])).abs() < 1e-4, "{term}");
+}
+
+#[test]
+fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
+    let setup = |weight: f64| {
+        tch::manual_seed(0);
+        let mut cfg = tiny(Variant::Backbone);
+        cfg.train.lr_consistency = weight;
+        cfg.validate().unwrap();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &cfg.model);
+        (cfg, vs, net)
+    };
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let stepped = |weight: f64| {
+        let (cfg, vs, net) = setup(weight);
+        let mut opt = Adam::new(&vs, 1e-4);
+        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap()
+    };
+    let (cfg, _vs, net) = setup(0.0);
+    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
+    let by_hand = lr_consistency(&out.loss_disps(cfg.train.scales), 64, 96, 96).double_value(&[]);
+    assert!(by_hand > 1e-3, "a fresh network's views should disagree somewhat: {by_hand} px");
+    let (off, on) = (stepped(0.0), stepped(2.0));
+    assert_eq!(off.lr_consistency, None);
+    let term = on.lr_consistency.expect("the term is logged when it is on");
+    assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
+    assert!((on.total - off.total - 2.0 * term).abs() < 1e-4, "{} vs {} + 2 × {term}", on.total, off.total);
 }

@@ -2,6 +2,7 @@
 //! disparity is upsampled to the input resolution, the view is reconstructed from the other
 //! one (Eq. 7's photometric error) and an edge-aware smoothness term (Eq. 8) is added; the
 //! total is averaged over scales and views (Eq. 9).
+pub mod consistency;
 pub mod fused;
 pub mod photometric;
 pub mod proxy;
@@ -30,6 +31,8 @@ pub struct LossConfig {
     pub disparity_width: Option<i64>,
     /// Proxy supervision of the network's own outputs by its full pipeline (`proxy.rs`).
     pub proxy: Option<proxy::ProxyConfig>,
+    /// Weight of the left-right disparity consistency term (`consistency.rs`, in pixels); 0 = off.
+    pub lr_consistency: f64,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -144,6 +147,7 @@ mod tests {
             automask: false,
             disparity_width: None,
             proxy: None,
+            lr_consistency: 0.0,
         }
     }
 

@@ -187,6 +187,9 @@ impl RunLog {
             line["proxy"] = json!(proxy);
             line["proxy_coverage"] = json!(coverage);
         }
+        if let Some(term) = loss.lr_consistency {
+            line["lr_consistency"] = json!(term);
+        }
         self.append(&line)
     }
 

@@ -7,6 +7,7 @@ use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
+use crate::loss::consistency::lr_consistency;
 use crate::loss::proxy::{Proxy, ProxyConfig};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::memory::{available_bytes, check_fits};
@@ -27,6 +28,8 @@ pub struct StepLoss {
     pub smoothness: f64,
     /// The proxy term (before its weight) and the fraction of pixels the teacher was sure of.
     pub proxy: Option<(f64, f64)>,
+    /// The left-right consistency term in pixels (before its weight), when it is on.
+    pub lr_consistency: Option<f64>,
 }
 
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
@@ -61,13 +64,25 @@ pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Bat
         terms.total = &terms.total + term * p.weight;
         (value, teacher.coverage())
     });
+    let consistency = (loss_cfg.lr_consistency > 0.0).then(|| {
+        let (h, w) = (batch.left.size()[2], batch.left.size()[3]);
+        let term = time("loss", || lr_consistency(&disps, h, w, width));
+        terms.total = &terms.total + &term * loss_cfg.lr_consistency;
+        term.double_value(&[])
+    });
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
     }
     let grads = time("backward", || opt.gradients(&terms.total));
     time("optimiser", || opt.step(&grads))?;
-    Ok(StepLoss { total, photometric: terms.photometric, smoothness: terms.smoothness, proxy })
+    Ok(StepLoss {
+        total,
+        photometric: terms.photometric,
+        smoothness: terms.smoothness,
+        proxy,
+        lr_consistency: consistency,
+    })
 }
 
 pub fn loss_config(cfg: &RunConfig) -> LossConfig {
@@ -85,6 +100,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         automask: cfg.train.automask,
         disparity_width: None,
         proxy,
+        lr_consistency: cfg.train.lr_consistency,
     }
 }
 
