@@ -2,6 +2,7 @@
 //! rows), and optional `model`, `train` and `data` sections whose keys override the variant's preset
 //! and the training defaults. Unknown keys are errors that name the key and the file.
 use crate::data::spec::DataSource;
+use crate::loss::proxy::ProxyTeacher;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -67,6 +68,10 @@ pub struct TrainConfig {
     /// outside the other image), with the teacher's border fill; the check's other failures stay
     /// untaught, unlike `proxy_fill`.
     pub proxy_unseen_sides: bool,
+    /// Whose disparities teach the proxy term: `own` (the network's post-processed output,
+    /// `hnet-plan`) or `matcher` (a frozen, untrained `hnet-plan`'s full inference, which any
+    /// variant can learn from, the paper's `hnet` included; `train/matcher.rs`).
+    pub proxy_teacher: ProxyTeacher,
     /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
     /// in pixels, as the proxy term); 0 = off.
     pub lr_consistency: f64,
@@ -106,6 +111,7 @@ impl Default for TrainConfig {
             proxy_fill: false,
             proxy_full_only: false,
             proxy_unseen_sides: false,
+            proxy_teacher: ProxyTeacher::Own,
             lr_consistency: 0.0,
             refinement_lr_scale: 1.0,
         }
@@ -236,21 +242,28 @@ impl RunConfig {
     pub fn validate(&self) -> Result<()> {
         self.model.validate()?;
         self.train.validate()?;
+        let own = self.train.proxy_teacher == ProxyTeacher::Own;
         let has_teacher = self.model.plan.as_ref().is_some_and(|p| p.refine_image_patch > 0);
-        if self.train.proxy_weight > 0.0 && !has_teacher {
-            bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan)");
+        if self.train.proxy_weight > 0.0 && own && !has_teacher {
+            bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan), or train.proxy_teacher = \"matcher\"");
         }
         let fine_features = self.model.plan.as_ref().is_some_and(|p| p.fine_features > 0);
         if fine_features && self.train.proxy_weight == 0.0 {
             bail!("model.fine_features learn from the proxy's confident matches: set train.proxy_weight");
         }
-        for (key, on) in [("proxy_fill", self.train.proxy_fill), ("proxy_full_only", self.train.proxy_full_only)] {
+        let settings = [
+            ("proxy_fill", self.train.proxy_fill),
+            ("proxy_full_only", self.train.proxy_full_only),
+            ("proxy_unseen_sides", self.train.proxy_unseen_sides),
+            ("proxy_teacher", !own),
+        ];
+        for (key, on) in settings {
             if on && self.train.proxy_weight == 0.0 {
                 bail!("train.{key} is a setting of proxy supervision: set train.proxy_weight");
             }
         }
         let lr_check = self.model.plan.as_ref().is_some_and(|p| p.lr_check > 0.0);
-        if self.train.proxy_fill && !lr_check {
+        if self.train.proxy_fill && own && !lr_check {
             bail!("train.proxy_fill fills what the left-right check fails: set model.lr_check");
         }
         Ok(())
@@ -387,6 +400,8 @@ mod tests {
             (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
             (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),
             (r#"{"variant":"hnet-plan","train":{"proxy_full_only":true}}"#, "train.proxy_weight"),
+            (r#"{"variant":"hnet","train":{"proxy_teacher":"matcher"}}"#, "train.proxy_weight"),
+            (r#"{"variant":"hnet","train":{"proxy_weight":0.5}}"#, "train.proxy_teacher"),
             (
                 r#"{"variant":"hnet-plan","train":{"proxy_fill":true,"proxy_weight":1},"model":{"lr_check":0}}"#,
                 "model.lr_check",

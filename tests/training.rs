@@ -7,11 +7,12 @@ use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
 use hnet::loss::consistency::lr_consistency;
-use hnet::loss::proxy::Proxy;
+use hnet::loss::proxy::{Proxy, ProxyTeacher};
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
 use hnet::train::checkpoint::resume_point;
+use hnet::train::matcher::Matcher;
 use hnet::train::source;
 use hnet::train::trainer::{loss_config, train_step};
 use hnet::train::{train, Batch, TrainOptions, Trainer};
@@ -45,9 +46,9 @@ fn first_and_third_loss(variant: Variant, precision: Precision) -> (f64, f64) {
     let r = Tensor::stack(&pairs.iter().map(|p| p.right.shallow_clone()).collect::<Vec<_>>(), 0);
     let (lc, batch) = (loss_config(&cfg), Batch::plain(&l, &r));
     precision::with(precision, || {
-        let first = train_step(&net, &mut opt, &lc, &batch).unwrap().total;
-        train_step(&net, &mut opt, &lc, &batch).unwrap();
-        (first, train_step(&net, &mut opt, &lc, &batch).unwrap().total)
+        let first = train_step(&net, None, &mut opt, &lc, &batch).unwrap().total;
+        train_step(&net, None, &mut opt, &lc, &batch).unwrap();
+        (first, train_step(&net, None, &mut opt, &lc, &batch).unwrap().total)
     })
 }
 
@@ -124,7 +125,7 @@ fn a_trained_network_in_memory_and_its_reloaded_checkpoint_predict_the_same() {
     let p = train_set.get(0).unwrap();
     let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
     for _ in 0..2 {
-        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap();
+        train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap();
     }
     let dir = tempfile::tempdir().unwrap();
     let saved = hnet::train::checkpoint::save(dir.path(), &vs, Some(&opt), &CheckpointMeta::new(&cfg, 0, 2)).unwrap();
@@ -234,7 +235,7 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     let stepped = |full_only: bool, unseen_sides: bool| {
         let (cfg, vs, net) = setup(full_only, unseen_sides);
         let mut opt = Adam::new(&vs, 1e-4);
-        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap()
+        train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap()
     };
     let (cfg, _vs, net) = setup(false, false);
     let (out, teacher) = net.forward_with_teacher(&l, &r, 96, false);
@@ -270,7 +271,7 @@ fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     let stepped = |weight: f64| {
         let (cfg, vs, net) = setup(weight);
         let mut opt = Adam::new(&vs, 1e-4);
-        train_step(&net, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap()
+        train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap()
     };
     let (cfg, _vs, net) = setup(0.0);
     let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
@@ -281,4 +282,45 @@ fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     let term = on.lr_consistency.expect("the term is logged when it is on");
     assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
     assert!((on.total - off.total - 2.0 * term).abs() < 1e-4, "{} vs {} + 2 × {term}", on.total, off.total);
+}
+
+#[test]
+fn the_paper_s_hnet_learns_from_the_matcher_s_confident_matches() {
+    // `train.proxy_teacher = "matcher"`: the paper's `hnet`, which has no post-processing stages of
+    // its own, is pulled towards a frozen, untrained `hnet-plan`'s checked disparities. The first
+    // step's proxy term is computed here by hand from the same start.
+    let mut cfg = tiny(Variant::Hnet);
+    cfg.train.proxy_weight = 0.5;
+    cfg.train.proxy_teacher = ProxyTeacher::Matcher;
+    cfg.validate().unwrap();
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let student = || {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let net = HNet::new(&vs.root(), &cfg.model);
+        (vs, net)
+    };
+    let (_vs, net) = student();
+    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
+    let taught = Matcher::new(cfg.train.seed, Device::Cpu).teach(&l, &r, 96, false);
+    // A resumed run rebuilds its matcher from the seed: the same teacher.
+    let again = Matcher::new(cfg.train.seed, Device::Cpu).teach(&l, &r, 96, false);
+    assert_eq!(taught.size(), [2, 1, 64, 96]);
+    assert!(taught.equal(&again), "the matcher is not the same when rebuilt from the seed");
+    let checked = Proxy::new(&taught, 96, cfg.train.proxy_check_px);
+    let by_hand = checked.loss(&out.loss_disps(cfg.train.scales)).double_value(&[]);
+    assert!(checked.coverage() > 0.2, "the matcher is sure of only {} of the pixels", checked.coverage());
+
+    let (vs, net) = student();
+    let matcher = Matcher::for_run(&cfg, Device::Cpu).expect("the config asks for the matcher");
+    let mut opt = Adam::new(&vs, 1e-4);
+    let (term, coverage) =
+        train_step(&net, Some(&matcher), &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap();
+    assert!((coverage - checked.coverage()).abs() < 1e-6, "{coverage} vs {}", checked.coverage());
+    assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
+    assert!(term > 0.5, "a fresh hnet should be far from the matcher: {term} px");
+    // Without its matcher the step refuses instead of teaching nothing.
+    let err = train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap_err();
+    assert!(format!("{err:#}").contains("proxy_teacher"), "{err:#}");
 }

@@ -3,6 +3,7 @@
 use crate::config::{RunConfig, Variant};
 use crate::model::HNet;
 use crate::train::adam::Adam;
+use crate::train::matcher::Matcher;
 use crate::train::trainer::{loss_config, train_step, Batch};
 use anyhow::{bail, Result};
 use clap::Args;
@@ -89,11 +90,14 @@ pub fn run(args: BenchArgs) -> Result<()> {
     let net = HNet::new(&vs.root(), &cfg.model);
     let mut opt = Adam::new(&vs, 1e-4);
     let loss_cfg = loss_config(&cfg);
+    let matcher = Matcher::for_run(&cfg, device);
     tch::manual_seed(0);
     let img = |_: u8| Tensor::rand([args.batch, 3, args.height, args.width], (Kind::Float, device));
     let (l, r) = (img(0), img(1));
     let batch = Batch::plain(&l, &r);
-    let train_s = median_seconds(args.reps, args.warmup, || train_step(&net, &mut opt, &loss_cfg, &batch).map(|_| ()))?;
+    let train_s = median_seconds(args.reps, args.warmup, || {
+        train_step(&net, matcher.as_ref(), &mut opt, &loss_cfg, &batch).map(|_| ())
+    })?;
     // With --profile, the mean seconds per section over `reps` more runs of `f`.
     let sections = |f: &mut dyn FnMut() -> Result<()>| -> Result<Vec<(&'static str, f64)>> {
         if !args.profile {
@@ -105,7 +109,7 @@ pub fn run(args: BenchArgs) -> Result<()> {
         }
         Ok(crate::profile::take().into_iter().map(|(name, s)| (name, s / args.reps as f64)).collect())
     };
-    let profile = sections(&mut || train_step(&net, &mut opt, &loss_cfg, &batch).map(|_| ()))?;
+    let profile = sections(&mut || train_step(&net, matcher.as_ref(), &mut opt, &loss_cfg, &batch).map(|_| ()))?;
     let infer_s = median_seconds(args.reps, args.warmup, || {
         let _ = net.predict_disp(&l, &r);
         Ok(())

@@ -10,7 +10,21 @@ use crate::model::plan::consistency::{consistent, outside_other_view};
 use crate::model::plan::fine::WINDOW;
 use crate::model::plan::refine::feature_cosine;
 use crate::warp::Target;
+use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
+
+/// Whose disparities teach (`train.proxy_teacher`).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ProxyTeacher {
+    /// The network's own output, post-processed as at inference (`hnet-plan`).
+    #[default]
+    Own,
+    /// A frozen `hnet-plan` at its initialisation, post-processed (`train/matcher.rs`): a matcher
+    /// without trained weights, as Tonioni et al. (2017) teach with a classical one. It gives
+    /// networks without post-processing stages, such as the paper's `hnet`, confident matches.
+    Matcher,
+}
 
 /// How strongly, and from which matches, the network learns from the teacher.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -25,6 +39,8 @@ pub struct ProxyConfig {
     pub full_only: bool,
     /// The side strips one camera does not see are taught too (`train.proxy_unseen_sides`).
     pub unseen_sides: bool,
+    /// Whose disparities teach (`train.proxy_teacher`).
+    pub teacher: ProxyTeacher,
 }
 
 /// The teacher's disparities and which of their pixels are confident.

@@ -3,6 +3,7 @@
 //! Crops keep the full image's disparity units (`disparity_width` = the full width), so the
 //! adapted network predicts the whole image at its native size.
 use super::adam::Adam;
+use super::matcher::Matcher;
 use super::trainer::{loss_config, train_step, Batch};
 use crate::config::RunConfig;
 use crate::loss::{stereo_loss, LossConfig};
@@ -61,6 +62,7 @@ pub fn adapt(
     let lc = adapt_loss_config(cfg, w);
     let mut opt = Adam::new(vs, opts.lr);
     let dev = vs.device();
+    let matcher = Matcher::for_run(cfg, dev);
     let bar = if opts.progress { Progress::new("adapting", opts.steps, "steps") } else { Progress::hidden() };
     let mut losses = Vec::with_capacity(opts.steps);
     for step in 0..opts.steps {
@@ -79,7 +81,7 @@ pub fn adapt(
             Tensor::stack(&ls, 0).to_kind(Kind::Float).to_device(dev),
             Tensor::stack(&rs, 0).to_kind(Kind::Float).to_device(dev),
         );
-        let loss = train_step(net, &mut opt, &lc, &Batch::plain(&l, &r))
+        let loss = train_step(net, matcher.as_ref(), &mut opt, &lc, &Batch::plain(&l, &r))
             .map_err(|e| e.context(format!("adaptation step {step}")))?
             .total;
         losses.push(loss);

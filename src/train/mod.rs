@@ -5,6 +5,7 @@ pub mod average;
 pub mod checkpoint;
 pub mod fit;
 pub mod lock;
+pub mod matcher;
 pub mod source;
 pub mod trainer;
 pub mod validate;

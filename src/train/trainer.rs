@@ -2,13 +2,14 @@
 //! views, and the [`Trainer`] that holds weights, optimiser state and step between steps.
 use super::adam::Adam;
 use super::checkpoint;
+use super::matcher::Matcher;
 use super::validate::{validate, validate_with};
 use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::loss::consistency::lr_consistency;
-use crate::loss::proxy::{Proxy, ProxyConfig};
+use crate::loss::proxy::{Proxy, ProxyConfig, ProxyTeacher};
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::memory::{available_bytes, check_fits};
 use crate::model::{HNet, Mode};
@@ -36,14 +37,28 @@ pub struct StepLoss {
 /// non-finite loss before it reaches the weights.
 ///
 /// A training step runs the network alone (post-processing is for inference). With proxy
-/// supervision, the network's output post-processed without a graph teaches it where that passes
-/// its left-right check.
-pub fn train_step(net: &HNet, opt: &mut Adam, loss_cfg: &LossConfig, batch: &Batch) -> Result<StepLoss> {
+/// supervision, the network's output post-processed without a graph, or `matcher`'s
+/// (`train.proxy_teacher`), teaches it where that passes its left-right check.
+pub fn train_step(
+    net: &HNet,
+    matcher: Option<&Matcher>,
+    opt: &mut Adam,
+    loss_cfg: &LossConfig,
+    batch: &Batch,
+) -> Result<StepLoss> {
     let width = loss_cfg.disparity_width.unwrap_or(batch.left_in.size()[3]);
+    let (left, right) = (&batch.left_in, &batch.right_in);
     let (out, proxy) = match loss_cfg.proxy {
-        None => (net.forward_crop(&batch.left_in, &batch.right_in, Mode::Train, width), None),
+        None => (net.forward_crop(left, right, Mode::Train, width), None),
         Some(p) => {
-            let (out, teacher) = net.forward_with_teacher(&batch.left_in, &batch.right_in, width, p.fill);
+            let (out, teacher) = match (p.teacher, matcher) {
+                (ProxyTeacher::Own, _) => net.forward_with_teacher(left, right, width, p.fill),
+                (ProxyTeacher::Matcher, Some(m)) => {
+                    let teacher = time("matcher", || m.teach(left, right, width, p.fill));
+                    (net.forward_crop(left, right, Mode::Train, width), teacher)
+                }
+                (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
+            };
             let teacher = match p.fill {
                 true => Proxy::everywhere(&teacher, width),
                 false if p.unseen_sides => Proxy::new(&teacher, width, p.check_px).teaching_unseen_sides(),
@@ -92,6 +107,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         fill: cfg.train.proxy_fill,
         full_only: cfg.train.proxy_full_only,
         unseen_sides: cfg.train.proxy_unseen_sides,
+        teacher: cfg.train.proxy_teacher,
     });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,
@@ -126,6 +142,8 @@ pub struct Trainer {
     pub vs: nn::VarStore,
     pub net: HNet,
     pub opt: Adam,
+    /// The proxy's frozen teacher, when `train.proxy_teacher` is `matcher`.
+    pub matcher: Option<Matcher>,
     /// Optimiser steps taken.
     pub step: i64,
     /// The checkpoint this run continues, if it was resumed.
@@ -144,7 +162,8 @@ impl Trainer {
             tracing::info!("loaded {n} pretrained encoder tensors from {p}");
         }
         let opt = optimiser(&vs, cfg);
-        Ok(Trainer { cfg: cfg.clone(), vs, net, opt, step: 0, resumed_from: None })
+        let matcher = Matcher::for_run(cfg, device);
+        Ok(Trainer { cfg: cfg.clone(), vs, net, opt, matcher, step: 0, resumed_from: None })
     }
 
     /// The run saved in checkpoint `dir` (with sidecar `meta`), continued under `cfg`: same
@@ -180,7 +199,8 @@ impl Trainer {
         let mut opt = optimiser(&vs, &cfg);
         opt.load(&dir.join(OPTIMIZER_FILE))?;
         tracing::info!("resuming from {} at step {}", dir.display(), meta.step);
-        Ok(Trainer { cfg, vs, net, opt, step: meta.step, resumed_from: Some(dir.to_path_buf()) })
+        let matcher = Matcher::for_run(&cfg, device);
+        Ok(Trainer { cfg, vs, net, opt, matcher, step: meta.step, resumed_from: Some(dir.to_path_buf()) })
     }
 
     pub fn device(&self) -> Device {
@@ -190,7 +210,7 @@ impl Trainer {
     /// One optimiser step on `batch` at learning rate `lr`.
     pub fn step(&mut self, batch: &Batch, lr: f64) -> Result<StepLoss> {
         self.opt.lr = lr;
-        let loss = train_step(&self.net, &mut self.opt, &loss_config(&self.cfg), batch)?;
+        let loss = train_step(&self.net, self.matcher.as_ref(), &mut self.opt, &loss_config(&self.cfg), batch)?;
         self.step += 1;
         Ok(loss)
     }
