@@ -35,9 +35,10 @@ pub struct BenchArgs {
     /// propagation and left-right check), averaged over the timed repetitions.
     #[arg(long)]
     pub profile: bool,
-    /// Time training steps with proxy supervision of this weight (`train.proxy_weight`).
-    #[arg(long, default_value_t = 0.0)]
-    pub proxy_weight: f64,
+    /// Time training steps with proxy supervision of this weight (`train.proxy_weight`; default:
+    /// the config's, 0 for a `--variant` preset).
+    #[arg(long)]
+    pub proxy_weight: Option<f64>,
     /// Time the model of this run config (a file or a built-in preset name) instead of the
     /// `--variant` preset.
     #[arg(long)]
@@ -76,7 +77,9 @@ pub fn run(args: BenchArgs) -> Result<()> {
         Some(path) => RunConfig::load(path)?,
         None => RunConfig::for_variant(args.variant),
     };
-    cfg.train.proxy_weight = args.proxy_weight;
+    if let Some(w) = args.proxy_weight {
+        cfg.train.proxy_weight = w;
+    }
     cfg.validate()?;
     crate::model::memory::check_fits(
         &cfg.model,
