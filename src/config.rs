@@ -388,6 +388,8 @@ mod tests {
             (r#"{"variant":"hnet","model":{"encoder_attention":[7]}}"#, "model.encoder_attention"),
             (r#"{"variant":"hnet","model":{"encoder_attention":"all"}}"#, "encoder_attention"),
             (r#"{"variant":"se-sd","model":{"occlusion_bin":true}}"#, "model.occlusion_bin"),
+            (r#"{"variant":"se-sd","model":{"attention_disparity":true}}"#, "model.attention_disparity"),
+            (r#"{"variant":"se-sd-eg-mnl","model":{"attention_disparity":true}}"#, "model.attention_disparity"),
             (r#"{"variant":"hnet","model":{"border_fill":true}}"#, "model.border_fill"),
             (r#"{"variant":"hnet","model":{"median_filter":5}}"#, "model.median_filter"),
             (r#"{"variant":"hnet-plan","model":{"median_filter":4}}"#, "model.median_filter"),

@@ -14,6 +14,7 @@
 use super::config::{Matching, ModelConfig, Scope};
 use super::layers::{conv1x1, conv1x1_const, fused_1x1, swap_views, Conv2d};
 use super::plan::band::{band_pixels, mask_outside, outside_band};
+use super::plan::readout::plan_disparity;
 use super::sinkhorn::{sinkhorn_log, sinkhorn_with_bin};
 use tch::{nn, nn::Module, Kind, Tensor};
 
@@ -33,6 +34,9 @@ pub struct AttentionConfig {
     pub occlusion_bin: bool,
     /// The output projection starts at zero (the block starts as the identity).
     pub zero_start: bool,
+    /// MEA only: the matching's read-out disparity is added to both branches too
+    /// (`model.attention_disparity`).
+    pub disparity: bool,
 }
 
 impl AttentionConfig {
@@ -49,6 +53,7 @@ impl AttentionConfig {
             side_cells,
             occlusion_bin: cfg.occlusion_bin,
             zero_start: cfg.zero_start_attention,
+            disparity: cfg.attention_disparity,
         }
     }
 }
@@ -78,6 +83,8 @@ pub struct MutualAttention {
     mass: Option<Conv2d>,
     /// Zero-initialised output projection back to the branch's channels.
     out: Conv2d,
+    /// The projection of the read-out disparity to the branch's channels (`disparity` only).
+    disparity_out: Option<Conv2d>,
     /// The occlusion bin's similarity s (its cost is e^{1−s}), learned.
     bin_similarity: Option<Tensor>,
 }
@@ -118,17 +125,18 @@ impl MutualAttention {
                 kb.copy_(qb);
             }
         });
+        let projection = |path: nn::Path, c_in: i64| match cfg.zero_start {
+            true => conv1x1_const(path, c_in, channels, 0.0),
+            false => conv1x1(path, c_in, channels),
+        };
         MutualAttention {
             cfg,
             query,
             key,
             value: conv1x1(&vs / "value", channels, inner),
             mass,
-            out: if cfg.zero_start {
-                conv1x1_const(&vs / "out", inner, channels, 0.0)
-            } else {
-                conv1x1(&vs / "out", inner, channels)
-            },
+            out: projection(&vs / "out", inner),
+            disparity_out: cfg.disparity.then(|| projection(&vs / "disparity_out", 1)),
             bin_similarity: (cfg.matching == Matching::Ot && cfg.occlusion_bin)
                 .then(|| vs.var("bin_similarity", &[], nn::Init::Const(BIN_SIMILARITY_INIT))),
         }
@@ -239,7 +247,13 @@ impl MutualAttention {
         let v = to_groups(&p.value, self.cfg.scope); // [G, P, C']
         let y = from_groups(&weights.transpose(1, 2).matmul(&v), self.cfg.scope, n, h, w);
         // X² ← X² + W(Y¹→²) on every image: W(Y) is on view 2's grid, so its halves are swapped back.
-        (x + swap_views(&self.out.forward(&y)), m)
+        let mut updated = x + swap_views(&self.out.forward(&y));
+        if let Some(proj) = &self.disparity_out {
+            // Each view's disparity on its own grid, as a fraction of the width ×10 (of order one).
+            let d = plan_disparity(&m, n, h) * (10.0 / w as f64);
+            updated += proj.forward(&d);
+        }
+        (updated, m)
     }
 
     pub fn scope(&self) -> Scope {
@@ -263,6 +277,7 @@ mod tests {
             side_cells: 0,
             occlusion_bin: false,
             zero_start: true,
+            disparity: false,
         };
         MutualAttention::new(vs.root() / "att", c, cfg)
     }
@@ -334,6 +349,7 @@ mod tests {
                 side_cells: 0,
                 occlusion_bin: false,
                 zero_start: true,
+                disparity: false,
             };
             let b = MutualAttention::new(vs.root() / "att", 8, cfg);
             let x = Tensor::randn([2, 8, 3, 10], (Kind::Float, Device::Cpu)); // one pair, rows of 10

@@ -118,6 +118,11 @@ struct ModelKeys {
     /// checkpoints without this key); false starts them random, as a plain 1×1 convolution.
     #[serde(default = "default_true")]
     zero_start_attention: bool,
+    /// Each MEA block also adds its matching's read-out disparity (soft-argmax around the mode,
+    /// `model/plan/readout.rs`) to both branches through its own 1×1 projection, so the branches
+    /// carry where the match is, not only what the other view looks like there. Off in the paper.
+    #[serde(default)]
+    attention_disparity: bool,
     matching: Matching,
     scope: Scope,
     /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
@@ -227,6 +232,7 @@ pub struct ModelConfig {
     pub siamese: bool,
     pub fusion: Fusion,
     pub zero_start_attention: bool,
+    pub attention_disparity: bool,
     pub matching: Matching,
     pub scope: Scope,
     pub encoder_attention: Vec<usize>,
@@ -311,6 +317,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
             siamese: k.siamese,
             fusion: k.fusion,
             zero_start_attention: k.zero_start_attention,
+            attention_disparity: k.attention_disparity,
             matching: k.matching,
             scope: k.scope,
             encoder_attention: k.encoder_attention,
@@ -336,6 +343,7 @@ impl From<ModelConfig> for ModelKeys {
             siamese: c.siamese,
             fusion: c.fusion,
             zero_start_attention: c.zero_start_attention,
+            attention_disparity: c.attention_disparity,
             matching: c.matching,
             scope: c.scope,
             encoder_attention: c.encoder_attention,
@@ -485,6 +493,7 @@ impl ModelConfig {
             // synthetic world (docs/experiments.md, section 13).
             fusion: Fusion::Gated,
             zero_start_attention: true,
+            attention_disparity: false,
             matching: Matching::None,
             scope: Scope::Mea,
             encoder_attention: vec![],
@@ -581,6 +590,9 @@ impl ModelConfig {
         }
         if self.side_padding > 0 && self.scope == Scope::Mnl && self.has_attention() {
             bail!("model.side_padding works with MEA attention (row matching), not MNL");
+        }
+        if self.attention_disparity && !(self.scope == Scope::Mea && self.has_attention()) {
+            bail!("model.attention_disparity reads a disparity out of MEA blocks: it needs model.scope \"mea\" and attention blocks");
         }
         if self.occlusion_bin && self.matching != Matching::Ot {
             bail!("model.occlusion_bin is part of optimal transport: set model.matching to \"ot\"");

@@ -56,6 +56,7 @@ mod tests {
                 side_cells: 0,
                 occlusion_bin,
                 zero_start: true,
+                disparity: false,
             };
             let block = MutualAttention::new(vs.root() / "a", 16, cfg);
             let pair = shifted_pair(5);
@@ -78,5 +79,54 @@ mod tests {
                 );
             }
         }
+    }
+
+    #[test]
+    fn attention_disparity_adds_the_read_out_to_both_branches_with_its_gradient() {
+        // `model.attention_disparity`: with the Y path's projection zeroed and the disparity's
+        // set to 1 on every channel, a block adds exactly each view's read-out (×10 / width).
+        let vs = nn::VarStore::new(Device::Cpu);
+        let cfg = AttentionConfig {
+            matching: Matching::Ot,
+            scope: Scope::Mea,
+            reduction: 1,
+            sinkhorn_iters: 10,
+            sinkhorn_eps: 0.1,
+            disparity_band: 0.3,
+            side_cells: 0,
+            occlusion_bin: true,
+            zero_start: false,
+            disparity: true,
+        };
+        let block = MutualAttention::new(vs.root() / "a", 16, cfg);
+        tch::no_grad(|| {
+            for (name, mut t) in vs.variables() {
+                match name.as_str() {
+                    "a.out.weight" | "a.out.bias" | "a.disparity_out.bias" => _ = t.zero_(),
+                    "a.disparity_out.weight" => _ = t.fill_(1.0),
+                    _ => {}
+                }
+            }
+        });
+        let pair = shifted_pair(5);
+        let (y, plan) = block.forward_pair_with_matching(&pair);
+        let added = &y - &pair;
+        let by_hand = plan_disparity(&plan, 2, 3) * (10.0 / 40.0);
+        assert!((&added - by_hand.expand_as(&added)).abs().max().double_value(&[]) < 1e-5);
+        // Away from the ends both views read the 5 px shift: 1.25 on every channel.
+        let (left, right) = (added.get(0).narrow(2, 5, 35), added.get(1).narrow(2, 0, 35));
+        for (view, t) in [("left", left), ("right", right)] {
+            let within = (t - 1.25).abs().lt(0.1).to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+            assert!(within > 0.95, "{view}: only {within} of the pixels read 5 px");
+        }
+        // With the Y path's projection at zero, the matching's projections learn through the
+        // read-out alone.
+        let x = pair.set_requires_grad(true);
+        block.forward_pair(&x).sum(Kind::Float).backward();
+        let grad = vs.variables()["a.query.weight"].grad();
+        assert!(
+            grad.defined() && grad.abs().sum(Kind::Float).double_value(&[]) > 0.0,
+            "no gradient through the read-out"
+        );
     }
 }
