@@ -15,7 +15,7 @@ use hnet::train::checkpoint::resume_point;
 use hnet::train::matcher::Matcher;
 use hnet::train::source;
 use hnet::train::trainer::{loss_config, train_step};
-use hnet::train::{train, Batch, TrainOptions, Trainer};
+use hnet::train::{train, Batch, StepLoss, TrainOptions, Trainer};
 use tch::{nn, Device, Tensor};
 
 fn tiny(variant: Variant) -> RunConfig {
@@ -33,12 +33,25 @@ fn tiny(variant: Variant) -> RunConfig {
     cfg
 }
 
-/// The loss of the first and the third step on a fixed batch.
-fn first_and_third_loss(variant: Variant, precision: Precision) -> (f64, f64) {
+/// `cfg`'s network initialised from seed 0: the same start on every call.
+fn seeded(cfg: &RunConfig) -> (nn::VarStore, HNet) {
     tch::manual_seed(0);
-    let cfg = tiny(variant);
     let vs = nn::VarStore::new(Device::Cpu);
     let net = HNet::new(&vs.root(), &cfg.model);
+    (vs, net)
+}
+
+/// The first training step of `cfg`'s network from seed 0 on the pair `l`, `r`.
+fn first_step(cfg: &RunConfig, matcher: Option<&Matcher>, l: &Tensor, r: &Tensor) -> StepLoss {
+    let (vs, net) = seeded(cfg);
+    let mut opt = Adam::new(&vs, 1e-4);
+    train_step(&net, matcher, &mut opt, &loss_config(cfg), &Batch::plain(l, r)).unwrap()
+}
+
+/// The loss of the first and the third step on a fixed batch.
+fn first_and_third_loss(variant: Variant, precision: Precision) -> (f64, f64) {
+    let cfg = tiny(variant);
+    let (vs, net) = seeded(&cfg);
     let mut opt = Adam::new(&vs, 1e-4);
     let sc = SyntheticConfig { width: 96, height: 64, seed: 3, count: 2 };
     let pairs: Vec<StereoPair> = (0..2).map(|i| render_pair(&sc, i)).collect();
@@ -219,25 +232,20 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     // The first step's proxy term, against the teacher's distance to the full-resolution output
     // alone and to every output, computed here from the same start; and with
     // `proxy_unseen_sides`, the side strips added to what the teacher teaches.
-    let setup = |full_only: bool, unseen_sides: bool| {
-        tch::manual_seed(0);
+    let config = |full_only: bool, unseen_sides: bool| {
         let mut cfg = tiny(Variant::HnetPlan);
         cfg.train.proxy_weight = 0.5;
         cfg.train.proxy_full_only = full_only;
         cfg.train.proxy_unseen_sides = unseen_sides;
         cfg.validate().unwrap();
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &cfg.model);
-        (cfg, vs, net)
+        cfg
     };
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    let stepped = |full_only: bool, unseen_sides: bool| {
-        let (cfg, vs, net) = setup(full_only, unseen_sides);
-        let mut opt = Adam::new(&vs, 1e-4);
-        train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap()
-    };
-    let (cfg, _vs, net) = setup(false, false);
+    let stepped =
+        |full_only: bool, unseen_sides: bool| first_step(&config(full_only, unseen_sides), None, &l, &r).proxy.unwrap();
+    let cfg = config(false, false);
+    let (_vs, net) = seeded(&cfg);
     let (out, teacher) = net.forward_with_teacher(&l, &r, 96, false);
     let checked = Proxy::new(&teacher, 96, cfg.train.proxy_check_px);
     let outputs = out.loss_disps(cfg.train.scales);
@@ -257,23 +265,17 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
 
 #[test]
 fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
-    let setup = |weight: f64| {
-        tch::manual_seed(0);
+    let config = |weight: f64| {
         let mut cfg = tiny(Variant::Backbone);
         cfg.train.lr_consistency = weight;
         cfg.validate().unwrap();
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &cfg.model);
-        (cfg, vs, net)
+        cfg
     };
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    let stepped = |weight: f64| {
-        let (cfg, vs, net) = setup(weight);
-        let mut opt = Adam::new(&vs, 1e-4);
-        train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap()
-    };
-    let (cfg, _vs, net) = setup(0.0);
+    let stepped = |weight: f64| first_step(&config(weight), None, &l, &r);
+    let cfg = config(0.0);
+    let (_vs, net) = seeded(&cfg);
     let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
     let by_hand = lr_consistency(&out.loss_disps(cfg.train.scales), 64, 96, 96).double_value(&[]);
     assert!(by_hand > 1e-3, "a fresh network's views should disagree somewhat: {by_hand} px");
@@ -295,13 +297,7 @@ fn the_paper_s_hnet_learns_from_the_matcher_s_confident_matches() {
     cfg.validate().unwrap();
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    let student = || {
-        tch::manual_seed(0);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let net = HNet::new(&vs.root(), &cfg.model);
-        (vs, net)
-    };
-    let (_vs, net) = student();
+    let (vs, net) = seeded(&cfg);
     let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
     let taught = Matcher::new(cfg.train.seed, Device::Cpu).teach(&l, &r, 96, false);
     // A resumed run rebuilds its matcher from the seed: the same teacher.
@@ -312,15 +308,13 @@ fn the_paper_s_hnet_learns_from_the_matcher_s_confident_matches() {
     let by_hand = checked.loss(&out.loss_disps(cfg.train.scales)).double_value(&[]);
     assert!(checked.coverage() > 0.2, "the matcher is sure of only {} of the pixels", checked.coverage());
 
-    let (vs, net) = student();
     let matcher = Matcher::for_run(&cfg, Device::Cpu).expect("the config asks for the matcher");
-    let mut opt = Adam::new(&vs, 1e-4);
-    let (term, coverage) =
-        train_step(&net, Some(&matcher), &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap().proxy.unwrap();
+    let (term, coverage) = first_step(&cfg, Some(&matcher), &l, &r).proxy.unwrap();
     assert!((coverage - checked.coverage()).abs() < 1e-6, "{coverage} vs {}", checked.coverage());
     assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
     assert!(term > 0.5, "a fresh hnet should be far from the matcher: {term} px");
     // Without its matcher the step refuses instead of teaching nothing.
+    let mut opt = Adam::new(&vs, 1e-4);
     let err = train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap_err();
     assert!(format!("{err:#}").contains("proxy_teacher"), "{err:#}");
 }

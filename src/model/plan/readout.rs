@@ -42,22 +42,27 @@ mod tests {
         Tensor::cat(&[left, right], 0)
     }
 
+    /// A band-limited MEA block's settings (0.3 of the width), starting as the identity.
+    fn mea(matching: Matching, occlusion_bin: bool) -> AttentionConfig {
+        AttentionConfig {
+            matching,
+            scope: Scope::Mea,
+            reduction: 1,
+            sinkhorn_iters: 10,
+            sinkhorn_eps: 0.1,
+            disparity_band: 0.3,
+            side_cells: 0,
+            occlusion_bin,
+            zero_start: true,
+            disparity: false,
+        }
+    }
+
     #[test]
     fn read_out_recovers_a_constant_shift() {
         for (matching, occlusion_bin) in [(Matching::Ot, false), (Matching::Ot, true), (Matching::Eg, false)] {
             let vs = nn::VarStore::new(Device::Cpu);
-            let cfg = AttentionConfig {
-                matching,
-                scope: Scope::Mea,
-                reduction: 1,
-                sinkhorn_iters: 10,
-                sinkhorn_eps: 0.1,
-                disparity_band: 0.3,
-                side_cells: 0,
-                occlusion_bin,
-                zero_start: true,
-                disparity: false,
-            };
+            let cfg = mea(matching, occlusion_bin);
             let block = MutualAttention::new(vs.root() / "a", 16, cfg);
             let pair = shifted_pair(5);
             let (_, plan) = block.forward_pair_with_matching(&pair);
@@ -86,18 +91,7 @@ mod tests {
         // `model.attention_disparity`: with the Y path's projection zeroed and the disparity's
         // set to 1 on every channel, a block adds exactly each view's read-out (×10 / width).
         let vs = nn::VarStore::new(Device::Cpu);
-        let cfg = AttentionConfig {
-            matching: Matching::Ot,
-            scope: Scope::Mea,
-            reduction: 1,
-            sinkhorn_iters: 10,
-            sinkhorn_eps: 0.1,
-            disparity_band: 0.3,
-            side_cells: 0,
-            occlusion_bin: true,
-            zero_start: false,
-            disparity: true,
-        };
+        let cfg = AttentionConfig { zero_start: false, disparity: true, ..mea(Matching::Ot, true) };
         let block = MutualAttention::new(vs.root() / "a", 16, cfg);
         tch::no_grad(|| {
             for (name, mut t) in vs.variables() {
