@@ -1,0 +1,243 @@
+//! The `model` section as configs and checkpoints write it (one flat object, each key documented
+//! here) and its conversion to and from [`ModelConfig`], which gathers `hnet-plan`'s keys into a
+//! [`PlanConfig`].
+use super::{Fusion, Matching, ModelConfig, PlanConfig, Scope};
+use serde::{Deserialize, Serialize};
+
+/// The `model` section as configs and checkpoints write it: one flat object, each key documented
+/// here. [`ModelConfig`] is what the code holds, with `hnet-plan`'s keys gathered into a
+/// [`PlanConfig`] that exists only when `plan_readout` is set.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct ModelKeys {
+    /// Two views in, Siamese encoder + per-scale fusion + Siamese decoder (§3.1). False = Monodepth2 backbone.
+    siamese: bool,
+    /// How the branches are fused (`concat`, the paper's, or `gated`, which starts monocular).
+    #[serde(default)]
+    fusion: Fusion,
+    /// Attention output projections start at zero, so a fresh block is the identity (true for
+    /// checkpoints without this key); false starts them random, as a plain 1×1 convolution.
+    #[serde(default = "default_true")]
+    zero_start_attention: bool,
+    /// Each MEA block also adds its matching's read-out disparity (soft-argmax around the mode,
+    /// `model/plan/readout.rs`) to both branches through its own 1×1 projection, so the branches
+    /// carry where the match is, not only what the other view looks like there. Off in the paper.
+    #[serde(default)]
+    attention_disparity: bool,
+    matching: Matching,
+    scope: Scope,
+    /// Encoder feature levels (0 = 1/2 … 4 = 1/32) followed by an attention block; the paper: [2, 3, 4].
+    encoder_attention: Vec<usize>,
+    /// Decoder up-blocks (4 = first, at 1/16 … 0 = last) followed by an attention block; the paper: [4, 3, 2].
+    decoder_attention: Vec<usize>,
+    /// Attention embedding width = channels / reduction (Wang et al.'s non-local blocks use 2).
+    attention_reduction: i64,
+    /// Unrolled Sinkhorn iterations for OT matching.
+    sinkhorn_iters: i64,
+    /// Entropic regularisation ε of the OT problem (cost e^{1-sim} lies in [1, e²]).
+    sinkhorn_eps: f64,
+    /// Initial bias of the sigmoid disparity heads; −4 starts at ≈1 % of the width (see docs).
+    disp_head_bias: f64,
+    /// Depth range of D = 1/(aΩ+b), §3.1.
+    min_depth: f64,
+    max_depth: f64,
+    /// Band-limited matching (MEA only): a left pixel at x may match right pixels x − d with
+    /// 0 ≤ d ≤ disparity_band · width, and symmetrically r→l. 0 = the whole row (the paper).
+    #[serde(default)]
+    disparity_band: f64,
+    /// Beyond the paper: read a disparity out of the plan of the attention block after this encoder
+    /// level (its expected displacement, STTR-style) and let the decoder predict a residual around it.
+    #[serde(default)]
+    plan_readout: Option<usize>,
+    /// Largest decoder residual around the read-out, as a fraction of the width (tanh-bounded).
+    #[serde(default = "default_residual_range")]
+    residual_range: f64,
+    /// Refine the read-out coarse-to-fine on each finer encoder level's grid (down to 1/2) over
+    /// ±`refine_radius` pixels of that grid (0 = off).
+    #[serde(default)]
+    refine_radius: i64,
+    /// After the 1/2 grid, refine once more at full resolution by matching the images' own
+    /// patches of this side (zero-mean, normalised: ZNCC), which needs no training and gives the
+    /// finest grid; 0 = no such step. Odd, 3..=9.
+    #[serde(default)]
+    refine_image_patch: i64,
+    /// Before that full-resolution step, this many sweeps of propagation (`model/plan/refine.rs`): in
+    /// each round of a sweep, each pixel also tries the disparities found `propagation_jumps[i]`
+    /// pixels away (left, right, up, down) and keeps the best-matching window's, so pixels beside
+    /// an object's edge stop reading a blend of both sides or the object's own disparity. At
+    /// inference only (not in training steps). 0 = off; 0..=8.
+    #[serde(default)]
+    propagation_rounds: i64,
+    /// The distances in image pixels of one propagation sweep's rounds, in order (1..=64 each, at
+    /// most 8 rounds).
+    #[serde(default = "default_propagation_jumps")]
+    propagation_jumps: Vec<i64>,
+    /// Learned full-resolution matching features (`model/plan/fine.rs`), this many channels: the
+    /// network's output at full resolution is propagated (`fine_propagation_rounds`) and stepped
+    /// ±`refine_radius` pixels by their cosine, in training as at inference. 0 = off; 0..=64.
+    #[serde(default)]
+    fine_features: i64,
+    /// Sweeps of propagation (jumps `propagation_jumps`) on the learned features before their
+    /// step; 0..=8, needs `fine_features`.
+    #[serde(default)]
+    fine_propagation_rounds: i64,
+    /// Learned edge-aware refinement of the full-resolution disparity (`model/plan/edge.rs`,
+    /// StereoNet's), this many channels: a dilated residual network sees each view's image, its
+    /// disparity and the photometric error of the other view warped by it, and corrects the
+    /// disparity, in training as at inference. 0 = off; 0..=64.
+    #[serde(default)]
+    edge_refinement: i64,
+    /// The edge refinement also sees a local cost volume: the ZNCC of 5×5 image windows with the
+    /// other view's at the match shifted by −R … R pixels (`model/plan/edge.rs`), as RAFT-Stereo
+    /// looks its correlation up around the estimate. 0 = off; 0..=8, needs `edge_refinement`.
+    #[serde(default)]
+    edge_cost_radius: i64,
+    /// Iterations of RAFT-Stereo's refinement on the 1/4 grid (`model/plan/iterative.rs`): a
+    /// ConvGRU reads the correlation of learned features looked up around the decoder's 1/4
+    /// disparity, moves it, and upsamples it by learned convex weights; its last iteration is the
+    /// full-resolution output, and the loss sees every iteration. 0 = off; 0..=8.
+    #[serde(default)]
+    gru_iterations: i64,
+    /// Give the read-out's edge pixels whose match lies outside the other image their inner
+    /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
+    #[serde(default)]
+    border_fill: bool,
+    /// OT only: an occlusion bin (SuperGlue/STTR) that positions without a match send their mass
+    /// to, instead of onto their neighbours' matches (`model/sinkhorn.rs`).
+    #[serde(default)]
+    occlusion_bin: bool,
+    /// Pixels (a multiple of 32) by which both images are padded left and right, edge columns
+    /// repeated, before the network runs; outputs are cropped back. Near the sides, the zero
+    /// padding of every convolution otherwise makes a pixel's features differ from its match's,
+    /// which sits at another distance from the side. The disparity band stays a fraction of the
+    /// real width (`model/plan/padding.rs`).
+    #[serde(default)]
+    side_padding: i64,
+    /// A `median_filter`×`median_filter` median of the read-out after each grid it is refined on
+    /// (`model/plan/median.rs`): removes isolated wrong matches. 0 = off; odd, 3..=9.
+    #[serde(default)]
+    median_filter: i64,
+    /// Left-right consistency check of the finest read-out, in its pixels (`model/plan/consistency.rs`):
+    /// a pixel whose match in the other view reads a disparity more than this far from its own,
+    /// or lies outside that view, takes the farther of its nearest consistent neighbours on the
+    /// row, and the median is applied once more. At inference only; 0 = off.
+    #[serde(default)]
+    lr_check: f64,
+}
+
+impl TryFrom<ModelKeys> for ModelConfig {
+    type Error = String;
+    fn try_from(k: ModelKeys) -> std::result::Result<Self, String> {
+        let plan = match k.plan_readout {
+            Some(readout_level) => Some(PlanConfig {
+                readout_level,
+                residual_range: k.residual_range,
+                refine_radius: k.refine_radius,
+                fine_features: k.fine_features,
+                fine_propagation_rounds: k.fine_propagation_rounds,
+                edge_refinement: k.edge_refinement,
+                edge_cost_radius: k.edge_cost_radius,
+                gru_iterations: k.gru_iterations,
+                refine_image_patch: k.refine_image_patch,
+                propagation_rounds: k.propagation_rounds,
+                propagation_jumps: k.propagation_jumps,
+                border_fill: k.border_fill,
+                median_filter: k.median_filter,
+                lr_check: k.lr_check,
+            }),
+            None => {
+                let set = [
+                    ("refine_radius", k.refine_radius != 0),
+                    ("fine_features", k.fine_features != 0),
+                    ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
+                    ("edge_refinement", k.edge_refinement != 0),
+                    ("edge_cost_radius", k.edge_cost_radius != 0),
+                    ("gru_iterations", k.gru_iterations != 0),
+                    ("refine_image_patch", k.refine_image_patch != 0),
+                    ("propagation_rounds", k.propagation_rounds != 0),
+                    ("border_fill", k.border_fill),
+                    ("median_filter", k.median_filter != 0),
+                    ("lr_check", k.lr_check != 0.0),
+                ];
+                if let Some((key, _)) = set.iter().find(|(_, on)| *on) {
+                    return Err(format!(
+                        "model.{key} is a stage of hnet-plan's read-out: set model.plan_readout (as hnet-plan does)"
+                    ));
+                }
+                None
+            }
+        };
+        Ok(ModelConfig {
+            siamese: k.siamese,
+            fusion: k.fusion,
+            zero_start_attention: k.zero_start_attention,
+            attention_disparity: k.attention_disparity,
+            matching: k.matching,
+            scope: k.scope,
+            encoder_attention: k.encoder_attention,
+            decoder_attention: k.decoder_attention,
+            attention_reduction: k.attention_reduction,
+            sinkhorn_iters: k.sinkhorn_iters,
+            sinkhorn_eps: k.sinkhorn_eps,
+            disp_head_bias: k.disp_head_bias,
+            min_depth: k.min_depth,
+            max_depth: k.max_depth,
+            disparity_band: k.disparity_band,
+            occlusion_bin: k.occlusion_bin,
+            side_padding: k.side_padding,
+            plan,
+        })
+    }
+}
+
+impl From<ModelConfig> for ModelKeys {
+    fn from(c: ModelConfig) -> Self {
+        let p = c.plan.clone().unwrap_or_else(PlanConfig::off);
+        ModelKeys {
+            siamese: c.siamese,
+            fusion: c.fusion,
+            zero_start_attention: c.zero_start_attention,
+            attention_disparity: c.attention_disparity,
+            matching: c.matching,
+            scope: c.scope,
+            encoder_attention: c.encoder_attention,
+            decoder_attention: c.decoder_attention,
+            attention_reduction: c.attention_reduction,
+            sinkhorn_iters: c.sinkhorn_iters,
+            sinkhorn_eps: c.sinkhorn_eps,
+            disp_head_bias: c.disp_head_bias,
+            min_depth: c.min_depth,
+            max_depth: c.max_depth,
+            disparity_band: c.disparity_band,
+            plan_readout: c.plan.map(|p| p.readout_level),
+            residual_range: p.residual_range,
+            refine_radius: p.refine_radius,
+            refine_image_patch: p.refine_image_patch,
+            propagation_rounds: p.propagation_rounds,
+            propagation_jumps: p.propagation_jumps,
+            fine_features: p.fine_features,
+            fine_propagation_rounds: p.fine_propagation_rounds,
+            edge_refinement: p.edge_refinement,
+            edge_cost_radius: p.edge_cost_radius,
+            gru_iterations: p.gru_iterations,
+            border_fill: p.border_fill,
+            occlusion_bin: c.occlusion_bin,
+            side_padding: c.side_padding,
+            median_filter: p.median_filter,
+            lr_check: p.lr_check,
+        }
+    }
+}
+
+fn default_true() -> bool {
+    true
+}
+
+pub(super) fn default_residual_range() -> f64 {
+    0.05
+}
+
+/// One jump of 4 px per round, what checkpoints from before `propagation_jumps` used.
+pub(super) fn default_propagation_jumps() -> Vec<i64> {
+    vec![4]
+}
