@@ -79,6 +79,10 @@ pub struct TrainConfig {
     /// refinement and full-resolution features) train at this multiple of the learning rate:
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
     pub refinement_lr_scale: f64,
+    /// The attention blocks and the fusion convolutions, the parts that carry the second view,
+    /// train at this multiple of the learning rate (the paper's `hnet` uses the view only in part
+    /// at 1×: docs/experiments.md, section 22).
+    pub cross_view_lr_scale: f64,
 }
 
 impl Default for TrainConfig {
@@ -114,6 +118,7 @@ impl Default for TrainConfig {
             proxy_teacher: ProxyTeacher::Own,
             lr_consistency: 0.0,
             refinement_lr_scale: 1.0,
+            cross_view_lr_scale: 1.0,
         }
     }
 }
@@ -162,6 +167,9 @@ impl TrainConfig {
         }
         if !(self.refinement_lr_scale > 0.0 && self.refinement_lr_scale <= 100.0) {
             bail!("train.refinement_lr_scale must be in (0, 100], got {}", self.refinement_lr_scale);
+        }
+        if !(self.cross_view_lr_scale > 0.0 && self.cross_view_lr_scale <= 100.0) {
+            bail!("train.cross_view_lr_scale must be in (0, 100], got {}", self.cross_view_lr_scale);
         }
         if !(self.proxy_check_px > 0.0 && self.proxy_check_px.is_finite()) {
             bail!("train.proxy_check_px must be a positive number of pixels, got {}", self.proxy_check_px);

@@ -123,13 +123,20 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
 /// The learned refinement stages after the decoder, by their variables' prefixes.
 const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
 
-/// Adam over `vs` at the run's learning rate, the refinement stages at `train.refinement_lr_scale` × it.
+/// The parts that carry the second view: the attention blocks and the per-scale fusion.
+const CROSS_VIEW_STAGES: [&str; 2] = ["attention.", "fusion."];
+
+/// Adam over `vs` at the run's learning rate, the refinement stages at `train.refinement_lr_scale` ×
+/// it and the cross-view stages at `train.cross_view_lr_scale` × it.
 fn optimiser(vs: &nn::VarStore, cfg: &RunConfig) -> Adam {
     let mut opt = Adam::new(vs, cfg.train.lr);
-    let scale = cfg.train.refinement_lr_scale;
-    if scale != 1.0 {
-        let n = opt.scale_lr(&REFINEMENT_STAGES, scale);
-        tracing::info!("{n} refinement variables train at {scale}× the learning rate");
+    let scaled = [
+        ("refinement", &REFINEMENT_STAGES[..], cfg.train.refinement_lr_scale),
+        ("cross-view", &CROSS_VIEW_STAGES[..], cfg.train.cross_view_lr_scale),
+    ];
+    for (what, prefixes, scale) in scaled.into_iter().filter(|s| s.2 != 1.0) {
+        let n = opt.scale_lr(prefixes, scale);
+        tracing::info!("{n} {what} variables train at {scale}× the learning rate");
     }
     opt
 }
@@ -249,5 +256,23 @@ fn log_changed_settings(then: &RunConfig, now: &RunConfig) {
     }
     if then.data != now.data {
         tracing::info!("resume: data {} → {}", then.data, now.data);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::config::{ModelConfig, Variant};
+
+    #[test]
+    fn the_cross_view_scale_reaches_every_attention_and_fusion_variable_and_nothing_else() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let _net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::Hnet));
+        let names: Vec<String> = vs.variables().into_keys().collect();
+        let carrying = names.iter().filter(|n| n.contains("attention") || n.contains("fusion")).count();
+        let mut opt = Adam::new(&vs, 1e-4);
+        let scaled = opt.scale_lr(&CROSS_VIEW_STAGES, 10.0);
+        assert!(carrying > 0 && carrying < names.len(), "{carrying} of {}", names.len());
+        assert_eq!(scaled, carrying, "variables named for attention or fusion: {carrying}");
     }
 }
