@@ -80,8 +80,8 @@ pub struct TrainConfig {
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
     pub refinement_lr_scale: f64,
     /// The attention blocks and the fusion convolutions, the parts that carry the second view,
-    /// train at this multiple of the learning rate (the paper's `hnet` uses the view only in part
-    /// at 1×: docs/experiments.md, section 22).
+    /// train at this multiple of the learning rate, so they can move faster than the backbone
+    /// (measured in docs/experiments.md, section 22).
     pub cross_view_lr_scale: f64,
 }
 
@@ -165,11 +165,12 @@ impl TrainConfig {
         if !(self.lr_consistency >= 0.0 && self.lr_consistency.is_finite()) {
             bail!("train.lr_consistency must be a finite number ≥ 0, got {}", self.lr_consistency);
         }
-        if !(self.refinement_lr_scale > 0.0 && self.refinement_lr_scale <= 100.0) {
-            bail!("train.refinement_lr_scale must be in (0, 100], got {}", self.refinement_lr_scale);
-        }
-        if !(self.cross_view_lr_scale > 0.0 && self.cross_view_lr_scale <= 100.0) {
-            bail!("train.cross_view_lr_scale must be in (0, 100], got {}", self.cross_view_lr_scale);
+        for (key, scale) in
+            [("refinement_lr_scale", self.refinement_lr_scale), ("cross_view_lr_scale", self.cross_view_lr_scale)]
+        {
+            if !(scale > 0.0 && scale <= 100.0) {
+                bail!("train.{key} must be in (0, 100], got {scale}");
+            }
         }
         if !(self.proxy_check_px > 0.0 && self.proxy_check_px.is_finite()) {
             bail!("train.proxy_check_px must be a positive number of pixels, got {}", self.proxy_check_px);

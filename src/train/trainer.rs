@@ -134,7 +134,7 @@ fn optimiser(vs: &nn::VarStore, cfg: &RunConfig) -> Adam {
         ("refinement", &REFINEMENT_STAGES[..], cfg.train.refinement_lr_scale),
         ("cross-view", &CROSS_VIEW_STAGES[..], cfg.train.cross_view_lr_scale),
     ];
-    for (what, prefixes, scale) in scaled.into_iter().filter(|s| s.2 != 1.0) {
+    for (what, prefixes, scale) in scaled.into_iter().filter(|&(_, _, scale)| scale != 1.0) {
         let n = opt.scale_lr(prefixes, scale);
         tracing::info!("{n} {what} variables train at {scale}× the learning rate");
     }
