@@ -36,6 +36,10 @@ pub struct TrainConfig {
     pub flip_prob: f64,
     /// Colour jitter of the network input (brightness, contrast, saturation), 0 = off.
     pub color_jitter: f64,
+    /// The right view of each training pair is shifted left by a whole number of pixels (at the
+    /// training size) drawn from 0..=this, so every true disparity grows by it: a prior that reads
+    /// the disparity from the image position alone no longer fits, only a match does. 0 = off.
+    pub right_shift_px: i64,
     /// Synthetic world: training and validation pair counts.
     pub synthetic_train: usize,
     pub synthetic_val: usize,
@@ -102,6 +106,7 @@ impl Default for TrainConfig {
             automask: false,
             flip_prob: 0.5,
             color_jitter: 0.2,
+            right_shift_px: 0,
             synthetic_train: 2000,
             synthetic_val: 32,
             val_fraction: 0.1,
@@ -158,6 +163,9 @@ impl TrainConfig {
         }
         if !(0.0..1.0).contains(&self.color_jitter) {
             bail!("train.color_jitter must be in [0, 1), got {}", self.color_jitter);
+        }
+        if !(0..self.width / 2).contains(&self.right_shift_px) {
+            bail!("train.right_shift_px must be in [0, train.width / 2), got {}", self.right_shift_px);
         }
         if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
             bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);

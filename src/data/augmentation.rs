@@ -1,6 +1,7 @@
 //! Training-time augmentation: a horizontal flip that swaps the views (a flipped right image is a
-//! valid left image), and colour jitter of the network input only (the loss compares the
-//! un-jittered images, as monodepth2 does). Randomness comes from the step's own [`Rng`].
+//! valid left image), colour jitter of the network input only (the loss compares the
+//! un-jittered images, as monodepth2 does), and a horizontal shift of the right view, which moves
+//! every true disparity by the same number of pixels. Randomness comes from the step's own [`Rng`].
 use crate::rng::Rng;
 use tch::{Kind, Tensor};
 
@@ -9,6 +10,9 @@ pub struct Augmentation {
     pub flip_prob: f64,
     /// Brightness, contrast and saturation factors are drawn from [1 − j, 1 + j].
     pub color_jitter: f64,
+    /// The right view is shifted left by a whole number of pixels drawn from 0..=this, so every
+    /// true disparity grows by it; 0 = off.
+    pub right_shift_px: i64,
 }
 
 /// Training pairs: the images the loss compares (`left`, `right`) and the network's inputs
@@ -40,15 +44,39 @@ impl Augmentation {
         } else {
             (left.shallow_clone(), right.shallow_clone())
         };
-        if self.color_jitter <= 0.0 {
-            return Batch { left_in: left.shallow_clone(), right_in: right.shallow_clone(), left, right };
+        // Draws in the order flip, jitter, shift, each only when on, so a run without a shift sees
+        // the augmentations it saw before the shift existed.
+        let jitter = (self.color_jitter > 0.0).then(|| {
+            let j = self.color_jitter;
+            (rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j))
+        });
+        let right = if self.right_shift_px > 0 {
+            shift_left(&right, rng.below(self.right_shift_px as usize + 1) as i64)
+        } else {
+            right
+        };
+        match jitter {
+            // The same jitter for both views keeps them photometrically consistent.
+            Some((b, c, s)) => {
+                Batch { left_in: color_jitter(&left, b, c, s), right_in: color_jitter(&right, b, c, s), left, right }
+            }
+            None => Batch { left_in: left.shallow_clone(), right_in: right.shallow_clone(), left, right },
         }
-        let j = self.color_jitter;
-        let (b, c, s) = (rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j));
-        // The same jitter for both views keeps them photometrically consistent.
-        let jitter = |x: &Tensor| color_jitter(x, b, c, s);
-        Batch { left_in: jitter(&left), right_in: jitter(&right), left, right }
     }
+}
+
+/// `x` `[C, H, W]` moved `k` pixels to the left, its last column repeated into the `k` it leaves:
+/// `out(x) = in(x + k)`. A right view so shifted matches its left view at disparity d + k, since
+/// a left pixel at x that saw the right view at x − d sees it at x − d − k (a rectified rig whose
+/// right principal point moved by k).
+pub fn shift_left(x: &Tensor, k: i64) -> Tensor {
+    let w = x.size()[2];
+    if k == 0 {
+        return x.shallow_clone();
+    }
+    let kept = x.narrow(2, k, w - k);
+    let edge = x.narrow(2, w - 1, 1).expand([-1, -1, k], false);
+    Tensor::cat(&[kept, edge], 2)
 }
 
 /// Brightness × b, contrast about the mean grey level × c, saturation about the grey image × s.
@@ -73,13 +101,50 @@ mod tests {
     fn flip_swaps_views_and_jitter_spares_targets() {
         let l = Tensor::rand([3, 4, 6], (Kind::Float, Device::Cpu));
         let r = Tensor::rand([3, 4, 6], (Kind::Float, Device::Cpu));
-        let aug = Augmentation { flip_prob: 1.0, color_jitter: 0.3 };
+        let aug = Augmentation { flip_prob: 1.0, color_jitter: 0.3, right_shift_px: 0 };
         let out = aug.apply(&l, &r, &mut Rng::new(1));
         assert!(out.left.equal(&r.flip([2])) && out.right.equal(&l.flip([2])));
         assert!(!out.left_in.equal(&out.left), "input is jittered");
-        let none = Augmentation { flip_prob: 0.0, color_jitter: 0.0 }.apply(&l, &r, &mut Rng::new(1));
+        let none =
+            Augmentation { flip_prob: 0.0, color_jitter: 0.0, right_shift_px: 0 }.apply(&l, &r, &mut Rng::new(1));
         assert!(none.left.equal(&l) && none.left_in.equal(&l));
         let same = color_jitter(&l, 1.0, 1.0, 1.0);
         assert!((same - &l).abs().max().double_value(&[]) < 1e-6);
+    }
+
+    #[test]
+    fn a_shifted_right_view_matches_at_the_disparity_plus_the_shift() {
+        // A right view that is the left one moved by d = 3 px: left(x) = right(x − 3).
+        let scene = Tensor::rand([3, 5, 40], (Kind::Float, Device::Cpu));
+        let (d, w) = (3, 32);
+        let left = scene.narrow(2, d, w);
+        let right = scene.narrow(2, 0, w);
+        for k in [0, 1, 5] {
+            let shifted = shift_left(&right, k);
+            assert_eq!(shifted.size(), right.size());
+            // left(x) = shifted(x − d − k) wherever that column is inside the shifted view's real part.
+            let seen = w - d - k;
+            assert!(left.narrow(2, d + k, seen).equal(&shifted.narrow(2, 0, seen)), "k = {k}");
+            // The columns the shift leaves repeat the view's last one.
+            let tail = shifted.narrow(2, w - k, k);
+            assert!(tail.equal(&right.narrow(2, w - 1, 1).expand([-1, -1, k], false)), "k = {k}");
+        }
+    }
+
+    #[test]
+    fn the_shift_moves_both_right_images_alike_and_spans_its_range() {
+        let l = Tensor::rand([3, 4, 16], (Kind::Float, Device::Cpu));
+        let r = Tensor::rand([3, 4, 16], (Kind::Float, Device::Cpu));
+        let aug = Augmentation { flip_prob: 0.0, color_jitter: 0.0, right_shift_px: 3 };
+        let mut seen = [false; 4];
+        let mut rng = Rng::new(7);
+        for _ in 0..64 {
+            let out = aug.apply(&l, &r, &mut rng);
+            assert!(out.left.equal(&l), "the left view never moves");
+            assert!(out.right_in.equal(&out.right), "the input and the loss see one shift");
+            let k = (0..4).find(|&k| out.right.equal(&shift_left(&r, k))).expect("a shift within 0..=3");
+            seen[k as usize] = true;
+        }
+        assert_eq!(seen, [true; 4], "every shift in 0..=3 is drawn");
     }
 }

@@ -8,6 +8,7 @@ pub mod fusion;
 pub mod hnet;
 pub mod layers;
 pub mod memory;
+pub mod output;
 pub mod params;
 pub mod plan;
 pub mod precision;

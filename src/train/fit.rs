@@ -89,7 +89,7 @@ fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
 
 fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunConfig, device: Device) -> Result<Batch> {
     let t = &cfg.train;
-    let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter };
+    let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter, right_shift_px: t.right_shift_px };
     let mut rng = Rng::for_item(t.seed ^ 0x5EED_A06E, step as u64);
     let spe = steps_per_epoch(t, data.pairs_per_epoch());
     let within = (step as usize) % spe;
