@@ -114,11 +114,12 @@ mod tests {
 
     #[test]
     fn a_shifted_right_view_matches_at_the_disparity_plus_the_shift() {
-        // A right view that is the left one moved by d = 3 px: left(x) = right(x − 3).
+        // A pair at disparity d = 3 px everywhere: left(x) = scene(x), right(x) = scene(x + 3), so
+        // left(x) = right(x − 3).
         let scene = Tensor::rand([3, 5, 40], (Kind::Float, Device::Cpu));
         let (d, w) = (3, 32);
-        let left = scene.narrow(2, d, w);
-        let right = scene.narrow(2, 0, w);
+        let left = scene.narrow(2, 0, w);
+        let right = scene.narrow(2, d, w);
         for k in [0, 1, 5] {
             let shifted = shift_left(&right, k);
             assert_eq!(shifted.size(), right.size());
