@@ -148,4 +148,11 @@ mod tests {
         }
         assert_eq!(seen, [true; 4], "every shift in 0..=3 is drawn");
     }
+
+    #[test]
+    fn shifting_moves_content_left_and_repeats_the_edge() {
+        let img = Tensor::arange(6, (Kind::Float, Device::Cpu)).view([1, 1, 6]).expand([3, 1, 6], false).contiguous();
+        let s = shift_left(&img, 2);
+        assert_eq!(Vec::<f32>::try_from(&s.get(0).view([-1])).unwrap(), vec![2.0, 3.0, 4.0, 5.0, 5.0, 5.0]);
+    }
 }

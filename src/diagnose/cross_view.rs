@@ -3,6 +3,7 @@
 //!   disparity falls towards 0 while a monocular prior's stays where it was;
 //! - right shifted by k px (its content moved k px to the left): every true disparity grows by
 //!   k, so a stereo network's disparity grows by about k and a monocular prior's not at all.
+use crate::data::augmentation::shift_left;
 use crate::data::StereoDataset;
 use crate::inference::LoadedModel;
 use crate::model::depth::disp_to_pixels;
@@ -24,14 +25,6 @@ pub struct CrossView {
     pub shift_px: i64,
     /// Mean change of the disparity under that shift, away from the image sides (stereo: ≈ shift).
     pub shift_response_px: f64,
-}
-
-/// `image` `[3, H, W]` with its content moved `k` px to the left (the last column repeated).
-pub fn shift_left(image: &Tensor, k: i64) -> Tensor {
-    let w = image.size()[2];
-    let moved = image.narrow(2, k, w - k);
-    let edge = image.narrow(2, w - 1, 1).expand([-1, -1, k], false);
-    Tensor::cat(&[moved, edge], 2)
 }
 
 /// Runs both probes on every pair of `data` (at the model's input size).
@@ -79,18 +72,5 @@ impl CrossView {
             "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {} px: disparity {:+.2} px (stereo ≈ {:+}, monocular 0)\n",
             self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_px, self.shift_response_px, self.shift_px
         )
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use tch::Device;
-
-    #[test]
-    fn shifting_moves_content_left_and_repeats_the_edge() {
-        let img = Tensor::arange(6, (Kind::Float, Device::Cpu)).view([1, 1, 6]).expand([3, 1, 6], false).contiguous();
-        let s = shift_left(&img, 2);
-        assert_eq!(Vec::<f32>::try_from(&s.get(0).view([-1])).unwrap(), vec![2.0, 3.0, 4.0, 5.0, 5.0, 5.0]);
     }
 }
