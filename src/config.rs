@@ -42,6 +42,10 @@ pub struct TrainConfig {
     pub right_shift_px: i64,
     /// Synthetic world: training and validation pair counts.
     pub synthetic_train: usize,
+    /// Synthetic world: each training pair's baseline is drawn from [this × 0.54 m, 0.54 m], so
+    /// its disparities shrink by that factor while the scene stays: a disparity read from the image
+    /// row alone no longer fits. Validation keeps the KITTI rig. 1 = off.
+    pub synthetic_baseline_min: f64,
     pub synthetic_val: usize,
     /// Fraction of a folder of pairs held out for validation.
     pub val_fraction: f64,
@@ -108,6 +112,7 @@ impl Default for TrainConfig {
             color_jitter: 0.2,
             right_shift_px: 0,
             synthetic_train: 2000,
+            synthetic_baseline_min: 1.0,
             synthetic_val: 32,
             val_fraction: 0.1,
             val_limit: 200,
@@ -182,6 +187,9 @@ impl TrainConfig {
         }
         if !(self.proxy_check_px > 0.0 && self.proxy_check_px.is_finite()) {
             bail!("train.proxy_check_px must be a positive number of pixels, got {}", self.proxy_check_px);
+        }
+        if !(self.synthetic_baseline_min > 0.0 && self.synthetic_baseline_min <= 1.0) {
+            bail!("train.synthetic_baseline_min must be in (0, 1], got {}", self.synthetic_baseline_min);
         }
         if self.synthetic_train < 1 {
             bail!("train.synthetic_train must be at least 1, got {}", self.synthetic_train);

@@ -396,7 +396,8 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let cross = &report["cross_view"];
     assert!(cross["same_view_drop"].as_f64().unwrap() > 0.7, "{cross}");
     assert!(cross["shift_response_px"].as_f64().unwrap() > 2.0, "{cross}");
-    // The backbone sees one view: neither probe moves it at all.
+    assert!(cross["shift_back_response_px"].as_f64().unwrap() < -2.0, "{cross}");
+    // The backbone sees one view: no probe moves it at all.
     let o = hnet(&[
         "diagnose",
         "--from-scratch",
@@ -415,6 +416,7 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["cross_view"]["same_view_drop"].as_f64(), Some(0.0), "{report}");
     assert_eq!(report["cross_view"]["shift_response_px"].as_f64(), Some(0.0), "{report}");
+    assert_eq!(report["cross_view"]["shift_back_response_px"].as_f64(), Some(0.0), "{report}");
     assert!(report["blocks"].as_array().unwrap().is_empty());
 }
 

@@ -68,15 +68,23 @@ impl Augmentation {
 /// `x` `[C, H, W]` moved `k` pixels to the left, its last column repeated into the `k` it leaves:
 /// `out(x) = in(x + k)`. A right view so shifted matches its left view at disparity d + k, since
 /// a left pixel at x that saw the right view at x − d sees it at x − d − k (a rectified rig whose
-/// right principal point moved by k).
+/// right principal point moved by k). A negative `k` moves it right, the first column repeated,
+/// and every disparity falls by |k|.
 pub fn shift_left(x: &Tensor, k: i64) -> Tensor {
     let w = x.size()[2];
-    if k == 0 {
-        return x.shallow_clone();
+    match k {
+        0 => x.shallow_clone(),
+        k if k > 0 => {
+            let kept = x.narrow(2, k, w - k);
+            let edge = x.narrow(2, w - 1, 1).expand([-1, -1, k], false);
+            Tensor::cat(&[kept, edge], 2)
+        }
+        k => {
+            let kept = x.narrow(2, 0, w + k);
+            let edge = x.narrow(2, 0, 1).expand([-1, -1, -k], false);
+            Tensor::cat(&[edge, kept], 2)
+        }
     }
-    let kept = x.narrow(2, k, w - k);
-    let edge = x.narrow(2, w - 1, 1).expand([-1, -1, k], false);
-    Tensor::cat(&[kept, edge], 2)
 }
 
 /// Brightness × b, contrast about the mean grey level × c, saturation about the grey image × s.
@@ -130,6 +138,21 @@ mod tests {
             let tail = shifted.narrow(2, w - k, k);
             assert!(tail.equal(&right.narrow(2, w - 1, 1).expand([-1, -1, k], false)), "k = {k}");
         }
+    }
+
+    #[test]
+    fn a_right_view_shifted_back_matches_at_the_disparity_minus_the_shift() {
+        // d = 6 px everywhere; moved 4 px right, the right view matches at 2 px.
+        let scene = Tensor::rand([3, 5, 40], (Kind::Float, Device::Cpu));
+        let (d, k, w) = (6, 4, 32);
+        let (left, right) = (scene.narrow(2, 0, w), scene.narrow(2, d, w));
+        let shifted = shift_left(&right, -k);
+        assert_eq!(shifted.size(), right.size());
+        // left(x) = shifted(x − (d − k)) wherever x − (d − k) is past the k repeated columns.
+        let seen = w - d;
+        assert!(left.narrow(2, d, seen).equal(&shifted.narrow(2, k, seen)));
+        assert!(shifted.narrow(2, 0, k).equal(&right.narrow(2, 0, 1).expand([-1, -1, k], false)));
+        assert!(shift_left(&shifted, k).narrow(2, 0, w - k).equal(&right.narrow(2, 0, w - k)), "k and −k undo");
     }
 
     #[test]

@@ -1,8 +1,10 @@
-//! Does a network use the second view? Two probes on each pair, at the model's input size:
+//! Does a network use the second view? Three probes on each pair, at the model's input size:
 //! - right = left: the true disparity becomes 0 everywhere, so a stereo network's median
 //!   disparity falls towards 0 while a monocular prior's stays where it was;
 //! - right shifted by k px (its content moved k px to the left): every true disparity grows by
-//!   k, so a stereo network's disparity grows by about k and a monocular prior's not at all.
+//!   k, so a stereo network's disparity grows by about k and a monocular prior's not at all;
+//! - right shifted back by k px (moved k px to the right): every true disparity falls by k, which a
+//!   network can follow only by matching, never by a prior that reads a floor from the image row.
 use crate::data::augmentation::shift_left;
 use crate::data::StereoDataset;
 use crate::inference::LoadedModel;
@@ -11,7 +13,7 @@ use anyhow::{bail, Result};
 use serde::Serialize;
 use tch::{Kind, Tensor};
 
-/// The two probes' results, averaged over pairs (disparities in pixels of the model's input).
+/// The probes' results, averaged over pairs (disparities in pixels of the model's input).
 #[derive(Debug, Clone, Serialize)]
 pub struct CrossView {
     pub pairs: usize,
@@ -25,9 +27,12 @@ pub struct CrossView {
     pub shift_px: i64,
     /// Mean change of the disparity under that shift, away from the image sides (stereo: ≈ shift).
     pub shift_response_px: f64,
+    /// Mean change under the shift back, on pixels the network reads at 2 × shift or more on the
+    /// real pair, so their disparity stays positive (stereo: ≈ −shift).
+    pub shift_back_response_px: f64,
 }
 
-/// Runs both probes on every pair of `data` (at the model's input size).
+/// Runs the probes on every pair of `data` (at the model's input size).
 pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> Result<CrossView> {
     if data.is_empty() {
         bail!("cross-view probe: no pairs");
@@ -40,7 +45,7 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         Ok(disp_to_pixels(&model.predict_pair_at_input_size(l, r)?.0, w))
     };
     let median = |t: &Tensor| t.median().double_value(&[]);
-    let (mut med, mut same, mut drop, mut response) = (0.0, 0.0, 0.0, 0.0);
+    let (mut med, mut same, mut drop, mut response, mut back) = (0.0, 0.0, 0.0, 0.0, 0.0);
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let prep = |t: &Tensor| crate::image_io::resize_bilinear(t, model.meta.height, w);
@@ -53,6 +58,10 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         // Left columns past the first quarter, whose shifted match stays inside the right image.
         let moved = left_px(&l, &shift_left(&r, shift))? - &d;
         response += moved.narrow(1, w / 4, w - w / 4).mean(Kind::Float).double_value(&[]);
+        let moved_back = left_px(&l, &shift_left(&r, -shift))? - &d;
+        let far_enough = d.ge(2.0 * shift as f64).to_kind(Kind::Float);
+        let count = far_enough.sum(Kind::Float).double_value(&[]);
+        back += (moved_back * &far_enough).sum(Kind::Float).double_value(&[]) / count.max(1.0);
     }
     let n = data.len() as f64;
     Ok(CrossView {
@@ -62,6 +71,7 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         same_view_drop: drop / n,
         shift_px: shift,
         shift_response_px: response / n,
+        shift_back_response_px: back / n,
     })
 }
 
@@ -69,8 +79,9 @@ impl CrossView {
     /// The lines `hnet diagnose` prints.
     pub fn report(&self) -> String {
         format!(
-            "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {} px: disparity {:+.2} px (stereo ≈ {:+}, monocular 0)\n",
-            self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_px, self.shift_response_px, self.shift_px
+            "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {} px: disparity {:+.2} px (stereo ≈ {:+}, monocular 0); shifted back {} px: {:+.2} px (stereo ≈ {:+})\n",
+            self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_px, self.shift_response_px, self.shift_px,
+            self.shift_px, self.shift_back_response_px, -self.shift_px
         )
     }
 }

@@ -46,7 +46,8 @@ pub fn synthetic(t: &TrainConfig) -> Split {
         height: t.height,
         seed: t.seed,
         count: t.synthetic_train,
-    });
+    })
+    .with_baseline_scale_min(t.synthetic_baseline_min);
     let val = SyntheticWorld::new(SyntheticConfig {
         width: t.width,
         height: t.height,

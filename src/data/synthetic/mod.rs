@@ -87,12 +87,18 @@ fn apply_photometric(rgb: &mut [f32], rng: &mut Rng) {
 
 /// Renders pair `index` of the world `cfg` (the size must be valid, see [`SyntheticConfig::validate`]).
 pub fn render_raw(cfg: &SyntheticConfig, index: usize) -> RawPair {
+    render_raw_with_baseline(cfg, index, BASELINE)
+}
+
+/// [`render_raw`] with the right camera at `baseline` metres instead of the KITTI rig's: the same
+/// scene and noise, every disparity scaled by `baseline / BASELINE`.
+pub fn render_raw_with_baseline(cfg: &SyntheticConfig, index: usize, baseline: f64) -> RawPair {
     let mut rng = Rng::for_item(cfg.seed, index as u64);
     let scene = scene::random_scene(&mut rng);
     let k = kitti_intrinsics(cfg.width, cfg.height);
     let (w, h) = (cfg.width.max(1) as usize, cfg.height.max(1) as usize);
     let mut left = render::render_view(&scene, &k, 0.0, w, h);
-    let mut right = render::render_view(&scene, &k, BASELINE, w, h);
+    let mut right = render::render_view(&scene, &k, baseline, w, h);
     apply_photometric(&mut left.rgb, &mut rng);
     apply_photometric(&mut right.rgb, &mut rng);
     RawPair { left: left.rgb, right: right.rgb, depth_left: left.depth, depth_right: right.depth, intrinsics: k }
@@ -100,7 +106,12 @@ pub fn render_raw(cfg: &SyntheticConfig, index: usize) -> RawPair {
 
 /// Renders pair `index` as tensors, with fx (pixels) and the 0.54 m baseline filled in.
 pub fn render_pair(cfg: &SyntheticConfig, index: usize) -> StereoPair {
-    let raw = render_raw(cfg, index);
+    render_pair_with_baseline(cfg, index, BASELINE)
+}
+
+/// [`render_pair`] of a rig whose right camera sits at `baseline` metres.
+pub fn render_pair_with_baseline(cfg: &SyntheticConfig, index: usize, baseline: f64) -> StereoPair {
+    let raw = render_raw_with_baseline(cfg, index, baseline);
     let (h, w) = (cfg.height, cfg.width);
     StereoPair {
         left: Tensor::from_slice(&raw.left).view([3, h, w]),
@@ -108,20 +119,43 @@ pub fn render_pair(cfg: &SyntheticConfig, index: usize) -> StereoPair {
         depth_left: Some(Tensor::from_slice(&raw.depth_left).view([h, w])),
         depth_right: Some(Tensor::from_slice(&raw.depth_right).view([h, w])),
         fx: raw.intrinsics.fx,
-        baseline: BASELINE,
+        baseline,
         name: format!("synthetic-seed{}-{index:06}", cfg.seed),
     }
 }
 
+/// Seed offset of the stream that draws each pair's baseline, apart from the scene's own stream so
+/// the scenes stay those of the fixed rig.
+const BASELINE_SEED_OFFSET: u64 = 0x0ba5_e11e;
+
 /// The synthetic world as a [`StereoDataset`]; pairs are rendered on demand (a few ms each).
 pub struct SyntheticWorld {
     cfg: SyntheticConfig,
+    /// Each pair's baseline is drawn from [this × 0.54 m, 0.54 m]; 1 = the KITTI rig for all.
+    baseline_scale_min: f64,
 }
 
 impl SyntheticWorld {
     /// A world of `cfg.count` pairs; call [`SyntheticConfig::validate`] first for user input.
     pub fn new(cfg: SyntheticConfig) -> Self {
-        Self { cfg }
+        Self { cfg, baseline_scale_min: 1.0 }
+    }
+
+    /// A world of many rigs: pair `i` is seen by a rig whose baseline is drawn (as a pure function
+    /// of the seed and `i`) from [`min` × 0.54 m, 0.54 m], so its disparities shrink by that factor
+    /// while the scene, and so each image row's content, stays the same. `min` in (0, 1].
+    pub fn with_baseline_scale_min(mut self, min: f64) -> Self {
+        self.baseline_scale_min = min;
+        self
+    }
+
+    /// The baseline in metres of pair `index`.
+    pub fn baseline(&self, index: usize) -> f64 {
+        if self.baseline_scale_min >= 1.0 {
+            return BASELINE;
+        }
+        let mut rng = Rng::for_item(self.cfg.seed.wrapping_add(BASELINE_SEED_OFFSET), index as u64);
+        BASELINE * rng.range(self.baseline_scale_min, 1.0)
     }
 
     pub fn config(&self) -> &SyntheticConfig {
@@ -144,12 +178,17 @@ impl StereoDataset for SyntheticWorld {
         if index >= self.cfg.count {
             bail!("synthetic pair {index} out of range (the world has {} pairs)", self.cfg.count);
         }
-        Ok(render_pair(&self.cfg, index))
+        Ok(render_pair_with_baseline(&self.cfg, index, self.baseline(index)))
     }
 
     fn describe(&self) -> String {
+        let rigs = if self.baseline_scale_min < 1.0 {
+            format!(", baselines {:.2}–{:.2} m", self.baseline_scale_min * BASELINE, BASELINE)
+        } else {
+            String::new()
+        };
         format!(
-            "synthetic world, {} pairs, seed {}, {}x{}",
+            "synthetic world, {} pairs, seed {}, {}x{}{rigs}",
             self.cfg.count, self.cfg.seed, self.cfg.width, self.cfg.height
         )
     }

@@ -44,16 +44,42 @@ fn same_seed_renders_identical_bits_other_seeds_and_items_differ() {
 #[test]
 fn right_view_sees_left_points_at_their_disparity() {
     let c = config(7, 320, 96);
-    let (w, h) = (320usize, 96usize);
+    assert_right_view_sees_left_points(&c, &[BASELINE; 4]);
+}
+
+#[test]
+fn a_world_of_many_rigs_keeps_the_scene_and_scales_the_disparity() {
+    let c = config(7, 320, 96);
+    let world = SyntheticWorld::new(c.clone()).with_baseline_scale_min(0.25);
+    let baselines: Vec<f64> = (0..4).map(|i| world.baseline(i)).collect();
+    assert!(baselines.iter().all(|b| (0.25 * BASELINE..BASELINE).contains(b)), "{baselines:?}");
+    assert!(baselines.windows(2).all(|b| b[0] != b[1]), "each pair has its own rig: {baselines:?}");
+    assert_eq!(baselines, (0..4).map(|i| world.baseline(i)).collect::<Vec<_>>(), "a pure function of the pair");
+    assert_right_view_sees_left_points(&c, &baselines);
+    // The left view and its depth are the fixed rig's: only the right camera moved.
+    let (pair, fixed) = (world.get(2).unwrap(), render_raw(&c, 2));
+    assert_eq!(to_vec_f32(&pair.left).unwrap(), fixed.left);
+    assert_eq!(to_vec_f32(pair.depth_left.as_ref().unwrap()).unwrap(), fixed.depth_left);
+    assert_eq!(pair.baseline, baselines[2]);
+    assert!(world.describe().contains("baselines"), "{}", world.describe());
+    let one_rig = SyntheticWorld::new(c);
+    assert!((0..4).all(|i| one_rig.baseline(i) == BASELINE));
+}
+
+/// Pairs `0..baselines.len()` of `c`, pair i rendered with the right camera at `baselines[i]`:
+/// most left pixels reappear in the right view at fx · baseline / z, with a texture that tells the
+/// true match from a wrong one.
+fn assert_right_view_sees_left_points(c: &SyntheticConfig, baselines: &[f64]) {
+    let (w, h) = (c.width as usize, c.height as usize);
     let (mut total, mut consistent, mut farther) = (0usize, 0usize, 0usize);
     let (mut err_true, mut err_shift, mut n_photo) = (0.0f64, 0.0f64, 0usize);
-    for index in 0..4 {
-        let p = render_raw(&c, index);
+    for (index, &baseline) in baselines.iter().enumerate() {
+        let p = render_raw_with_baseline(c, index, baseline);
         let k = &p.intrinsics;
         for y in (0..h).step_by(2) {
             for x in 0..w {
                 let z = p.depth_left[y * w + x] as f64;
-                let xr = x as f64 - k.fx * BASELINE / z;
+                let xr = x as f64 - k.fx * baseline / z;
                 if xr < 0.0 || xr > (w - 1) as f64 {
                     continue;
                 }
