@@ -375,6 +375,10 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
         "64",
         "--count",
         "2",
+        // 2 px: at 96 wide the scenes' disparities reach about 10 px, and the shift back is read
+        // where the network sees at least twice the shift.
+        "--shift",
+        "2",
         "--json",
         json.to_str().unwrap(),
     ]);
@@ -391,12 +395,12 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     }
     // A fresh band-limited plan already finds most matches at 1/8 on textured synthetic scenes.
     assert!(blocks[0]["peak_within_1px"].as_f64().unwrap() > 0.5, "{}", blocks[0]);
-    // ... and it is a matcher: with right = left its disparity collapses, and a shifted right
-    // image moves it.
+    // ... and it is a matcher: with right = left its disparity collapses, and a right image
+    // shifted either way moves it by about the shift.
     let cross = &report["cross_view"];
     assert!(cross["same_view_drop"].as_f64().unwrap() > 0.7, "{cross}");
-    assert!(cross["shift_response_px"].as_f64().unwrap() > 2.0, "{cross}");
-    assert!(cross["shift_back_response_px"].as_f64().unwrap() < -2.0, "{cross}");
+    assert!(cross["shift_response_px"].as_f64().unwrap() > 1.5, "{cross}");
+    assert!(cross["shift_back_response_px"].as_f64().unwrap() < -1.5, "{cross}");
     // The backbone sees one view: no probe moves it at all.
     let o = hnet(&[
         "diagnose",

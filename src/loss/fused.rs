@@ -13,6 +13,7 @@
 //! 3×3 means of a reflection-padded image (C1 = 0.01², C2 = 0.03²),
 //! `γ·clamp((1 − SSIM)/2, 0, 1) + (1 − γ)·|I − I*|` averaged over channels and pixels; tests check value and gradient against
 //! libtorch's autograd. The images are data: no gradient reaches them.
+use super::box3::{mean_of, reflected_neighbours, sum3, sum3_adjoint};
 use super::photometric::{C1, C2};
 use crate::cpu_kernel::{parallel_map, with_avx2, Scratch};
 use tch::{Kind, Tensor};
@@ -28,44 +29,6 @@ fn dims(t: &Tensor) -> [usize; 4] {
     let s = t.size();
     assert!(s.len() == 4 && s[2] >= 2 && s[3] >= 2, "images [B, C, H, W] with H, W ≥ 2, got {s:?}");
     [s[0] as usize, s[1] as usize, s[2] as usize, s[3] as usize]
-}
-
-/// Row `i`'s vertical neighbours in a reflection-padded plane of `h` rows (row −1 is row 1, row h
-/// is row h − 2).
-#[inline(always)]
-fn reflected_neighbours(i: usize, h: usize) -> (usize, usize) {
-    (if i == 0 { 1 } else { i - 1 }, if i == h - 1 { h - 2 } else { i + 1 })
-}
-
-/// The 3-tap sum of a row with reflected ends (`s[−1] = s[1]`, `s[w] = s[w−2]`); `w ≥ 2`.
-#[inline(always)]
-fn sum3(s: &[f32], r: &mut [f32]) {
-    let w = s.len();
-    r[0] = s[0] + 2.0 * s[1];
-    for ((o, a), (b, c)) in r[1..w - 1].iter_mut().zip(&s[..w - 2]).zip(s[1..w - 1].iter().zip(&s[2..])) {
-        *o = a + b + c;
-    }
-    r[w - 1] = s[w - 1] + 2.0 * s[w - 2];
-}
-
-/// The adjoint of [`sum3`]: what each input receives from the sums it is in (next to an end,
-/// the reflected neighbour's sum counts it twice).
-#[inline(always)]
-fn sum3_adjoint(g: &[f32], r: &mut [f32]) {
-    let w = g.len();
-    r[0] = g[0] + g[1];
-    for ((o, a), (b, c)) in r[1..w - 1].iter_mut().zip(&g[..w - 2]).zip(g[1..w - 1].iter().zip(&g[2..])) {
-        *o = a + b + c;
-    }
-    r[w - 1] = g[w - 2] + g[w - 1];
-    r[1] += g[0];
-    r[w - 2] += g[w - 1];
-}
-
-/// `(a + b + c) / 9`: the vertical step of a 3×3 mean from three rows of 3-tap sums.
-#[inline(always)]
-fn mean_of(a: f32, b: f32, c: f32) -> f32 {
-    (a + b + c) * (1.0 / 9.0)
 }
 
 /// A target view and the view it is synthesised from, with the target's side of SSIM (3×3

@@ -2,6 +2,7 @@
 //! disparity is upsampled to the input resolution, the view is reconstructed from the other
 //! one (Eq. 7's photometric error) and an edge-aware smoothness term (Eq. 8) is added; the
 //! total is averaged over scales and views (Eq. 9).
+mod box3;
 pub mod consistency;
 pub mod fused;
 pub mod photometric;
