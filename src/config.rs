@@ -42,11 +42,11 @@ pub struct TrainConfig {
     pub right_shift_px: i64,
     /// Synthetic world: training and validation pair counts.
     pub synthetic_train: usize,
+    pub synthetic_val: usize,
     /// Synthetic world: each training pair's baseline is drawn from [this × 0.54 m, 0.54 m], so
     /// its disparities shrink by that factor while the scene stays: a disparity read from the image
     /// row alone no longer fits. Validation keeps the KITTI rig. 1 = off.
     pub synthetic_baseline_min: f64,
-    pub synthetic_val: usize,
     /// Fraction of a folder of pairs held out for validation.
     pub val_fraction: f64,
     /// At most this many validation pairs per epoch for KITTI, Cityscapes and folders (0 = all).
@@ -112,8 +112,8 @@ impl Default for TrainConfig {
             color_jitter: 0.2,
             right_shift_px: 0,
             synthetic_train: 2000,
-            synthetic_baseline_min: 1.0,
             synthetic_val: 32,
+            synthetic_baseline_min: 1.0,
             val_fraction: 0.1,
             val_limit: 200,
             seed: 0,
@@ -286,6 +286,9 @@ impl RunConfig {
             if on && self.train.proxy_weight == 0.0 {
                 bail!("train.{key} is a setting of proxy supervision: set train.proxy_weight");
             }
+        }
+        if self.train.synthetic_baseline_min < 1.0 && self.data != DataSource::Synthetic {
+            bail!("train.synthetic_baseline_min draws the synthetic world's rigs; the data here is {}", self.data);
         }
         let lr_check = self.model.plan.as_ref().is_some_and(|p| p.lr_check > 0.0);
         if self.train.proxy_fill && own && !lr_check {

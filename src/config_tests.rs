@@ -34,6 +34,9 @@ fn variant_and_data_are_parsed_once_and_bad_values_named() {
     assert!(err.contains("variant") && err.contains("hnet-pln") && err.contains("hnet-plan"), "{err}");
     let err = format!("{:#}", RunConfig::from_json(r#"{"variant":"hnet","data":"kitti"}"#, "t").unwrap_err());
     assert!(err.contains("`data`") && err.contains("needs a folder"), "{err}");
+    // The synthetic world's rigs are a setting of that world alone.
+    let rigs = RunConfig::from_json(r#"{"variant":"hnet","train":{"synthetic_baseline_min":0.5}}"#, "t").unwrap();
+    assert_eq!((rigs.train.synthetic_baseline_min, rigs.data), (0.5, DataSource::Synthetic));
 }
 
 #[test]
@@ -101,6 +104,10 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet","train":{"width":320,"right_shift_px":160}}"#, "train.right_shift_px"),
         (r#"{"variant":"hnet","train":{"synthetic_baseline_min":0}}"#, "train.synthetic_baseline_min"),
         (r#"{"variant":"hnet","train":{"synthetic_baseline_min":1.5}}"#, "train.synthetic_baseline_min"),
+        (
+            r#"{"variant":"hnet","data":"pairs:/rig","train":{"synthetic_baseline_min":0.5}}"#,
+            "train.synthetic_baseline_min",
+        ),
         (r#"{"variant":"hnet","model":{"gru_iterations":2}}"#, "model.gru_iterations"),
     ] {
         let e = err(json);
