@@ -401,6 +401,7 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     assert!(cross["same_view_drop"].as_f64().unwrap() > 0.7, "{cross}");
     assert!(cross["shift_response_px"].as_f64().unwrap() > 1.5, "{cross}");
     assert!(cross["shift_back_response_px"].as_f64().unwrap() < -1.5, "{cross}");
+    assert_eq!(cross["shift_back_pairs"], cross["pairs"], "{cross}");
     // The backbone sees one view: no probe moves it at all.
     let o = hnet(&[
         "diagnose",
@@ -420,7 +421,10 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
     assert_eq!(report["cross_view"]["same_view_drop"].as_f64(), Some(0.0), "{report}");
     assert_eq!(report["cross_view"]["shift_response_px"].as_f64(), Some(0.0), "{report}");
-    assert_eq!(report["cross_view"]["shift_back_response_px"].as_f64(), Some(0.0), "{report}");
+    // A fresh backbone reads under 2 px everywhere at this size, so no pixel is far enough for
+    // the shift back: it says so rather than report a 0 that would look monocular.
+    assert!(report["cross_view"]["shift_back_response_px"].is_null(), "{report}");
+    assert_eq!(report["cross_view"]["shift_back_pairs"].as_u64(), Some(0), "{report}");
     assert!(report["blocks"].as_array().unwrap().is_empty());
 }
 

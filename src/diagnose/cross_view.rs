@@ -28,8 +28,11 @@ pub struct CrossView {
     /// Mean change of the disparity under that shift, away from the image sides (stereo: ≈ shift).
     pub shift_response_px: f64,
     /// Mean change under the shift back, on pixels the network reads at 2 × shift or more on the
-    /// real pair, so their disparity stays positive (stereo: ≈ −shift).
-    pub shift_back_response_px: f64,
+    /// real pair, so their disparity stays positive (stereo: ≈ −shift); averaged over the pairs
+    /// that have such pixels, and `None` when no pair has one.
+    pub shift_back_response_px: Option<f64>,
+    /// How many pairs had a pixel read at 2 × shift or more.
+    pub shift_back_pairs: usize,
 }
 
 /// Runs the probes on every pair of `data` (at the model's input size).
@@ -46,6 +49,7 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
     };
     let median = |t: &Tensor| t.median().double_value(&[]);
     let (mut med, mut same, mut drop, mut response, mut back) = (0.0, 0.0, 0.0, 0.0, 0.0);
+    let mut back_pairs = 0;
     for i in 0..data.len() {
         let pair = data.get(i)?;
         let prep = |t: &Tensor| crate::image_io::resize_bilinear(t, model.meta.height, w);
@@ -61,7 +65,10 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         let moved_back = left_px(&l, &shift_left(&r, -shift))? - &d;
         let far_enough = d.ge(2.0 * shift as f64).to_kind(Kind::Float);
         let count = far_enough.sum(Kind::Float).double_value(&[]);
-        back += (moved_back * &far_enough).sum(Kind::Float).double_value(&[]) / count.max(1.0);
+        if count > 0.0 {
+            back += (moved_back * &far_enough).sum(Kind::Float).double_value(&[]) / count;
+            back_pairs += 1;
+        }
     }
     let n = data.len() as f64;
     Ok(CrossView {
@@ -71,17 +78,23 @@ pub fn cross_view(model: &LoadedModel, data: &dyn StereoDataset, shift: i64) -> 
         same_view_drop: drop / n,
         shift_px: shift,
         shift_response_px: response / n,
-        shift_back_response_px: back / n,
+        shift_back_response_px: (back_pairs > 0).then(|| back / back_pairs as f64),
+        shift_back_pairs: back_pairs,
     })
 }
 
 impl CrossView {
     /// The lines `hnet diagnose` prints.
     pub fn report(&self) -> String {
+        let k = self.shift_px;
+        let back = match self.shift_back_response_px {
+            Some(v) if self.shift_back_pairs == self.pairs => format!("{v:+.2} px (stereo ≈ {:+})", -k),
+            Some(v) => format!("{v:+.2} px on {} of the pairs (stereo ≈ {:+})", self.shift_back_pairs, -k),
+            None => format!("not measured, no pixel is read at {} px or more", 2 * k),
+        };
         format!(
-            "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {} px: disparity {:+.2} px (stereo ≈ {:+}, monocular 0); shifted back {} px: {:+.2} px (stereo ≈ {:+})\n",
-            self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_px, self.shift_response_px, self.shift_px,
-            self.shift_px, self.shift_back_response_px, -self.shift_px
+            "cross-view ({} pairs): median disparity {:.2} px; right = left: {:.2} px (drop {:.0} %, stereo ≈ 100 %, monocular 0 %); right shifted {k} px: disparity {:+.2} px (stereo ≈ {k:+}, monocular 0); shifted back {k} px: {back}\n",
+            self.pairs, self.median_px, self.same_view_median_px, 100.0 * self.same_view_drop, self.shift_response_px,
         )
     }
 }
