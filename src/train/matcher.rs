@@ -23,6 +23,8 @@ impl Matcher {
             .then(|| Matcher::new(cfg.train.seed, device))
     }
 
+    /// The frozen matcher initialised from `seed`. It reseeds libtorch's global generator, so it is
+    /// built after the network it teaches; nothing in training draws from that generator later.
     pub fn new(seed: u64, device: Device) -> Self {
         let mut vs = nn::VarStore::new(device);
         tch::manual_seed(seed as i64);
