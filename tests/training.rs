@@ -318,3 +318,55 @@ fn the_paper_s_hnet_learns_from_the_matcher_s_confident_matches() {
     let err = train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap_err();
     assert!(format!("{err:#}").contains("proxy_teacher"), "{err:#}");
 }
+
+#[test]
+fn a_pair_s_taught_disparities_follow_its_flip_and_shift() {
+    // The loader teaches each pair once, before augmentation, and carries the answer through the
+    // flip and the shift (`Applied::disparities`). The matcher run on the augmented pair itself
+    // must agree with that on the pixels both are sure of: in each view the median gap is a
+    // fraction of a pixel (a wrong sign or a missed view would put it at 6 px or more). On the
+    // shifted pair the matcher reads about a quarter of those pixels more than 1 px short.
+    use hnet::data::augmentation::{shift_left, Applied};
+    use hnet::model::depth::{disp_to_pixels, pixels_to_disp};
+    let (w, h) = (320, 96);
+    let pair = render_pair(&SyntheticConfig { width: w, height: h, seed: 5, count: 1 }, 0);
+    let matcher = Matcher::new(0, Device::Cpu);
+    let taught = matcher.teach_pair(0, &pair.left, &pair.right, w, false);
+    assert_eq!(taught.size(), [2, 1, h, w]);
+    for applied in [Applied { flipped: true, shift: 0 }, Applied { flipped: false, shift: 6 }] {
+        let (l, r) = match applied.flipped {
+            true => (pair.right.flip([2]), pair.left.flip([2])),
+            false => (pair.left.shallow_clone(), pair.right.shallow_clone()),
+        };
+        let direct = matcher.teach(&l.unsqueeze(0), &shift_left(&r, applied.shift).unsqueeze(0), w, false);
+        let carried = applied.disparities(&taught, pixels_to_disp(1.0, w));
+        let sure = (Proxy::new(&direct, w, 1.0).mask * Proxy::new(&carried, w, 1.0).mask).gt(0.5);
+        let gap = disp_to_pixels(&direct, w) - disp_to_pixels(&carried, w);
+        for view in 0..2 {
+            let gap = gap.get(view).masked_select(&sure.get(view));
+            let share = gap.numel() as f64 / (h * w) as f64;
+            assert!(share > 0.4, "{applied:?}, view {view}: both are sure of only {share} of the pixels");
+            let median = gap.median().double_value(&[]);
+            assert!(median.abs() < 0.5, "{applied:?}, view {view}: median gap {median} px");
+            let close = gap.abs().le(1.0).to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[]);
+            assert!(close > 0.7, "{applied:?}, view {view}: only {close} of the sure pixels agree within 1 px");
+        }
+    }
+}
+
+#[test]
+fn the_matcher_teaches_each_training_pair_once() {
+    // Three pairs drawn 18 times, flipped and shifted: the matcher runs once per pair.
+    let dir = tempfile::tempdir().unwrap();
+    let mut cfg = tiny(Variant::Hnet);
+    cfg.train.proxy_weight = 0.5;
+    cfg.train.proxy_teacher = ProxyTeacher::Matcher;
+    cfg.train.right_shift_px = 4;
+    (cfg.train.synthetic_train, cfg.train.epochs, cfg.train.steps_per_epoch) = (3, 3, 3);
+    cfg.validate().unwrap();
+    let (train_set, _) = source::synthetic(&cfg.train);
+    let opts = TrainOptions { run_dir: dir.path().to_path_buf(), max_steps: None, max_minutes: None, progress: false };
+    let mut trainer = Trainer::new(&cfg, Device::Cpu).unwrap();
+    assert_eq!(train(&opts, &mut trainer, train_set.as_ref(), None).unwrap().steps, 9);
+    assert_eq!(trainer.matcher.as_ref().unwrap().pairs_taught(), 3);
+}

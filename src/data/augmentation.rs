@@ -23,6 +23,34 @@ pub struct Batch {
     pub right: Tensor,
     pub left_in: Tensor,
     pub right_in: Tensor,
+    /// The proxy teacher's disparities of these pairs `[2B, 1, H, W]` (left views first), when
+    /// the loader already has them; otherwise the training step asks the teacher.
+    pub teacher: Option<Tensor>,
+}
+
+/// What [`Augmentation::apply`] did to one pair's geometry; colour jitter moves no disparity.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Applied {
+    pub flipped: bool,
+    /// Pixels the right view was moved left by ([`shift_left`]).
+    pub shift: i64,
+}
+
+impl Applied {
+    /// The disparities `[2, 1, H, W]` (left view, right view; network units, `unit` per pixel) of
+    /// the original pair, carried over to the augmented one. A flip swaps the views and mirrors
+    /// them. A shift of k adds k px to every left disparity; the right view's pixel x now shows
+    /// what x + k showed, so its map moves left by k and also gains k px.
+    pub fn disparities(&self, disp: &Tensor, unit: f64) -> Tensor {
+        let disp = match self.flipped {
+            true => Tensor::stack(&[disp.get(1).flip([2]), disp.get(0).flip([2])], 0),
+            false => disp.shallow_clone(),
+        };
+        match self.shift {
+            0 => disp,
+            k => Tensor::stack(&[disp.get(0), shift_left(&disp.get(1), k)], 0) + k as f64 * unit,
+        }
+    }
 }
 
 impl Batch {
@@ -33,35 +61,38 @@ impl Batch {
             right: right.shallow_clone(),
             left_in: left.shallow_clone(),
             right_in: right.shallow_clone(),
+            teacher: None,
         }
     }
 }
 
 impl Augmentation {
     pub fn apply(&self, left: &Tensor, right: &Tensor, rng: &mut Rng) -> Batch {
-        let (left, right) = if rng.chance(self.flip_prob) {
-            (right.flip([2]), left.flip([2]))
-        } else {
-            (left.shallow_clone(), right.shallow_clone())
-        };
+        self.apply_recorded(left, right, rng).0
+    }
+
+    /// [`Self::apply`], and what it did to the pair's geometry.
+    pub fn apply_recorded(&self, left: &Tensor, right: &Tensor, rng: &mut Rng) -> (Batch, Applied) {
+        let flipped = rng.chance(self.flip_prob);
+        let (left, right) =
+            if flipped { (right.flip([2]), left.flip([2])) } else { (left.shallow_clone(), right.shallow_clone()) };
         // Draws in the order flip, jitter, shift, each only when on, so a run without a shift sees
         // the augmentations it saw before the shift existed.
         let jitter = (self.color_jitter > 0.0).then(|| {
             let j = self.color_jitter;
             (rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j), rng.range(1.0 - j, 1.0 + j))
         });
-        let right = if self.right_shift_px > 0 {
-            shift_left(&right, rng.below(self.right_shift_px as usize + 1) as i64)
-        } else {
-            right
+        let shift = match self.right_shift_px {
+            0 => 0,
+            n => rng.below(n as usize + 1) as i64,
         };
-        match jitter {
+        let right = shift_left(&right, shift);
+        let (left_in, right_in) = match jitter {
             // The same jitter for both views keeps them photometrically consistent.
-            Some((b, c, s)) => {
-                Batch { left_in: color_jitter(&left, b, c, s), right_in: color_jitter(&right, b, c, s), left, right }
-            }
-            None => Batch { left_in: left.shallow_clone(), right_in: right.shallow_clone(), left, right },
-        }
+            Some((b, c, s)) => (color_jitter(&left, b, c, s), color_jitter(&right, b, c, s)),
+            None => (left.shallow_clone(), right.shallow_clone()),
+        };
+        (Batch { left, right, left_in, right_in, teacher: None }, Applied { flipped, shift })
     }
 }
 
@@ -170,6 +201,42 @@ mod tests {
             seen[k as usize] = true;
         }
         assert_eq!(seen, [true; 4], "every shift in 0..=3 is drawn");
+    }
+
+    #[test]
+    fn applied_carries_disparities_through_the_flip_and_the_shift() {
+        // Left view's map 0..6 along a row, right view's 10..16; network units of 0.5 per pixel.
+        let row = |a: f32| Tensor::arange(6, (Kind::Float, Device::Cpu)).view([1, 1, 6]) + a as f64;
+        let disp = Tensor::stack(&[row(0.0), row(10.0)], 0);
+        let values = |t: &Tensor, v: i64| Vec::<f32>::try_from(&t.get(v).view([-1])).unwrap();
+        let same = Applied { flipped: false, shift: 0 }.disparities(&disp, 0.5);
+        assert!(same.equal(&disp));
+        let flipped = Applied { flipped: true, shift: 0 }.disparities(&disp, 0.5);
+        assert_eq!(values(&flipped, 0), vec![15.0, 14.0, 13.0, 12.0, 11.0, 10.0], "the mirrored right map leads");
+        assert_eq!(values(&flipped, 1), vec![5.0, 4.0, 3.0, 2.0, 1.0, 0.0]);
+        // A shift of 2 px adds 2 × 0.5 everywhere; the right map also moves left by 2 (edge repeated).
+        let shifted = Applied { flipped: false, shift: 2 }.disparities(&disp, 0.5);
+        assert_eq!(values(&shifted, 0), vec![1.0, 2.0, 3.0, 4.0, 5.0, 6.0]);
+        assert_eq!(values(&shifted, 1), vec![13.0, 14.0, 15.0, 16.0, 16.0, 16.0]);
+        let both = Applied { flipped: true, shift: 2 }.disparities(&disp, 0.5);
+        assert_eq!(values(&both, 0), vec![16.0, 15.0, 14.0, 13.0, 12.0, 11.0]);
+        assert_eq!(values(&both, 1), vec![4.0, 3.0, 2.0, 1.0, 1.0, 1.0]);
+    }
+
+    #[test]
+    fn apply_recorded_says_what_it_did() {
+        let l = Tensor::rand([3, 4, 16], (Kind::Float, Device::Cpu));
+        let r = Tensor::rand([3, 4, 16], (Kind::Float, Device::Cpu));
+        let aug = Augmentation { flip_prob: 0.5, color_jitter: 0.2, right_shift_px: 3 };
+        let (mut flips, mut rng) = (0, Rng::new(3));
+        for _ in 0..32 {
+            let (out, applied) = aug.apply_recorded(&l, &r, &mut rng);
+            let (sl, sr) =
+                if applied.flipped { (r.flip([2]), l.flip([2])) } else { (l.shallow_clone(), r.shallow_clone()) };
+            assert!(out.left.equal(&sl) && out.right.equal(&shift_left(&sr, applied.shift)), "{applied:?}");
+            flips += applied.flipped as usize;
+        }
+        assert!((1..32).contains(&flips), "both outcomes of the flip are drawn ({flips} of 32)");
     }
 
     #[test]

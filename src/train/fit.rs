@@ -1,11 +1,13 @@
 //! The training loop of §4.1: epochs of shuffled, augmented batches, the step learning-rate
 //! schedule, validation at each epoch end, JSON-lines metrics, checkpoints, time limits and Ctrl-C.
+use super::matcher::Matcher;
 use super::trainer::{Batch, StepLoss, Trainer};
 use crate::config::RunConfig;
 use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{resize_bilinear, write_bytes_atomic};
+use crate::model::depth::pixels_to_disp;
 use crate::progress::Progress;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
@@ -87,28 +89,44 @@ fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
     order
 }
 
-fn load_batch(data: &dyn StereoDataset, order: &[usize], step: i64, cfg: &RunConfig, device: Device) -> Result<Batch> {
+/// Batch `step` of the epoch in `order`, augmented. With a matcher, each pair's teacher
+/// disparities (taught once per pair, [`Matcher::teach_pair`]) are carried through the
+/// augmentation into the batch.
+fn load_batch(
+    data: &dyn StereoDataset,
+    order: &[usize],
+    step: i64,
+    cfg: &RunConfig,
+    matcher: Option<&Matcher>,
+    device: Device,
+) -> Result<Batch> {
     let t = &cfg.train;
     let aug = Augmentation { flip_prob: t.flip_prob, color_jitter: t.color_jitter, right_shift_px: t.right_shift_px };
     let mut rng = Rng::for_item(t.seed ^ 0x5EED_A06E, step as u64);
     let spe = steps_per_epoch(t, data.pairs_per_epoch());
     let within = (step as usize) % spe;
     let (mut l, mut r, mut li, mut ri) = (vec![], vec![], vec![], vec![]);
+    let (mut teach_l, mut teach_r) = (vec![], vec![]);
     for k in 0..t.batch_size as usize {
         let idx = order[(within * t.batch_size as usize + k) % order.len()];
         let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
-        let a = aug.apply(
-            &resize_bilinear(&pair.left, t.height, t.width),
-            &resize_bilinear(&pair.right, t.height, t.width),
-            &mut rng,
-        );
+        let (left, right) =
+            (resize_bilinear(&pair.left, t.height, t.width), resize_bilinear(&pair.right, t.height, t.width));
+        let (a, applied) = aug.apply_recorded(&left, &right, &mut rng);
+        if let Some(m) = matcher {
+            let taught = m.teach_pair(idx, &left, &right, t.width, t.proxy_fill);
+            let d = applied.disparities(&taught, pixels_to_disp(1.0, t.width));
+            teach_l.push(d.get(0));
+            teach_r.push(d.get(1));
+        }
         l.push(a.left);
         r.push(a.right);
         li.push(a.left_in);
         ri.push(a.right_in);
     }
     let st = |v: Vec<Tensor>| Tensor::stack(&v, 0).to_device(device);
-    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri) })
+    let teacher = matcher.map(|_| Tensor::cat(&[st(teach_l), st(teach_r)], 0));
+    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri), teacher })
 }
 
 /// Steps of one epoch: the config's, or one pass over `n` distinct pairs.
@@ -294,7 +312,7 @@ pub fn train(
         }
         // libtorch's own generator, seeded per step, so a resumed run draws what an unbroken one does.
         tch::manual_seed((t.seed.wrapping_mul(0x9E37_79B9).wrapping_add(step as u64) >> 1) as i64);
-        let b = load_batch(train_set, &order.1, step, &trainer.cfg, trainer.device())?;
+        let b = load_batch(train_set, &order.1, step, &trainer.cfg, trainer.matcher.as_ref(), trainer.device())?;
         let lr = learning_rate(&t, epoch);
         let loss = trainer.step(&b, lr).map_err(|e| {
             e.context(format!(

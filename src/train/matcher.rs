@@ -7,12 +7,28 @@
 use crate::config::{ModelConfig, RunConfig, Variant};
 use crate::loss::proxy::ProxyTeacher;
 use crate::model::HNet;
+use std::cell::RefCell;
+use std::collections::HashMap;
 use tch::{nn, Device, Tensor};
+
+/// Memory the cache of taught pairs may hold: the 480 synthetic pairs at 320×96 take 118 MB,
+/// 2 GiB holds about 2,000 pairs at 640×192; pairs past it are taught afresh at every draw.
+const CACHE_BYTES: i64 = 2 << 30;
 
 pub struct Matcher {
     /// Holds the frozen weights `net` reads.
-    _vs: nn::VarStore,
+    vs: nn::VarStore,
     net: HNet,
+    cache: RefCell<Taught>,
+}
+
+/// The disparities the matcher gave each training pair, by the pair's index and `fill`.
+#[derive(Default)]
+struct Taught {
+    pairs: HashMap<(usize, bool), Tensor>,
+    bytes: i64,
+    /// Pairs taught, cached or not (what the cache saves is the rest of the draws).
+    runs: usize,
 }
 
 impl Matcher {
@@ -30,7 +46,7 @@ impl Matcher {
         tch::manual_seed(seed as i64);
         let net = HNet::new(&vs.root(), &ModelConfig::preset(Variant::HnetPlan));
         vs.freeze();
-        Matcher { _vs: vs, net }
+        Matcher { vs, net, cache: RefCell::default() }
     }
 
     /// Full-resolution disparities `[2B, 1, H, W]` (left views first; network units of an image
@@ -43,5 +59,34 @@ impl Matcher {
             }
         });
         tch::no_grad(|| self.net.infer_with(&stages, left, right, disparity_width).disps.swap_remove(0))
+    }
+
+    /// [`Self::teach`] for one training pair `left`, `right` `[3, H, W]` as its data source gives
+    /// it, before augmentation: `[2, 1, H, W]`. The matcher is frozen and draws nothing, so pair
+    /// `index`'s answer never changes; it is kept (while [`CACHE_BYTES`] allow) and every later
+    /// draw of the pair reuses it, which removes the matcher from most training steps. What the
+    /// augmentation does to it is [`crate::data::augmentation::Applied::disparities`]. Unlike
+    /// [`Self::teach`] on a batch, the matcher reads the pair without colour jitter, as offline
+    /// proxy labels are made (Aleotti et al. 2020).
+    pub fn teach_pair(&self, index: usize, left: &Tensor, right: &Tensor, disparity_width: i64, fill: bool) -> Tensor {
+        if let Some(d) = self.cache.borrow().pairs.get(&(index, fill)) {
+            return d.shallow_clone();
+        }
+        let (left, right) =
+            (left.unsqueeze(0).to_device(self.vs.device()), right.unsqueeze(0).to_device(self.vs.device()));
+        let d = self.teach(&left, &right, disparity_width, fill);
+        let mut cache = self.cache.borrow_mut();
+        cache.runs += 1;
+        let bytes = (d.numel() * d.kind().elt_size_in_bytes()) as i64;
+        if cache.bytes + bytes <= CACHE_BYTES {
+            cache.bytes += bytes;
+            cache.pairs.insert((index, fill), d.shallow_clone());
+        }
+        d
+    }
+
+    /// How many times [`Self::teach_pair`] ran the matcher.
+    pub fn pairs_taught(&self) -> usize {
+        self.cache.borrow().runs
     }
 }

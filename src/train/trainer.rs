@@ -54,7 +54,10 @@ pub fn train_step(
             let (out, teacher) = match (p.teacher, matcher) {
                 (ProxyTeacher::Own, _) => net.forward_with_teacher(left, right, width, p.fill),
                 (ProxyTeacher::Matcher, Some(m)) => {
-                    let teacher = time("matcher", || m.teach(left, right, width, p.fill));
+                    let teacher = match &batch.teacher {
+                        Some(t) => t.shallow_clone(),
+                        None => time("matcher", || m.teach(left, right, width, p.fill)),
+                    };
                     (net.forward_crop(left, right, Mode::Train, width), teacher)
                 }
                 (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
