@@ -54,6 +54,9 @@ pub struct TrainConfig {
     pub seed: u64,
     /// Optional torchvision resnet18 weights (safetensors) for the encoder.
     pub pretrained_encoder: Option<String>,
+    /// Optional trained checkpoint (a run or checkpoint folder) whose weights start the network
+    /// where names and shapes match; stages it lacks start fresh. Adam and the step start at zero.
+    pub init_from: Option<String>,
     /// Save a checkpoint every this many steps (0 = only at epoch ends).
     pub checkpoint_every: usize,
     /// Checkpoints a run keeps (older ones are removed); 0 = keep every one, e.g. to average the
@@ -118,6 +121,7 @@ impl Default for TrainConfig {
             val_limit: 200,
             seed: 0,
             pretrained_encoder: None,
+            init_from: None,
             checkpoint_every: 0,
             keep_checkpoints: 2,
             proxy_weight: 0.0,
@@ -168,6 +172,9 @@ impl TrainConfig {
         }
         if !(0.0..1.0).contains(&self.color_jitter) {
             bail!("train.color_jitter must be in [0, 1), got {}", self.color_jitter);
+        }
+        if self.init_from.is_some() && self.pretrained_encoder.is_some() {
+            bail!("train.init_from and train.pretrained_encoder both set the encoder's weights: choose one");
         }
         if !(0..self.width / 2).contains(&self.right_shift_px) {
             bail!("train.right_shift_px must be in [0, train.width / 2), got {}", self.right_shift_px);

@@ -1,7 +1,7 @@
 //! End-to-end command-line behaviour: `hnet train` writes a run, `hnet predict` writes depth maps
 //! a person can open, `hnet eval --split pairs` scores them, and bad input fails cleanly.
 mod common;
-use common::{hnet, text};
+use common::{hnet, hnet_logged, text};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use tch::{Device, Kind, Tensor};
@@ -608,4 +608,32 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
         "12x9000",
     ]);
     assert!(!o.status.success() && text(&o).contains("--size") && !text(&o).contains("panicked"), "{}", text(&o));
+}
+
+#[test]
+fn a_run_starts_from_another_run_s_weights_with_a_fresh_step_count() {
+    let dir = tempfile::tempdir().unwrap();
+    let (run, _) = trained_run(dir.path());
+    let next = dir.path().join("next");
+    let mut args = vec!["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1"];
+    args.extend(["--max-steps", "0", "--no-progress", "--run-dir", next.to_str().unwrap()]);
+    let o = hnet_logged(&[&args[..], &["--init-from", run.to_str().unwrap()]].concat());
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("tensors copied"), "{}", text(&o));
+    let load = |run: &Path| {
+        let file = hnet::checkpoint::resolve(run).unwrap().join("model.safetensors");
+        Tensor::read_safetensors(file).unwrap().into_iter().collect::<std::collections::HashMap<_, _>>()
+    };
+    let (a, b) = (load(&run), load(&next));
+    assert_eq!(a.len(), b.len());
+    assert!(a.iter().all(|(name, t)| t.equal(&b[name])), "weights differ from the run started from");
+    let meta = std::fs::read_to_string(hnet::checkpoint::resolve(&next).unwrap().join("checkpoint.json")).unwrap();
+    assert_eq!(serde_json::from_str::<serde_json::Value>(&meta).unwrap()["step"], 0);
+
+    let (missing, other) = (dir.path().join("no-such-run"), dir.path().join("other"));
+    args.pop();
+    args.push(other.to_str().unwrap());
+    let o = hnet(&[&args[..], &["--init-from", missing.to_str().unwrap()]].concat());
+    assert!(!o.status.success() && text(&o).contains("no-such-run"), "{}", text(&o));
+    assert!(!text(&o).contains("panicked") && !other.join("checkpoints").exists(), "{}", text(&o));
 }

@@ -59,6 +59,11 @@ pub struct TrainArgs {
     /// torchvision resnet18 weights as safetensors, loaded into the encoder.
     #[arg(long)]
     pub pretrained_encoder: Option<String>,
+    /// Start from a trained run or checkpoint: its weights where names and shapes match (a stage
+    /// this config adds starts fresh), a fresh optimiser at step 0. E.g. fine-tune a synthetic-world
+    /// model on your own pairs.
+    #[arg(long)]
+    pub init_from: Option<String>,
     /// Stop after this many optimiser steps in total.
     #[arg(long)]
     pub max_steps: Option<i64>,
@@ -96,6 +101,9 @@ impl TrainArgs {
         if let Some(p) = &self.pretrained_encoder {
             t.pretrained_encoder = Some(p.clone());
         }
+        if let Some(p) = &self.init_from {
+            t.init_from = Some(p.clone());
+        }
         if let Some(d) = &self.data {
             cfg.data = d.clone();
         }
@@ -108,6 +116,9 @@ pub fn run(args: TrainArgs) -> Result<()> {
     // A resumed run keeps its checkpoint's settings, with this command's flags applied (the
     // trainer logs each change and refuses those that cannot change mid-run).
     let device = crate::device::selected();
+    if let (Some(r), Some(i)) = (&args.resume, &args.init_from) {
+        bail!("--init-from {i} starts a new run from other weights; --resume {} continues its own", r.display());
+    }
     let fresh_cfg = match &args.resume {
         None => Some(args.run_config()?),
         Some(_) => None,

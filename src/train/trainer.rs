@@ -171,6 +171,19 @@ impl Trainer {
             let n = crate::model::pretrained::load_encoder(&vs, Path::new(p))?;
             tracing::info!("loaded {n} pretrained encoder tensors from {p}");
         }
+        if let Some(p) = &cfg.train.init_from {
+            let dir = crate::checkpoint::resolve(Path::new(p)).context("train.init_from")?;
+            let c = crate::model::pretrained::load_matching(&vs, &dir.join(MODEL_FILE))?;
+            tracing::info!("started from {}: {} tensors copied", dir.display(), c.copied);
+            if !c.missing.is_empty() {
+                let names = crate::model::pretrained::some_of(&c.missing);
+                tracing::info!("{} tensors it lacks start fresh: {names}", c.missing.len());
+            }
+            if !c.unused.is_empty() {
+                let names = crate::model::pretrained::some_of(&c.unused);
+                tracing::warn!("{} of its tensors this network has no place for: {names}", c.unused.len());
+            }
+        }
         let opt = optimiser(&vs, cfg);
         let matcher = Matcher::for_run(cfg, device);
         Ok(Trainer { cfg: cfg.clone(), vs, net, opt, matcher, step: 0, resumed_from: None })
