@@ -3,6 +3,7 @@
 //! and the training defaults. Unknown keys are errors that name the key and the file.
 use crate::data::spec::DataSource;
 use crate::loss::proxy::ProxyTeacher;
+use crate::loss::smoothness::SmoothnessOrder;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
@@ -28,6 +29,9 @@ pub struct TrainConfig {
     pub ssim_weight: f64,
     /// λ of Eq. 9 (edge-aware smoothness).
     pub smoothness: f64,
+    /// Which derivative of the disparity Eq. 8 penalises: `first` (the paper's) or `second`, which
+    /// lets a slanted plane such as the ground ramp for free (`loss/smoothness.rs`).
+    pub smoothness_order: SmoothnessOrder,
     /// Number of output scales in the loss (m of Eq. 9).
     pub scales: usize,
     /// monodepth2's per-pixel minimum reprojection with auto-masking (not in the paper).
@@ -83,6 +87,10 @@ pub struct TrainConfig {
     /// `hnet-plan`) or `matcher` (a frozen, untrained `hnet-plan`'s full inference, which any
     /// variant can learn from, the paper's `hnet` included; `train/matcher.rs`).
     pub proxy_teacher: ProxyTeacher,
+    /// The proxy leaves untaught the pixels whose 5×5 window has less horizontal texture than
+    /// this (root mean square of the grey image's horizontal difference, images in [0, 1];
+    /// `loss/proxy.rs`): the teacher's matches there pass its left-right check by chance. 0 = off.
+    pub proxy_min_texture: f64,
     /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
     /// in pixels, as the proxy term); 0 = off.
     pub lr_consistency: f64,
@@ -109,6 +117,7 @@ impl Default for TrainConfig {
             lr_decay: 0.1,
             ssim_weight: 0.85,
             smoothness: 1e-3,
+            smoothness_order: SmoothnessOrder::First,
             scales: 4,
             automask: false,
             flip_prob: 0.5,
@@ -130,6 +139,7 @@ impl Default for TrainConfig {
             proxy_full_only: false,
             proxy_unseen_sides: false,
             proxy_teacher: ProxyTeacher::Own,
+            proxy_min_texture: 0.0,
             lr_consistency: 0.0,
             refinement_lr_scale: 1.0,
             cross_view_lr_scale: 1.0,
@@ -181,6 +191,9 @@ impl TrainConfig {
         }
         if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
             bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);
+        }
+        if !(0.0..=0.5).contains(&self.proxy_min_texture) {
+            bail!("train.proxy_min_texture must be in [0, 0.5] (images in [0, 1]), got {}", self.proxy_min_texture);
         }
         if !(self.lr_consistency >= 0.0 && self.lr_consistency.is_finite()) {
             bail!("train.lr_consistency must be a finite number ≥ 0, got {}", self.lr_consistency);
@@ -288,6 +301,7 @@ impl RunConfig {
             ("proxy_full_only", self.train.proxy_full_only),
             ("proxy_unseen_sides", self.train.proxy_unseen_sides),
             ("proxy_teacher", !own),
+            ("proxy_min_texture", self.train.proxy_min_texture > 0.0),
         ];
         for (key, on) in settings {
             if on && self.train.proxy_weight == 0.0 {

@@ -35,6 +35,7 @@ fn fused_value_and_gradient_match_autograd() {
             let cfg = LossConfig {
                 ssim_weight: 0.85,
                 smoothness: 1e-3,
+                smoothness_order: crate::loss::smoothness::SmoothnessOrder::First,
                 scales,
                 automask,
                 disparity_width: None,

@@ -14,7 +14,7 @@ use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
 use fused::{photometric_term, FusedView};
 use photometric::{photometric_error, SsimTarget};
-use smoothness::edge_aware_smoothness;
+use smoothness::{edge_aware_smoothness, SmoothnessOrder};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
@@ -23,6 +23,8 @@ pub struct LossConfig {
     pub ssim_weight: f64,
     /// λ of Eq. 9.
     pub smoothness: f64,
+    /// Which derivative Eq. 8 penalises (the paper's: the first).
+    pub smoothness_order: SmoothnessOrder,
     /// m of Eq. 9.
     pub scales: usize,
     /// monodepth2's per-pixel minimum with the unwarped source (auto-masking); off in the paper.
@@ -125,7 +127,8 @@ pub fn stereo_loss_by(
             // Smoothness at the head's own resolution, against the image shrunk to it (antialiased),
             // scaled by 1/2^s (the shrink factor) as monodepth2 does so coarse scales do not dominate.
             let (hs, ws) = (disp.size()[2], disp.size()[3]);
-            smooth += edge_aware_smoothness(disp, &resize_bilinear(target, hs, ws)) * (ws as f64 / w as f64);
+            smooth += edge_aware_smoothness(disp, &resize_bilinear(target, hs, ws), cfg.smoothness_order)
+                * (ws as f64 / w as f64);
         }
     }
     let n = (2 * disps.len().max(1)) as f64;
@@ -144,6 +147,7 @@ mod tests {
         LossConfig {
             ssim_weight: 0.85,
             smoothness: 1e-3,
+            smoothness_order: SmoothnessOrder::First,
             scales: 4,
             automask: false,
             disparity_width: None,

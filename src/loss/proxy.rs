@@ -9,6 +9,7 @@ use crate::model::depth::disp_to_pixels;
 use crate::model::plan::consistency::{consistent, outside_other_view};
 use crate::model::plan::fine::WINDOW;
 use crate::model::plan::refine::feature_cosine;
+use crate::model::plan::window::horizontal_texture;
 use crate::warp::Target;
 use serde::{Deserialize, Serialize};
 use tch::{Kind, Tensor};
@@ -41,6 +42,9 @@ pub struct ProxyConfig {
     pub unseen_sides: bool,
     /// Whose disparities teach (`train.proxy_teacher`).
     pub teacher: ProxyTeacher,
+    /// Pixels whose window has less horizontal texture than this are not taught
+    /// (`train.proxy_min_texture`; 0 = all are).
+    pub min_texture: f64,
 }
 
 /// The teacher's disparities and which of their pixels are confident.
@@ -73,6 +77,17 @@ impl Proxy {
     pub fn teaching_unseen_sides(mut self) -> Self {
         let outside = outside_other_view(&disp_to_pixels(&self.disp, self.width));
         self.mask = self.mask.maximum(&outside.to_kind(Kind::Float));
+        self
+    }
+
+    /// Leaves untaught the pixels whose [`WINDOW`]×[`WINDOW`] window of `images [2B, 3, H, W]`
+    /// (left views first, the teacher's size, in [0, 1]) has less horizontal texture than
+    /// `min_texture` ([`horizontal_texture`]). There the teacher's match is a guess that passes its
+    /// left-right check as easily as a true one: far ground streaked along the rows, or a wall of
+    /// one colour.
+    pub fn without_flat_windows(mut self, images: &Tensor, min_texture: f64) -> Self {
+        let textured = horizontal_texture(images, WINDOW).ge(min_texture).to_kind(Kind::Float);
+        self.mask = self.mask * textured;
         self
     }
 
@@ -181,6 +196,32 @@ mod tests {
         let outside = outside_other_view(&disp_to_pixels(&teacher.disp, W)).to_kind(Kind::Float);
         assert_eq!(added, (&outside - &outside * &checked.mask).sum(Kind::Float).double_value(&[]));
         assert!(added >= (2 * 4 * H) as f64, "{added}");
+    }
+
+    #[test]
+    fn flat_windows_stay_untaught_and_textured_ones_keep_their_check() {
+        // Random grey in columns 0..8 of both views, one grey from 8 on, as far ground streaked
+        // along the rows is: the teacher's confident pixels there are dropped, the others kept.
+        tch::manual_seed(3);
+        let o = (Kind::Float, Device::Cpu);
+        let textured = Tensor::rand([2, 1, H, W / 2], o).expand([2, 3, H, W / 2], false);
+        let images = Tensor::cat(&[textured, Tensor::full([2, 3, H, W / 2], 0.5, o)], 3);
+        let checked = Proxy::new(&shift_with_an_outlier(), W, 1.0);
+        let teacher = Proxy::new(&shift_with_an_outlier(), W, 1.0).without_flat_windows(&images, 0.01);
+        let texture = horizontal_texture(&images, WINDOW);
+        for view in 0..2 {
+            for x in 0..W {
+                let (kept, before) =
+                    (teacher.mask.int64_value(&[view, 0, 0, x]), checked.mask.int64_value(&[view, 0, 0, x]));
+                // A window reaching 3 columns past the edge of the texture sees only one grey.
+                if x >= W / 2 + 3 {
+                    assert_eq!(kept, 0, "view {view} x {x} is flat");
+                } else if texture.double_value(&[view, 0, 0, x]) >= 0.01 {
+                    assert_eq!(kept, before, "view {view} x {x} is textured and keeps its check");
+                }
+            }
+        }
+        assert!(teacher.coverage() < checked.coverage() && teacher.coverage() > 0.0);
     }
 
     #[test]

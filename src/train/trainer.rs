@@ -17,7 +17,7 @@ use crate::profile::time;
 use anyhow::{bail, Context, Result};
 use serde_json::json;
 use std::path::{Path, PathBuf};
-use tch::{nn, Device};
+use tch::{nn, Device, Tensor};
 
 pub use crate::data::augmentation::Batch;
 
@@ -64,8 +64,16 @@ pub fn train_step(
             };
             let teacher = match p.fill {
                 true => Proxy::everywhere(&teacher, width),
-                false if p.unseen_sides => Proxy::new(&teacher, width, p.check_px).teaching_unseen_sides(),
                 false => Proxy::new(&teacher, width, p.check_px),
+            };
+            let teacher = match p.min_texture > 0.0 {
+                true => teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture),
+                false => teacher,
+            };
+            // The side strips are taught after the texture check: no match of theirs is searched.
+            let teacher = match p.unseen_sides && !p.fill {
+                true => teacher.teaching_unseen_sides(),
+                false => teacher,
             };
             (out, Some((p, teacher)))
         }
@@ -111,10 +119,12 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         full_only: cfg.train.proxy_full_only,
         unseen_sides: cfg.train.proxy_unseen_sides,
         teacher: cfg.train.proxy_teacher,
+        min_texture: cfg.train.proxy_min_texture,
     });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,
         smoothness: cfg.train.smoothness,
+        smoothness_order: cfg.train.smoothness_order,
         scales: cfg.train.scales,
         automask: cfg.train.automask,
         disparity_width: None,

@@ -72,6 +72,12 @@ pub(super) struct ModelKeys {
     /// most 8 rounds).
     #[serde(default = "default_propagation_jumps")]
     propagation_jumps: Vec<i64>,
+    /// Propagation and the image-window step leave alone the pixels whose window has less
+    /// horizontal texture than this (root mean square of the grey image's horizontal difference,
+    /// images in [0, 1]; `model/plan/window.rs`): every shift matches such a window alike, so the
+    /// network's own disparity stands there. At inference only; 0 = off.
+    #[serde(default)]
+    window_min_texture: f64,
     /// Learned full-resolution matching features (`model/plan/fine.rs`), this many channels: the
     /// network's output at full resolution is propagated (`fine_propagation_rounds`) and stepped
     /// ±`refine_radius` pixels by their cosine, in training as at inference. 0 = off; 0..=64.
@@ -141,6 +147,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
+                window_min_texture: k.window_min_texture,
                 border_fill: k.border_fill,
                 median_filter: k.median_filter,
                 lr_check: k.lr_check,
@@ -155,6 +162,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("gru_iterations", k.gru_iterations != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
+                    ("window_min_texture", k.window_min_texture != 0.0),
                     ("border_fill", k.border_fill),
                     ("median_filter", k.median_filter != 0),
                     ("lr_check", k.lr_check != 0.0),
@@ -215,6 +223,7 @@ impl From<ModelConfig> for ModelKeys {
             refine_image_patch: p.refine_image_patch,
             propagation_rounds: p.propagation_rounds,
             propagation_jumps: p.propagation_jumps,
+            window_min_texture: p.window_min_texture,
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,
             edge_refinement: p.edge_refinement,

@@ -19,6 +19,7 @@ pub struct PlanConfig {
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
+    pub window_min_texture: f64,
     pub border_fill: bool,
     pub median_filter: i64,
     pub lr_check: f64,
@@ -39,6 +40,7 @@ impl PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
+            window_min_texture: 0.0,
             border_fill: false,
             median_filter: 0,
             lr_check: 0.0,
@@ -68,6 +70,12 @@ impl PlanConfig {
         }
         if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
             bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
+        }
+        if !(0.0..=0.5).contains(&self.window_min_texture) {
+            bail!("model.window_min_texture must be in [0, 0.5] (images in [0, 1]), got {}", self.window_min_texture);
+        }
+        if self.window_min_texture > 0.0 && self.refine_image_patch == 0 {
+            bail!("model.window_min_texture gates the image-window stages: set model.refine_image_patch");
         }
         if self.refine_image_patch > 0 && self.refine_radius == 0 {
             bail!("model.refine_image_patch refines the read-out at full resolution: set model.refine_radius");
