@@ -87,7 +87,7 @@ impl Proxy {
     /// one colour.
     pub fn without_flat_windows(mut self, images: &Tensor, min_texture: f64) -> Self {
         let textured = horizontal_texture(images, WINDOW).ge(min_texture).to_kind(Kind::Float);
-        self.mask = self.mask * textured;
+        self.mask *= textured;
         self
     }
 
