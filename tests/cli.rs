@@ -637,3 +637,34 @@ fn a_run_starts_from_another_run_s_weights_with_a_fresh_step_count() {
     assert!(!o.status.success() && text(&o).contains("no-such-run"), "{}", text(&o));
     assert!(!text(&o).contains("panicked") && !other.join("checkpoints").exists(), "{}", text(&o));
 }
+
+#[test]
+fn a_resumed_run_may_change_its_post_processing_but_not_its_network() {
+    let dir = tempfile::tempdir().unwrap();
+    let config = |name: &str, model: &str| {
+        let path = dir.path().join(name);
+        let train = r#""height": 96, "width": 320, "synthetic_train": 2, "synthetic_val": 1"#;
+        std::fs::write(&path, format!(r#"{{"variant": "hnet-plan", "train": {{{train}}}, "model": {{{model}}}}}"#))
+            .unwrap();
+        path
+    };
+    let run = dir.path().join("run");
+    let train = |cfg: &Path, resume: bool| {
+        let run = run.to_str().unwrap();
+        let start = if resume { ["--resume", run] } else { ["--run-dir", run] };
+        hnet_logged(
+            &[&["train", "--config", cfg.to_str().unwrap(), "--max-steps", "0", "--no-progress"], &start[..]].concat(),
+        )
+    };
+    let o = train(&config("plan.json", ""), false);
+    assert!(o.status.success(), "{}", text(&o));
+    // The texture gate and the median have no weights: they may change, and the log says so.
+    let o = train(&config("gated.json", r#""window_min_texture": 0.005, "median_filter": 3"#), true);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("resume: model.window_min_texture 0.0 → 0.005"), "{}", text(&o));
+    assert!(text(&o).contains("resume: model.median_filter 5 → 3"), "{}", text(&o));
+    // Attention of another width is another network.
+    let o = train(&config("wider.json", r#""attention_reduction": 4"#), true);
+    assert!(!o.status.success() && text(&o).contains("model config differs"), "{}", text(&o));
+    assert!(!text(&o).contains("panicked"), "{}", text(&o));
+}

@@ -270,6 +270,7 @@ impl ModelConfig {
         let plan = self.plan.as_ref().map(|p| PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
+            window_min_texture: 0.0,
             lr_check: 0.0,
             median_filter: 0,
             border_fill: false,

@@ -203,7 +203,8 @@ impl Trainer {
     /// weights, optimiser state, step and seed. Settings that cannot change mid-run are refused,
     /// and each training setting that changes is logged.
     pub fn resume(cfg: &RunConfig, dir: &Path, meta: &CheckpointMeta, device: Device) -> Result<Self> {
-        if meta.config.model != cfg.model {
+        // The stages without weights (post-processing) may change; the network may not.
+        if meta.config.model.network_only() != cfg.model.network_only() {
             bail!(
                 "--resume {}: its model config differs from this run's (variant `{}` vs `{}`)",
                 dir.display(),
@@ -272,11 +273,15 @@ impl Trainer {
 
 /// Logs each training setting a resumed run changes from its checkpoint's.
 fn log_changed_settings(then: &RunConfig, now: &RunConfig) {
-    let (a, b) = (json!(then.train), json!(now.train));
-    if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
-        for (key, new) in b {
-            if a.get(key) != Some(new) {
-                tracing::info!("resume: train.{key} {} → {new}", a.get(key).map_or("unset".into(), |v| v.to_string()));
+    for (section, a, b) in
+        [("model", json!(then.model), json!(now.model)), ("train", json!(then.train), json!(now.train))]
+    {
+        if let (Some(a), Some(b)) = (a.as_object(), b.as_object()) {
+            for (key, new) in b {
+                if a.get(key) != Some(new) {
+                    let old = a.get(key).map_or("unset".into(), |v| v.to_string());
+                    tracing::info!("resume: {section}.{key} {old} → {new}");
+                }
             }
         }
     }
