@@ -62,19 +62,17 @@ pub fn train_step(
                 }
                 (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
             };
-            let teacher = match p.fill {
+            let mut teacher = match p.fill {
                 true => Proxy::everywhere(&teacher, width),
                 false => Proxy::new(&teacher, width, p.check_px),
             };
-            let teacher = match p.min_texture > 0.0 {
-                true => teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture),
-                false => teacher,
-            };
+            if p.min_texture > 0.0 {
+                teacher = teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture);
+            }
             // The side strips are taught after the texture check: no match of theirs is searched.
-            let teacher = match p.unseen_sides && !p.fill {
-                true => teacher.teaching_unseen_sides(),
-                false => teacher,
-            };
+            if p.unseen_sides && !p.fill {
+                teacher = teacher.teaching_unseen_sides();
+            }
             (out, Some((p, teacher)))
         }
     };
