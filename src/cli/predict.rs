@@ -85,7 +85,7 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
                 "{} left images have no partner of the same name in {}: {}",
                 missing.len(),
                 right.display(),
-                missing[..missing.len().min(5)].join(", ")
+                crate::model::pretrained::some_of(&missing)
             );
         }
         lefts
