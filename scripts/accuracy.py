@@ -31,21 +31,40 @@ def metrics(gt, pred):
     }
 
 
-def breakdown(gts, preds, fb):
+FLAT = 0.006  # 5x5 horizontal texture below which a window is flat (train.proxy_min_texture's scale)
+
+
+def pixel_classes(gt, left_grey, fb):
+    """Pixel classes from the truth: within 3 px of a depth edge (a true disparity jump over 1 px
+    to a neighbour), 3-8 px from one, and farther, textured or flat (the 5x5 RMS of the grey left
+    image's horizontal central difference, as `model::plan::window::horizontal_texture`)."""
+    disp = fb / np.maximum(gt, MIN_D)
+    jump = np.zeros(disp.shape, bool)
+    big_x, big_y = np.abs(np.diff(disp, axis=1)) > 1.0, np.abs(np.diff(disp, axis=0)) > 1.0
+    jump[:, 1:] |= big_x; jump[:, :-1] |= big_x; jump[1:] |= big_y; jump[:-1] |= big_y
+    dist = cv2.distanceTransform((~jump).astype(np.uint8), cv2.DIST_L2, 3)
+    gx = np.zeros_like(left_grey); gx[:, 1:-1] = (left_grey[:, 2:] - left_grey[:, :-2]) / 2
+    textured = np.sqrt(cv2.blur(gx * gx, (5, 5))) >= FLAT
+    return [dist <= 3, (dist > 3) & (dist <= 8), (dist > 8) & textured, (dist > 8) & ~textured]
+
+
+def breakdown(gts, preds, fb, greys):
     """Where the abs_rel comes from: each group's share of the mean per-image abs_rel (summed over
     images, each image's pixels weighted as in the mean) and its share of the pixels."""
     groups = ["disparity < 3 px", "3-6 px", "6-10 px", "10-15 px", ">= 15 px", "first 16 columns",
-              "predicted too far", "gross (> 2 px off)", "within 2 px"]
+              "predicted too far", "gross (> 2 px off)", "within 2 px",
+              "<= 3 px from an edge", "3-8 px from an edge", "farther, textured", "farther, flat"]
     share = {g: [0.0, 0] for g in groups}
     total, count = 0.0, 0
-    for gt, pred in zip(gts, preds):
+    for gt, pred, grey in zip(gts, preds, greys):
         m = (gt > MIN_D) & (gt < MAX_D) & np.isfinite(gt)
         p = np.clip(np.nan_to_num(pred, nan=MAX_D, posinf=MAX_D), MIN_D, MAX_D)
         rel = np.where(m, np.abs(p - gt) / np.maximum(gt, MIN_D), 0.0) / m.sum() / len(gts)
         gd, pd = fb / np.maximum(gt, MIN_D), fb / p
         cols = np.arange(gt.shape[1])[None, :]
         sel = dict(zip(groups, [gd < 3, (gd >= 3) & (gd < 6), (gd >= 6) & (gd < 10), (gd >= 10) & (gd < 15), gd >= 15,
-                                np.broadcast_to(cols < 16, gt.shape), p > gt, np.abs(gd - pd) > 2, np.abs(gd - pd) <= 2]))
+                                np.broadcast_to(cols < 16, gt.shape), p > gt, np.abs(gd - pd) > 2, np.abs(gd - pd) <= 2]
+                                + pixel_classes(gt, grey, fb)))
         for g in groups:
             s = m & sel[g]
             share[g][0] += rel[s].sum()
@@ -129,6 +148,8 @@ def main():
     fx, baseline = calib["fx"], calib["baseline"]
     names = sorted(f[:-4] for f in os.listdir(os.path.join(data, "left")) if f.endswith(".png"))
     gts = [cv2.imread(os.path.join(data, "depth_left", n + ".png"), cv2.IMREAD_UNCHANGED).astype(np.float32) / 256.0 for n in names]
+    greys = [cv2.imread(os.path.join(data, "left", n + ".png"), cv2.IMREAD_GRAYSCALE).astype(np.float32) / 255.0
+             for n in names] if a.breakdown else []
     rows = {}
     columns = [("ground truth", [np.where(g > 0, g, MAX_D) for g in gts])]
     if not a.no_sgbm:
@@ -156,7 +177,7 @@ def main():
             columns.append((os.path.basename(os.path.normpath(run)) + label, preds))
             if a.breakdown:
                 print(f"\nwhere {name}'s abs_rel {rows[name]['abs_rel']:.4f} comes from:")
-                for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline).items():
+                for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline, greys).items():
                     print(f"  {g:20s} {part:.4f} ({100 * frac:4.1f} % of it) on {100 * pixels:4.1f} % of the pixels")
     print(f"\n{a.count} held-out synthetic pairs, {a.width}x{a.height}, seed {a.seed} ({data})\n")
     keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
