@@ -3,7 +3,7 @@
 `hnet adapt` on the same pair, scored as `hnet adapt --gt-disp-file` scores (EPE, bad-1/2/3 over pixels
 with known disparity).
 
-    scripts/motorcycle.sh [--steps 200] [--variant hnet-plan] [--checkpoint RUN] [--out DIR] [--sgbm-only]
+    scripts/motorcycle.sh [--steps 200] [--variant hnet-plan | --config CFG | --checkpoint RUN] [--out DIR] [--sgbm-only]
 """
 import argparse, json, os, subprocess, sys
 import numpy as np
@@ -28,6 +28,7 @@ def main():
     ap.add_argument("--hnet", default="target/debug/hnet")
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--variant", default="hnet-plan")
+    ap.add_argument("--config", help="start from scratch with this config (model and loss keys) instead of the variant's preset")
     ap.add_argument("--checkpoint", help="start from this run instead of from scratch")
     ap.add_argument("--out", default="runs/motorcycle")
     ap.add_argument("--sgbm-only", action="store_true")
@@ -47,7 +48,12 @@ def main():
     json.dump(CALIB, open(calib, "w"))
     gt_path = os.path.join(a.out, "motorcycle_disp.npy")
     np.save(gt_path, gt)
-    start = ["--checkpoint", a.checkpoint] if a.checkpoint else ["--from-scratch", "--variant", a.variant]
+    if a.checkpoint:
+        start = ["--checkpoint", a.checkpoint]
+    elif a.config:
+        start = ["--from-scratch", "--config", a.config]
+    else:
+        start = ["--from-scratch", "--variant", a.variant]
     subprocess.run([a.hnet, "adapt", *start, "--left", left, "--right", right, "--gt-disp-file", gt_path,
                     "--calib", calib, "--steps", str(a.steps), "--out", os.path.join(a.out, "adapted"), *a.extra], check=True)
     print(open(os.path.join(a.out, "adapted", "adapt_metrics.json")).read())

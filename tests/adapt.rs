@@ -147,3 +147,69 @@ fn adapt_rejects_bad_input() {
     assert!(!o.status.success() && text(&o).contains("--checkpoint"), "{}", text(&o));
     assert!(!out.exists(), "nothing written on bad input");
 }
+
+/// `adapt --from-scratch --config`: the fresh network and the loss are the config's, and a network
+/// with post-processing is scored alone too, before and after.
+#[test]
+fn adapt_from_a_config_scores_the_network_alone_too() {
+    let dir = tempfile::tempdir().unwrap();
+    let pair = dir.path().join("pair");
+    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "96", "--height", "64"])
+        .status
+        .success());
+    let calib = json(&pair.join("calib.json"));
+    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
+    let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
+    let gt = (depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float);
+    let gt_path = dir.path().join("gt.npy");
+    gt.to_kind(Kind::Float).write_npy(&gt_path).unwrap();
+    let cfg = dir.path().join("cfg.json");
+    std::fs::write(&cfg, r#"{"variant": "hnet-plan", "train": {"proxy_weight": 0.5, "lr_consistency": 0.1}}"#).unwrap();
+    let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
+    let run = dir.path().join("adapted");
+    let adapt = |cfg: &Path, out: &Path| {
+        hnet(&[
+            "adapt",
+            "--from-scratch",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--left",
+            l.to_str().unwrap(),
+            "--right",
+            r.to_str().unwrap(),
+            "--steps",
+            "2",
+            "--crop-height",
+            "64",
+            "--crop-width",
+            "96",
+            "--gt-disp-file",
+            gt_path.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+    };
+    let o = adapt(&cfg, &run);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("network alone, after"), "{}", text(&o));
+    let m = json(&run.join("adapt_metrics.json"));
+    for key in ["before", "after", "before_network_only", "after_network_only"] {
+        assert!(m[key]["bad3"].as_f64().is_some(), "{key} missing: {m}");
+    }
+    // Untrained, the post-processing is what matches: the network alone reads otherwise.
+    assert_ne!(m["before"]["epe"], m["before_network_only"]["epe"], "{m}");
+    let saved = json(&run.join("checkpoints/step-00000002/checkpoint.json"));
+    assert_eq!(saved["config"]["train"]["proxy_weight"].as_f64(), Some(0.5), "{saved}");
+    assert_eq!(saved["config"]["train"]["lr_consistency"].as_f64(), Some(0.1), "{saved}");
+
+    // A bad key in the config is named, and nothing is written.
+    let bad = dir.path().join("bad.json");
+    std::fs::write(&bad, r#"{"variant": "hnet-plan", "train": {"proxy_wieght": 0.5}}"#).unwrap();
+    let out = dir.path().join("never");
+    let o = adapt(&bad, &out);
+    assert!(!o.status.success() && text(&o).contains("proxy_wieght"), "{}", text(&o));
+    assert!(!out.exists());
+    // --config is for a fresh network only.
+    let o = hnet(&["adapt", "--checkpoint", run.to_str().unwrap(), "--config", cfg.to_str().unwrap()]);
+    assert!(!o.status.success() && text(&o).contains("--config"), "{}", text(&o));
+}

@@ -2,7 +2,6 @@
 //! saves the adapted checkpoint, writes its depth maps, and scores before/after against a
 //! ground-truth disparity when one is given.
 use crate::checkpoint::CheckpointMeta;
-use crate::config::RunConfig;
 use crate::data::calib::RigCalib;
 use crate::eval::disparity::{score_network_disparity, DisparityMetrics};
 use crate::eval::disparity_gt::load_gt_disparity;
@@ -101,7 +100,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             (m.vs, m.net, cfg, before)
         }
         None => {
-            let mut cfg = RunConfig::for_variant(args.start.variant);
+            let mut cfg = args.start.fresh_config()?;
             if args.network_only.network_only {
                 cfg.model = cfg.model.network_only();
             }
@@ -112,6 +111,10 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             (vs, net, cfg, before)
         }
     };
+    // With post-processing on, the network alone is scored too: what adapting taught the weights.
+    let alone = net.cfg.has_post_processing().then(|| net.cfg.network_only());
+    let alone_disp = |net: &HNet| alone.as_ref().map(|c| net.predict_pair_with(c, &left, &right, (h, w), device).0);
+    let before_alone = alone_disp(&net);
     let (l, r) = (left.to_device(device), right.to_device(device));
     let loss_before = pair_photometric_loss(&net, &cfg, &l, &r);
     let opts = AdaptOptions {
@@ -135,12 +138,16 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     if let Some(g) = &gt {
         let before = score(&before_disp, g, calib.as_ref())?;
         let after = score(&after_disp, g, calib.as_ref())?;
-        println!("disparity vs ground truth   EPE px  bad-1 %  bad-2 %  bad-3 %    D1 %");
-        for (name, m) in [("before", &before), ("after", &after)] {
-            println!("  {name:<26} {:>6.2} {:>8.2} {:>8.2} {:>8.2} {:>7.2}", m.epe, m.bad1, m.bad2, m.bad3, m.d1);
+        let mut rows = vec![("before", "before", before), ("after", "after", after)];
+        if let (Some(b), Some(a)) = (&before_alone, alone_disp(&net)) {
+            rows.push(("network alone, before", "before_network_only", score(b, g, calib.as_ref())?));
+            rows.push(("network alone, after", "after_network_only", score(&a, g, calib.as_ref())?));
         }
-        report["before"] = serde_json::to_value(before)?;
-        report["after"] = serde_json::to_value(after)?;
+        println!("disparity vs ground truth   EPE px  bad-1 %  bad-2 %  bad-3 %    D1 %");
+        for (name, key, m) in rows {
+            println!("  {name:<26} {:>6.2} {:>8.2} {:>8.2} {:>8.2} {:>7.2}", m.epe, m.bad1, m.bad2, m.bad3, m.d1);
+            report[key] = serde_json::to_value(m)?;
+        }
     }
     let text = serde_json::to_string_pretty(&report)?;
     write_bytes_atomic(&args.out.join("adapt_metrics.json"), text)?;

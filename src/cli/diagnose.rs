@@ -2,7 +2,6 @@
 //! attention block's plan find the true match on held-out synthetic pairs, does Sinkhorn meet its
 //! marginals, does the network's disparity follow the plan, and where does the gradient go?
 use crate::checkpoint::CheckpointMeta;
-use crate::config::RunConfig;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::data::StereoDataset;
 use crate::diagnose::cross_view::{cross_view, CrossView};
@@ -55,7 +54,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     let model = match &args.start.checkpoint {
         Some(c) => load_model(c, device)?,
         None => {
-            let mut cfg = RunConfig::for_variant(args.start.variant);
+            let mut cfg = args.start.fresh_config()?;
             cfg.train.width = args.width;
             cfg.train.height = args.height;
             cfg.validate()?;
@@ -66,7 +65,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
                 vs,
                 net,
                 meta: CheckpointMeta::new(&cfg, 0, 0),
-                dir: PathBuf::from(format!("(untrained {})", args.start.variant)),
+                dir: PathBuf::from(format!("(untrained {})", cfg.variant)),
                 size: crate::inference::InputSize::Train,
             }
         }

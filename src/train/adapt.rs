@@ -1,10 +1,10 @@
 //! Test-time self-supervised adaptation to one scene: fine-tune on random crops of a single pair
-//! (flips that swap the views), with the same photometric + smoothness loss as training (§3.4).
+//! (flips that swap the views), with the same loss as training (§3.4's photometric + smoothness,
+//! and the config's other terms) and the same per-stage learning-rate scales.
 //! Crops keep the full image's disparity units (`disparity_width` = the full width), so the
 //! adapted network predicts the whole image at its native size.
-use super::adam::Adam;
 use super::matcher::Matcher;
-use super::trainer::{loss_config, train_step, Batch};
+use super::trainer::{loss_config, optimiser, train_step, Batch};
 use crate::config::RunConfig;
 use crate::loss::{stereo_loss, LossConfig};
 use crate::model::hnet::MIN_INPUT_SIDE;
@@ -60,7 +60,7 @@ pub fn adapt(
     crate::model::memory::check_fits(&cfg.model, 1, h, w, false, avail)
         .context("predicting the whole pair after adaptation")?;
     let lc = adapt_loss_config(cfg, w);
-    let mut opt = Adam::new(vs, opts.lr);
+    let mut opt = optimiser(vs, cfg, opts.lr);
     let dev = vs.device();
     let matcher = Matcher::for_run(cfg, dev);
     let bar = if opts.progress { Progress::new("adapting", opts.steps, "steps") } else { Progress::hidden() };

@@ -137,10 +137,10 @@ const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
 /// The parts that carry the second view: the attention blocks and the per-scale fusion.
 const CROSS_VIEW_STAGES: [&str; 2] = ["attention.", "fusion."];
 
-/// Adam over `vs` at the run's learning rate, the refinement stages at `train.refinement_lr_scale` ×
-/// it and the cross-view stages at `train.cross_view_lr_scale` × it.
-fn optimiser(vs: &nn::VarStore, cfg: &RunConfig) -> Adam {
-    let mut opt = Adam::new(vs, cfg.train.lr);
+/// Adam over `vs` at learning rate `lr`, the refinement stages at `train.refinement_lr_scale` × it
+/// and the cross-view stages at `train.cross_view_lr_scale` × it.
+pub(crate) fn optimiser(vs: &nn::VarStore, cfg: &RunConfig, lr: f64) -> Adam {
+    let mut opt = Adam::new(vs, lr);
     let scaled = [
         ("refinement", &REFINEMENT_STAGES[..], cfg.train.refinement_lr_scale),
         ("cross-view", &CROSS_VIEW_STAGES[..], cfg.train.cross_view_lr_scale),
@@ -192,7 +192,7 @@ impl Trainer {
                 tracing::warn!("{} of its tensors this network has no place for: {names}", c.unused.len());
             }
         }
-        let opt = optimiser(&vs, cfg);
+        let opt = optimiser(&vs, cfg, cfg.train.lr);
         let matcher = Matcher::for_run(cfg, device);
         Ok(Trainer { cfg: cfg.clone(), vs, net, opt, matcher, step: 0, resumed_from: None })
     }
@@ -228,7 +228,7 @@ impl Trainer {
         let mut vs = nn::VarStore::new(device);
         let net = HNet::new(&vs.root(), &cfg.model);
         vs.load(dir.join(MODEL_FILE)).with_context(|| format!("cannot load weights from {}", dir.display()))?;
-        let mut opt = optimiser(&vs, &cfg);
+        let mut opt = optimiser(&vs, &cfg, cfg.train.lr);
         opt.load(&dir.join(OPTIMIZER_FILE))?;
         tracing::info!("resuming from {} at step {}", dir.display(), meta.step);
         let matcher = Matcher::for_run(&cfg, device);
