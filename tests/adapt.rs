@@ -148,8 +148,9 @@ fn adapt_rejects_bad_input() {
     assert!(!out.exists(), "nothing written on bad input");
 }
 
-/// `adapt --from-scratch --config`: the fresh network and the loss are the config's, and a network
-/// with post-processing is scored alone too, before and after.
+/// `adapt --from-scratch --config`: the fresh network and the loss are the config's, a network
+/// with post-processing is scored alone too, before and after, and the band keeps its width in
+/// the pair's pixels on crops narrower than the pair.
 #[test]
 fn adapt_from_a_config_scores_the_network_alone_too() {
     let dir = tempfile::tempdir().unwrap();
@@ -167,12 +168,10 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     std::fs::write(&cfg, r#"{"variant": "hnet-plan", "train": {"proxy_weight": 0.5, "lr_consistency": 0.1}}"#).unwrap();
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let run = dir.path().join("adapted");
-    let adapt = |cfg: &Path, out: &Path| {
-        hnet(&[
-            "adapt",
-            "--from-scratch",
-            "--config",
-            cfg.to_str().unwrap(),
+    let adapt_from = |start: &[&str], out: &Path| {
+        let mut args = vec!["adapt"];
+        args.extend_from_slice(start);
+        args.extend_from_slice(&[
             "--left",
             l.to_str().unwrap(),
             "--right",
@@ -182,13 +181,15 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
             "--crop-height",
             "64",
             "--crop-width",
-            "96",
+            "64",
             "--gt-disp-file",
             gt_path.to_str().unwrap(),
             "--out",
             out.to_str().unwrap(),
-        ])
+        ]);
+        hnet(&args)
     };
+    let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", cfg.to_str().unwrap()], out);
     let o = adapt(&cfg, &run);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("network alone, after"), "{}", text(&o));
@@ -201,6 +202,18 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     let saved = json(&run.join("checkpoints/step-00000002/checkpoint.json"));
     assert_eq!(saved["config"]["train"]["proxy_weight"].as_f64(), Some(0.5), "{saved}");
     assert_eq!(saved["config"]["train"]["lr_consistency"].as_f64(), Some(0.1), "{saved}");
+    // The preset's band, 0.2 of a 64-px crop, is 0.2 · 64 / 96 of the 96-px pair; adapting that
+    // checkpoint again on the same crops keeps it.
+    let band = |run: &Path| {
+        json(&run.join("checkpoints/step-00000002/checkpoint.json"))["config"]["model"]["disparity_band"]
+            .as_f64()
+            .unwrap()
+    };
+    assert!((band(&run) - 0.2 * 64.0 / 96.0).abs() < 1e-9, "{saved}");
+    let again = dir.path().join("again");
+    let o = adapt_from(&["--checkpoint", run.to_str().unwrap()], &again);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!((band(&again) - band(&run)).abs() < 1e-12);
 
     // A bad key in the config is named, and nothing is written.
     let bad = dir.path().join("bad.json");

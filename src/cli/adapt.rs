@@ -89,8 +89,12 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let calib = args.calib.as_deref().map(RigCalib::load).transpose()?;
     let (_, h, w) = left.size3()?;
     let device = crate::device::selected();
+    // The band is a fraction of the input width, and crops are narrower than the pair: it stays
+    // the same in the pair's pixels, a checkpoint's as it predicts the whole pair, a fresh
+    // network's as it first trains, on the crop.
+    let crop_share = args.crop_width.clamp(1, w) as f64 / w as f64;
     // Start: a checkpoint (scored as it would normally predict) or a fresh network.
-    let (vs, net, cfg, before_disp) = match &args.start.checkpoint {
+    let (vs, mut net, cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
             let m = load_model(p, device)?.at_size(args.size.size.unwrap_or(crate::inference::InputSize::Native));
             let m = if args.network_only.network_only { m.network_only() } else { m };
@@ -106,14 +110,18 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             }
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
-            let net = HNet::new(&vs.root(), &cfg.model);
+            let mut net = HNet::new(&vs.root(), &cfg.model);
+            net.set_disparity_band(cfg.model.disparity_band * crop_share);
+            cfg.model.disparity_band = net.cfg.disparity_band;
             let before = net.predict_pair_at(&left, &right, (left.size()[1], left.size()[2]), device).0;
             (vs, net, cfg, before)
         }
     };
     // With post-processing on, the network alone is scored too: what adapting taught the weights.
-    let alone = net.cfg.has_post_processing().then(|| net.cfg.network_only());
-    let alone_disp = |net: &HNet| alone.as_ref().map(|c| net.predict_pair_with(c, &left, &right, (h, w), device).0);
+    let alone_disp = |net: &HNet| {
+        let stages = net.cfg.network_only();
+        net.cfg.has_post_processing().then(|| net.predict_pair_with(&stages, &left, &right, (h, w), device).0)
+    };
     let before_alone = alone_disp(&net);
     let (l, r) = (left.to_device(device), right.to_device(device));
     let loss_before = pair_photometric_loss(&net, &cfg, &l, &r);
@@ -125,7 +133,17 @@ pub fn run(args: AdaptArgs) -> Result<()> {
         seed: args.seed,
         progress: true,
     };
+    let band = net.cfg.disparity_band;
+    let on_crops = (band / crop_share).min(1.0);
+    if crop_share < 1.0 && band > 0.0 {
+        tracing::info!(
+            "band: {:.0} px, model.disparity_band {band:.4} of the pair, {on_crops:.4} of a crop",
+            band * w as f64
+        );
+    }
+    net.set_disparity_band(on_crops);
     let losses = adapt(&vs, &net, &cfg, &l, &r, &opts)?;
+    net.set_disparity_band(band);
     let loss_after = pair_photometric_loss(&net, &cfg, &l, &r);
     // The adapted network predicts at the pair's native size.
     let meta = CheckpointMeta::new(&cfg, 0, losses.len() as i64).with_input_size(h, w);

@@ -109,6 +109,11 @@ fn from_groups(y: &Tensor, scope: Scope, n: i64, h: i64, w: i64) -> Tensor {
 }
 
 impl MutualAttention {
+    /// Sets the band, a fraction of the width of the grids this block will see.
+    pub fn set_disparity_band(&mut self, band: f64) {
+        self.cfg.disparity_band = band;
+    }
+
     pub fn new(vs: nn::Path, channels: i64, cfg: AttentionConfig) -> Self {
         let inner = (channels / cfg.reduction).max(1);
         // Θ starts constant (zero weight, bias 1), so the first plans transport uniform masses and

@@ -80,6 +80,15 @@ fn upsample_px(px: &Tensor, fh: i64, fw: i64) -> Tensor {
 }
 
 impl HNet {
+    /// Sets `model.disparity_band` (a fraction of the input width) in the config and in every
+    /// attention block, for inputs of another width that must keep the band in pixels.
+    pub fn set_disparity_band(&mut self, band: f64) {
+        self.cfg.disparity_band = band;
+        for block in self.encoder_attention.iter_mut().chain(self.decoder_attention.iter_mut()).flatten() {
+            block.set_disparity_band(band);
+        }
+    }
+
     pub fn new(vs: &nn::Path, cfg: &ModelConfig) -> Self {
         // A block on a grid of stride 2^k sees side_padding >> k padded columns on each side.
         let block = |path: nn::Path, on: bool, c: i64, k: usize| {
