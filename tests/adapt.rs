@@ -3,40 +3,34 @@
 //! near the true match.
 mod common;
 use common::{hnet, hnet_logged, text};
-use std::path::Path;
-use tch::Kind;
+use std::path::{Path, PathBuf};
+use tch::{Kind, Tensor};
 
 fn json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
 
-#[test]
-fn adaptation_improves_the_pair_and_attention_finds_the_match() {
-    let dir = tempfile::tempdir().unwrap();
-    let pair = dir.path().join("pair");
-    assert!(hnet(&[
-        "synth",
-        "--out",
-        pair.to_str().unwrap(),
-        "--count",
-        "1",
-        "--seed",
-        "7",
-        "--width",
-        "128",
-        "--height",
-        "64"
-    ])
-    .status
-    .success());
+/// One synthetic pair (seed 7) of `width`×`height` in `dir/pair`, and its left view's true
+/// disparity in pixels, also written to `dir/gt.npy`: (left, right, that file, the disparity).
+fn pair_with_truth(dir: &Path, width: i64, height: i64) -> (PathBuf, PathBuf, PathBuf, Tensor) {
+    let pair = dir.join("pair");
+    let (w, h) = (width.to_string(), height.to_string());
+    let o =
+        hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--seed", "7", "--width", &w, "--height", &h]);
+    assert!(o.status.success(), "{}", text(&o));
     let calib = json(&pair.join("calib.json"));
     let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
     let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
     let gt = (depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float);
-    let gt_path = dir.path().join("gt.npy");
+    let gt_path = dir.join("gt.npy");
     gt.to_kind(Kind::Float).write_npy(&gt_path).unwrap();
+    (pair.join("left/000000.png"), pair.join("right/000000.png"), gt_path, gt)
+}
 
-    let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
+#[test]
+fn adaptation_improves_the_pair_and_attention_finds_the_match() {
+    let dir = tempfile::tempdir().unwrap();
+    let (l, r, gt_path, gt) = pair_with_truth(dir.path(), 128, 64);
     let run = dir.path().join("adapted");
     let o = hnet_logged(&[
         "adapt",
@@ -154,19 +148,9 @@ fn adapt_rejects_bad_input() {
 #[test]
 fn adapt_from_a_config_scores_the_network_alone_too() {
     let dir = tempfile::tempdir().unwrap();
-    let pair = dir.path().join("pair");
-    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "96", "--height", "64"])
-        .status
-        .success());
-    let calib = json(&pair.join("calib.json"));
-    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
-    let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
-    let gt = (depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float);
-    let gt_path = dir.path().join("gt.npy");
-    gt.to_kind(Kind::Float).write_npy(&gt_path).unwrap();
+    let (l, r, gt_path, _) = pair_with_truth(dir.path(), 96, 64);
     let cfg = dir.path().join("cfg.json");
     std::fs::write(&cfg, r#"{"variant": "hnet-plan", "train": {"proxy_weight": 0.5, "lr_consistency": 0.1}}"#).unwrap();
-    let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let run = dir.path().join("adapted");
     let adapt_from = |start: &[&str], out: &Path| {
         let mut args = vec!["adapt"];
