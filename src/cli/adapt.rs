@@ -117,10 +117,12 @@ pub fn run(args: AdaptArgs) -> Result<()> {
             (vs, net, cfg, before)
         }
     };
-    // With post-processing on, the network alone is scored too: what adapting taught the weights.
+    // Scored against a ground truth with post-processing on, the network alone is scored too:
+    // what adapting taught the weights.
     let alone_disp = |net: &HNet| {
         let stages = net.cfg.network_only();
-        net.cfg.has_post_processing().then(|| net.predict_pair_with(&stages, &left, &right, (h, w), device).0)
+        (gt.is_some() && net.cfg.has_post_processing())
+            .then(|| net.predict_pair_with(&stages, &left, &right, (h, w), device).0)
     };
     let before_alone = alone_disp(&net);
     let (l, r) = (left.to_device(device), right.to_device(device));
