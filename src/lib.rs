@@ -19,6 +19,7 @@ pub mod diagnose;
 pub mod eval;
 pub mod image_io;
 pub mod inference;
+pub mod listing;
 pub mod loss;
 pub mod model;
 pub mod profile;

@@ -171,7 +171,7 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
             "--out",
             out.to_str().unwrap(),
         ]);
-        hnet(&args)
+        hnet_logged(&args)
     };
     let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", cfg.to_str().unwrap()], out);
     let o = adapt(&cfg, &run);
@@ -187,7 +187,7 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     assert_eq!(saved["config"]["train"]["proxy_weight"].as_f64(), Some(0.5), "{saved}");
     assert_eq!(saved["config"]["train"]["lr_consistency"].as_f64(), Some(0.1), "{saved}");
     // The preset's band, 0.2 of a 64-px crop, is 0.2 · 64 / 96 of the 96-px pair; adapting that
-    // checkpoint again on the same crops keeps it.
+    // checkpoint again on the same crops trains it with 0.2 of a crop and keeps it.
     let band = |run: &Path| {
         json(&run.join("checkpoints/step-00000002/checkpoint.json"))["config"]["model"]["disparity_band"]
             .as_f64()
@@ -197,6 +197,11 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     let again = dir.path().join("again");
     let o = adapt_from(&["--checkpoint", run.to_str().unwrap()], &again);
     assert!(o.status.success(), "{}", text(&o));
+    assert!(
+        text(&o).contains("band: 13 px, model.disparity_band 0.1333 of the pair, 0.2000 of a crop"),
+        "{}",
+        text(&o)
+    );
     assert!((band(&again) - band(&run)).abs() < 1e-12);
 
     // A bad key in the config is named, and nothing is written.

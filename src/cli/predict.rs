@@ -85,7 +85,7 @@ pub fn collect_pairs(left: &Path, right: &Path) -> Result<Vec<(PathBuf, PathBuf)
                 "{} left images have no partner of the same name in {}: {}",
                 missing.len(),
                 right.display(),
-                crate::model::pretrained::some_of(&missing)
+                crate::listing::some_of(&missing)
             );
         }
         lefts

@@ -1,6 +1,7 @@
 //! Weights from elsewhere: torchvision ResNet18 weights (a `resnet18` state dict saved as
 //! safetensors) into the encoder, whose variables live under `encoder.`, and a trained
 //! checkpoint's weights into a network whose config may add stages (fine-tuning).
+use crate::listing::some_of;
 use anyhow::{bail, Context, Result};
 use std::collections::HashMap;
 use std::path::Path;
@@ -50,16 +51,6 @@ fn copy_matching(
     out.missing.sort();
     out.unused.sort();
     Ok(out)
-}
-
-/// The first few of `names`, for a log line or an error.
-pub fn some_of(names: &[String]) -> String {
-    let shown = names[..names.len().min(5)].join(", ");
-    if names.len() > 5 {
-        format!("{shown}, …")
-    } else {
-        shown
-    }
 }
 
 /// Copies every `encoder.<name>` variable of `vs` from `<name>` in the file; extra entries in the

@@ -40,6 +40,16 @@ pub fn pair_photometric_loss(net: &HNet, cfg: &RunConfig, left: &Tensor, right: 
     })
 }
 
+/// The proxy's frozen matcher, when the config has one, matching within `net`'s band: a fresh
+/// matcher's preset band is a fraction of the crop, the adapted network's may be one of the pair.
+fn teacher_for(net: &HNet, cfg: &RunConfig, device: tch::Device) -> Option<Matcher> {
+    let mut matcher = Matcher::for_run(cfg, device)?;
+    if net.cfg.disparity_band > 0.0 {
+        matcher.set_disparity_band(net.cfg.disparity_band);
+    }
+    Some(matcher)
+}
+
 /// Fine-tunes `net` (variables in `vs`) on the pair; returns the loss of every step.
 pub fn adapt(
     vs: &nn::VarStore,
@@ -62,7 +72,7 @@ pub fn adapt(
     let lc = adapt_loss_config(cfg, w);
     let mut opt = optimiser(vs, cfg, opts.lr);
     let dev = vs.device();
-    let matcher = Matcher::for_run(cfg, dev);
+    let matcher = teacher_for(net, cfg, dev);
     let bar = if opts.progress { Progress::new("adapting", opts.steps, "steps") } else { Progress::hidden() };
     let mut losses = Vec::with_capacity(opts.steps);
     for step in 0..opts.steps {
@@ -89,4 +99,46 @@ pub fn adapt(
     }
     bar.finish();
     Ok(losses)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::Variant;
+    use crate::loss::proxy::ProxyTeacher;
+
+    fn matcher_config() -> RunConfig {
+        let mut cfg = RunConfig::for_variant(Variant::Hnet);
+        cfg.train.proxy_weight = 0.5;
+        cfg.train.proxy_teacher = ProxyTeacher::Matcher;
+        cfg
+    }
+
+    #[test]
+    fn the_matcher_matches_within_the_adapted_networks_band() {
+        let cfg = matcher_config();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let mut model = crate::config::ModelConfig::preset(Variant::HnetPlan);
+        model.disparity_band = 0.45;
+        let net = HNet::new(&vs.root(), &model);
+        let preset = Matcher::for_run(&cfg, tch::Device::Cpu).expect("the config has a matcher");
+        assert!(
+            (preset.disparity_band() - 0.45).abs() > 0.1,
+            "the preset's band must differ for the test to mean anything"
+        );
+        let teacher = teacher_for(&net, &cfg, tch::Device::Cpu).expect("the config has a matcher");
+        assert_eq!(teacher.disparity_band(), 0.45);
+    }
+
+    #[test]
+    fn a_network_without_a_band_leaves_the_matchers_own() {
+        let cfg = matcher_config();
+        let vs = nn::VarStore::new(tch::Device::Cpu);
+        let net = HNet::new(&vs.root(), &cfg.model);
+        assert_eq!(net.cfg.disparity_band, 0.0);
+        let teacher = teacher_for(&net, &cfg, tch::Device::Cpu).expect("the config has a matcher");
+        let preset = Matcher::for_run(&cfg, tch::Device::Cpu).expect("the config has a matcher");
+        assert_eq!(teacher.disparity_band(), preset.disparity_band());
+        assert!(teacher.disparity_band() > 0.0);
+    }
 }

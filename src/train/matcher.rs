@@ -85,6 +85,18 @@ impl Matcher {
         d
     }
 
+    /// Matches within `band` (`model.disparity_band`, a fraction of the input width), as the
+    /// network it teaches does: on crops narrower than the pair, the same band in the pair's pixels.
+    pub fn set_disparity_band(&mut self, band: f64) {
+        self.net.set_disparity_band(band);
+        self.cache.borrow_mut().pairs.clear();
+    }
+
+    /// The band it matches within (`model.disparity_band`).
+    pub fn disparity_band(&self) -> f64 {
+        self.net.cfg.disparity_band
+    }
+
     /// How many times [`Self::teach_pair`] ran the matcher.
     pub fn pairs_taught(&self) -> usize {
         self.cache.borrow().runs

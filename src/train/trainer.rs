@@ -184,11 +184,11 @@ impl Trainer {
             let c = crate::model::pretrained::load_matching(&vs, &dir.join(MODEL_FILE))?;
             tracing::info!("started from {}: {} tensors copied", dir.display(), c.copied);
             if !c.missing.is_empty() {
-                let names = crate::model::pretrained::some_of(&c.missing);
+                let names = crate::listing::some_of(&c.missing);
                 tracing::info!("{} tensors it lacks start fresh: {names}", c.missing.len());
             }
             if !c.unused.is_empty() {
-                let names = crate::model::pretrained::some_of(&c.unused);
+                let names = crate::listing::some_of(&c.unused);
                 tracing::warn!("{} of its tensors this network has no place for: {names}", c.unused.len());
             }
         }
