@@ -106,6 +106,7 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         ),
         (r#"{"variant":"hnet","model":{"window_min_texture":0.01}}"#, "model.window_min_texture"),
         (r#"{"variant":"hnet-plan","model":{"edge_refinement":8,"edge_cost_radius":9}}"#, "model.edge_cost_radius"),
+        (r#"{"variant":"hnet-plan","model":{"edge_refinement":8,"edge_cost_readout":true}}"#, "model.edge_cost_radius"),
         (r#"{"variant":"hnet-plan","model":{"gru_iterations":9}}"#, "model.gru_iterations"),
         (r#"{"variant":"hnet-plan","train":{"refinement_lr_scale":0}}"#, "train.refinement_lr_scale"),
         (r#"{"variant":"hnet","train":{"cross_view_lr_scale":101}}"#, "train.cross_view_lr_scale"),

@@ -140,7 +140,7 @@ impl HNet {
                 .plan
                 .as_ref()
                 .filter(|p| p.edge_refinement > 0)
-                .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement, p.edge_cost_radius)),
+                .map(|p| EdgeRefinement::new(vs / "edge", p.edge_refinement, p.edge_cost_radius, p.edge_cost_readout)),
             iterative: cfg.plan.as_ref().filter(|p| p.gru_iterations > 0).map(|p| {
                 let (encoder_c, decoder_c) = (ENCODER_CHANNELS[ITERATIVE_SCALE - 1], DECODER_CHANNELS[ITERATIVE_SCALE]);
                 IterativeRefinement::new(vs / "iterative", encoder_c, decoder_c, p.gru_iterations)

@@ -98,6 +98,11 @@ pub(super) struct ModelKeys {
     /// looks its correlation up around the estimate. 0 = off; 0..=8, needs `edge_refinement`.
     #[serde(default)]
     edge_cost_radius: i64,
+    /// The edge refinement also moves the disparity by a soft-argmax of its cost volume at a
+    /// learned temperature, with learned logits (`model/plan/edge.rs`): a learned sub-pixel match.
+    /// Needs `edge_cost_radius`.
+    #[serde(default)]
+    edge_cost_readout: bool,
     /// Iterations of RAFT-Stereo's refinement on the 1/4 grid (`model/plan/iterative.rs`): a
     /// ConvGRU reads the correlation of learned features looked up around the decoder's 1/4
     /// disparity, moves it, and upsamples it by learned convex weights; its last iteration is the
@@ -143,6 +148,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 fine_propagation_rounds: k.fine_propagation_rounds,
                 edge_refinement: k.edge_refinement,
                 edge_cost_radius: k.edge_cost_radius,
+                edge_cost_readout: k.edge_cost_readout,
                 gru_iterations: k.gru_iterations,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
@@ -159,6 +165,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
                     ("edge_refinement", k.edge_refinement != 0),
                     ("edge_cost_radius", k.edge_cost_radius != 0),
+                    ("edge_cost_readout", k.edge_cost_readout),
                     ("gru_iterations", k.gru_iterations != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
@@ -228,6 +235,7 @@ impl From<ModelConfig> for ModelKeys {
             fine_propagation_rounds: p.fine_propagation_rounds,
             edge_refinement: p.edge_refinement,
             edge_cost_radius: p.edge_cost_radius,
+            edge_cost_readout: p.edge_cost_readout,
             gru_iterations: p.gru_iterations,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,

@@ -15,6 +15,7 @@ pub struct PlanConfig {
     pub fine_propagation_rounds: i64,
     pub edge_refinement: i64,
     pub edge_cost_radius: i64,
+    pub edge_cost_readout: bool,
     pub gru_iterations: i64,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
@@ -36,6 +37,7 @@ impl PlanConfig {
             fine_propagation_rounds: 0,
             edge_refinement: 0,
             edge_cost_radius: 0,
+            edge_cost_readout: false,
             gru_iterations: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
@@ -100,6 +102,9 @@ impl PlanConfig {
         }
         if self.edge_cost_radius > 0 && self.edge_refinement == 0 {
             bail!("model.edge_cost_radius is an input of the edge refinement: set model.edge_refinement");
+        }
+        if self.edge_cost_readout && self.edge_cost_radius == 0 {
+            bail!("model.edge_cost_readout reads the edge refinement's cost volume: set model.edge_cost_radius");
         }
         if !(0..=8).contains(&self.gru_iterations) {
             bail!("model.gru_iterations must be in 0..=8, got {}", self.gru_iterations);
