@@ -1,9 +1,12 @@
 #!/usr/bin/env python3
 """Middlebury 2014 "Motorcycle" (shipped in the scikit-image wheel): the SGBM reference and
 `hnet adapt` on the same pair, scored as `hnet adapt --gt-disp-file` scores (EPE, bad-1/2/3 over pixels
-with known disparity).
+with known disparity). --breakdown also predicts the adapted network alone and splits each
+method's bad-3 by where the pixels are: seen by the left camera only (their match is hidden in the
+right view or outside it, from the true disparity), within 3 px of a disparity edge (a jump over
+1 px in a 7×7 window), and the rest.
 
-    scripts/motorcycle.sh [--steps 200] [--variant hnet-plan | --config CFG | --checkpoint RUN] [--out DIR] [--sgbm-only]
+    scripts/motorcycle.sh [--steps 200] [--variant hnet-plan | --config CFG | --checkpoint RUN] [--out DIR] [--sgbm-only] [--breakdown]
 """
 import argparse, json, os, subprocess, sys
 import numpy as np
@@ -23,6 +26,50 @@ def score(pred, gt):
             "bad2": float(100 * (e > 2).mean()), "bad3": float(100 * (e > 3).mean())}
 
 
+def regions(gt):
+    """Masks of the pixels with known disparity: (left camera only, near an edge, the rest)."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+    valid = np.isfinite(gt) & (gt > 0)
+    g = np.where(valid, gt, 0.0)
+    match = np.arange(g.shape[1])[None, :] - g
+    # Hidden in the right view: a pixel farther right lands left of this one's match.
+    hidden = np.zeros_like(valid)
+    nearest = np.full(g.shape[0], np.inf)
+    for x in range(g.shape[1] - 1, -1, -1):
+        hidden[:, x] = nearest < match[:, x] - 0.5
+        nearest = np.minimum(nearest, np.where(valid[:, x], match[:, x], np.inf))
+    one_view = (hidden | (match < 0)) & valid
+    jump = maximum_filter(np.where(valid, g, 0.0), size=7) - minimum_filter(np.where(valid, g, 1e9), size=7)
+    edge = (jump > 1) & valid & ~one_view
+    return [("left camera only", one_view), ("near an edge", edge), ("the rest", valid & ~one_view & ~edge)]
+
+
+def print_breakdown(gt, preds):
+    masks = regions(gt)
+    n = sum(m.sum() for _, m in masks)
+    print("bad-3 by region        share    " + "  ".join(f"{name:>22}" for name, _ in preds))
+    for region, m in masks:
+        cells = []
+        for _, d in preds:
+            bad = (np.abs(d - gt) > 3) & m
+            cells.append(f"{100 * bad.sum() / max(m.sum(), 1):6.1f} % ({100 * bad.sum() / n:5.2f} pts)")
+        print(f"  {region:<18} {100 * m.sum() / n:5.1f} %   " + "  ".join(f"{c:>22}" for c in cells))
+
+
+def global_options(extra):
+    """`--threads` and `--precision` among the adapt arguments, so that predict runs as adapt did."""
+    out = []
+    for key in ("--threads", "--precision"):
+        if key in extra[:-1]:
+            out += [key, extra[extra.index(key) + 1]]
+    return out
+
+
+def disparity_from_depth(path):
+    depth = np.load(path).squeeze().astype(np.float64)
+    return CALIB["fx"] * CALIB["baseline"] / np.maximum(depth, 1e-9) - CALIB["doffs"]
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--hnet", default="target/debug/hnet")
@@ -32,6 +79,7 @@ def main():
     ap.add_argument("--checkpoint", help="start from this run instead of from scratch")
     ap.add_argument("--out", default="runs/motorcycle")
     ap.add_argument("--sgbm-only", action="store_true")
+    ap.add_argument("--breakdown", action="store_true", help="bad-3 by region, with the adapted network alone")
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more `hnet adapt` arguments")
     a = ap.parse_args()
     data = os.path.join(os.path.dirname(skimage.__file__), "data")
@@ -56,7 +104,15 @@ def main():
         start = ["--from-scratch", "--variant", a.variant]
     subprocess.run([a.hnet, "adapt", *start, "--left", left, "--right", right, "--gt-disp-file", gt_path,
                     "--calib", calib, "--steps", str(a.steps), "--out", os.path.join(a.out, "adapted"), *a.extra], check=True)
-    print(open(os.path.join(a.out, "adapted", "adapt_metrics.json")).read())
+    adapted = os.path.join(a.out, "adapted")
+    print(open(os.path.join(adapted, "adapt_metrics.json")).read())
+    if a.breakdown:
+        alone = os.path.join(a.out, "network_alone")
+        subprocess.run([a.hnet, "predict", "--checkpoint", adapted, "--network-only", "--left", left, "--right", right,
+                        "--calib", calib, "--out", alone, *global_options(a.extra)], check=True)
+        full = disparity_from_depth(os.path.join(adapted, "motorcycle_left_depth.npy"))
+        net = disparity_from_depth(os.path.join(alone, "motorcycle_left_depth.npy"))
+        print_breakdown(gt, [("SGBM", d), ("full inference", full), ("network alone", net)])
 
 
 if __name__ == "__main__":
