@@ -320,7 +320,8 @@ impl RunConfig {
 }
 
 /// The files of `configs/`, built into the binary: (name, JSON).
-pub const BUILTIN_CONFIGS: [(&str, &str); 9] = [
+pub const BUILTIN_CONFIGS: [(&str, &str); 10] = [
+    ("adapt-edge", include_str!("../configs/adapt-edge.json")),
     ("backbone", include_str!("../configs/backbone.json")),
     ("cpu-small", include_str!("../configs/cpu-small.json")),
     ("demo", include_str!("../configs/demo.json")),
