@@ -4,7 +4,7 @@
 with known disparity). --breakdown also predicts the adapted network alone and splits each
 method's bad-3 by where the pixels are: seen by the left camera only (their match is hidden in the
 right view or outside it, from the true disparity), within 3 px of a disparity edge (a jump over
-1 px in a 7×7 window), and the rest.
+1 px in a 7×7 window), and the rest; and draws those pixels (DIR/bad3_regions.png).
 
     scripts/motorcycle.sh [--steps 200] [--variant hnet-plan | --config CFG | --checkpoint RUN] [--out DIR] [--sgbm-only] [--breakdown]
 """
@@ -54,6 +54,28 @@ def print_breakdown(gt, preds):
             bad = (np.abs(d - gt) > 3) & m
             cells.append(f"{100 * bad.sum() / max(m.sum(), 1):6.1f} % ({100 * bad.sum() / n:5.2f} pts)")
         print(f"  {region:<18} {100 * m.sum() / n:5.1f} %   " + "  ".join(f"{c:>22}" for c in cells))
+
+
+# Bad-3 pixels in the picture, by region (BGR): magenta, orange, red.
+REGION_COLOURS = {"left camera only": (255, 80, 255), "near an edge": (0, 160, 255), "the rest": (0, 0, 255)}
+
+
+def draw_breakdown(path, left, gt, preds):
+    """The left image, then each prediction's pixels more than 3 px off coloured by region on the
+    darkened left image, side by side at half size."""
+    dark = cv2.cvtColor(cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) // 3
+    panels = [("left image", left)]
+    for name, d in preds:
+        panel = dark.copy()
+        bad = np.abs(d - gt) > 3
+        for region, m in regions(gt):
+            panel[bad & m] = REGION_COLOURS[region]
+        valid = np.isfinite(gt) & (gt > 0)
+        panels.append((f"{name}: {100 * (bad & valid).sum() / valid.sum():.1f} % bad-3", panel))
+    for text, img in panels:
+        cv2.putText(img, text, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2, cv2.LINE_AA)
+    row = np.concatenate([img for _, img in panels], 1)
+    cv2.imwrite(path, cv2.resize(row, (row.shape[1] // 2, row.shape[0] // 2), interpolation=cv2.INTER_AREA))
 
 
 def global_options(extra):
@@ -113,6 +135,9 @@ def main():
         full = disparity_from_depth(os.path.join(adapted, "motorcycle_left_depth.npy"))
         net = disparity_from_depth(os.path.join(alone, "motorcycle_left_depth.npy"))
         print_breakdown(gt, [("SGBM", d), ("full inference", full), ("network alone", net)])
+        picture = os.path.join(a.out, "bad3_regions.png")
+        draw_breakdown(picture, cv2.imread(left), gt, [("network alone", net), ("full inference", full)])
+        print(f"bad-3 pixels by region (magenta: the right camera does not see them, orange: near an edge, red: the rest): {picture}")
 
 
 if __name__ == "__main__":
