@@ -44,8 +44,7 @@ def regions(gt):
     return [("left camera only", one_view), ("near an edge", edge), ("the rest", valid & ~one_view & ~edge)]
 
 
-def print_breakdown(gt, preds):
-    masks = regions(gt)
+def print_breakdown(gt, masks, preds):
     n = sum(m.sum() for _, m in masks)
     print("bad-3 by region        share    " + "  ".join(f"{name:>22}" for name, _ in preds))
     for region, m in masks:
@@ -60,7 +59,7 @@ def print_breakdown(gt, preds):
 REGION_COLOURS = {"left camera only": (255, 80, 255), "near an edge": (0, 160, 255), "the rest": (0, 0, 255)}
 
 
-def draw_breakdown(path, left, gt, preds):
+def draw_breakdown(path, left, gt, masks, preds):
     """The left image, then each prediction's pixels more than 3 px off coloured by region on the
     darkened left image, side by side at half size."""
     dark = cv2.cvtColor(cv2.cvtColor(left, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) // 3
@@ -68,10 +67,10 @@ def draw_breakdown(path, left, gt, preds):
     for name, d in preds:
         panel = dark.copy()
         bad = np.abs(d - gt) > 3
-        for region, m in regions(gt):
+        for region, m in masks:
             panel[bad & m] = REGION_COLOURS[region]
-        valid = np.isfinite(gt) & (gt > 0)
-        panels.append((f"{name}: {100 * (bad & valid).sum() / valid.sum():.1f} % bad-3", panel))
+        share = sum((bad & m).sum() for _, m in masks) / sum(m.sum() for _, m in masks)
+        panels.append((f"{name}: {100 * share:.1f} % bad-3", panel))
     for text, img in panels:
         cv2.putText(img, text, (10, 30), cv2.FONT_HERSHEY_SIMPLEX, 0.9, (255, 255, 255), 2, cv2.LINE_AA)
     row = np.concatenate([img for _, img in panels], 1)
@@ -134,9 +133,10 @@ def main():
                         "--calib", calib, "--out", alone, *global_options(a.extra)], check=True)
         full = disparity_from_depth(os.path.join(adapted, "motorcycle_left_depth.npy"))
         net = disparity_from_depth(os.path.join(alone, "motorcycle_left_depth.npy"))
-        print_breakdown(gt, [("SGBM", d), ("full inference", full), ("network alone", net)])
+        masks = regions(gt)
+        print_breakdown(gt, masks, [("SGBM", d), ("full inference", full), ("network alone", net)])
         picture = os.path.join(a.out, "bad3_regions.png")
-        draw_breakdown(picture, cv2.imread(left), gt, [("network alone", net), ("full inference", full)])
+        draw_breakdown(picture, cv2.imread(left), gt, masks, [("network alone", net), ("full inference", full)])
         print(f"bad-3 pixels by region (magenta: the right camera does not see them, orange: near an edge, red: the rest): {picture}")
 
 
