@@ -62,9 +62,10 @@ pub fn train_step(
                 }
                 (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
             };
-            let mut teacher = match p.fill {
-                true => Proxy::everywhere(&teacher, width),
-                false => Proxy::new(&teacher, width, p.check_px),
+            let mut teacher = match (p.fill, p.occluded_only) {
+                (true, true) => Proxy::hidden_only(&teacher, width),
+                (true, false) => Proxy::everywhere(&teacher, width),
+                (false, _) => Proxy::new(&teacher, width, p.check_px),
             };
             if p.min_texture > 0.0 {
                 teacher = teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture);
@@ -116,6 +117,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         fill: cfg.train.proxy_fill,
         full_only: cfg.train.proxy_full_only,
         unseen_sides: cfg.train.proxy_unseen_sides,
+        occluded_only: cfg.train.proxy_occluded_only,
         teacher: cfg.train.proxy_teacher,
         min_texture: cfg.train.proxy_min_texture,
     });
