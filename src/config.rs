@@ -83,10 +83,10 @@ pub struct TrainConfig {
     /// outside the other image), with the teacher's border fill; the check's other failures stay
     /// untaught, unlike `proxy_fill`.
     pub proxy_unseen_sides: bool,
-    /// With `proxy_fill`, the proxy teaches only the pixels the other camera does not see, read
-    /// from the filled teacher's own map (`model/plan/consistency.rs`): the left-right check's
-    /// background fill where view synthesis has nothing to say; the photometric loss alone
-    /// teaches the rest.
+    /// With `proxy_fill`, the proxy teaches only the pixels whose match a nearer surface covers,
+    /// read from the filled teacher's own map (`model/plan/consistency.rs`): the left-right
+    /// check's background fill where view synthesis has nothing to say; the photometric loss
+    /// alone teaches the rest. With `proxy_unseen_sides` the side strips are taught too.
     pub proxy_occluded_only: bool,
     /// Whose disparities teach the proxy term: `own` (the network's post-processed output,
     /// `hnet-plan`) or `matcher` (a frozen, untrained `hnet-plan`'s full inference, which any

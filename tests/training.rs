@@ -264,9 +264,9 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
 }
 
 #[test]
-fn proxy_occluded_only_teaches_the_filled_teacher_on_the_pixels_the_other_camera_does_not_see() {
+fn proxy_occluded_only_teaches_the_filled_teacher_where_a_nearer_surface_covers_the_match() {
     // The first step's proxy term and coverage against the filled teacher computed here from the
-    // same start: taught only where its own map says the other camera does not see.
+    // same start: taught only where its own map says a nearer surface covers the match.
     let mut cfg = tiny(Variant::HnetPlan);
     cfg.train.proxy_weight = 0.5;
     cfg.train.proxy_fill = true;
@@ -276,7 +276,7 @@ fn proxy_occluded_only_teaches_the_filled_teacher_on_the_pixels_the_other_camera
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
     let (_vs, net) = seeded(&cfg);
     let (out, teacher) = net.forward_with_teacher(&l, &r, 96, true);
-    let hidden = Proxy::hidden_only(&teacher, 96);
+    let hidden = Proxy::occluded_only(&teacher, 96);
     let everywhere = Proxy::everywhere(&teacher, 96);
     let outputs = out.loss_disps(cfg.train.scales);
     let (term, coverage) = first_step(&cfg, None, &l, &r).proxy.unwrap();

@@ -63,7 +63,7 @@ pub fn train_step(
                 (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
             };
             let mut teacher = match (p.fill, p.occluded_only) {
-                (true, true) => Proxy::hidden_only(&teacher, width),
+                (true, true) => Proxy::occluded_only(&teacher, width),
                 (true, false) => Proxy::everywhere(&teacher, width),
                 (false, _) => Proxy::new(&teacher, width, p.check_px),
             };
@@ -71,7 +71,7 @@ pub fn train_step(
                 teacher = teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture);
             }
             // The side strips are taught after the texture check: no match of theirs is searched.
-            if p.unseen_sides && !p.fill {
+            if p.unseen_sides && (!p.fill || p.occluded_only) {
                 teacher = teacher.teaching_unseen_sides();
             }
             (out, Some((p, teacher)))

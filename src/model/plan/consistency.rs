@@ -40,16 +40,17 @@ pub fn outside_other_view(disp_px: &Tensor) -> Tensor {
 }
 
 /// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) the other camera does not
-/// see, read from this one map's geometry: their match lies outside the other image, or a nearer
-/// surface lands on it (in a left view, some x' > x with x' − d(x') ≤ x − d(x): a disparity that
-/// grows faster than one pixel per pixel). Read on a map the check has filled, these are the
-/// pixels where view synthesis has nothing to say and the fill gives the background's disparity.
-pub fn hidden_from_other_view(disp_px: &Tensor) -> Tensor {
+/// see because a nearer surface covers their match, read from this one map's geometry: in a left
+/// view, some x' > x with x' − d(x') ≤ x − d(x), a disparity that grows faster than one pixel per
+/// pixel. Read on a map the check has filled, these are the pixels beside a near object where
+/// view synthesis has nothing to say and the fill gives the background's disparity. The side
+/// strips whose match lies outside the other image are [`outside_other_view`]'s.
+pub fn covered_in_other_view(disp_px: &Tensor) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let mirrored = |t: &Tensor| t.flip([3]);
     let left = covered_in_right_view(&disp_px.narrow(0, 0, b));
     let right = mirrored(&covered_in_right_view(&mirrored(&disp_px.narrow(0, b, b))));
-    Tensor::cat(&[left, right], 0).logical_or(&outside_other_view(disp_px))
+    Tensor::cat(&[left, right], 0)
 }
 
 /// Landings this close count as the same: disparities that went through network units and back.
@@ -131,11 +132,11 @@ mod tests {
     }
 
     #[test]
-    fn the_hidden_pixels_are_the_background_a_nearer_box_covers_and_the_side_strips() {
+    fn the_covered_pixels_are_the_background_beside_a_nearer_box() {
         // The scene of the test above, 24 px: background at 2 px, a box at 6 px over left x
-        // 12..18, right x 6..12. The right camera does not see left x 8..12 (they land at 6..10,
-        // under the box) nor left x 0, 1 (outside); the left camera does not see right x 12..16
-        // (they land at 14..18, under the box) nor right x 22, 23.
+        // 12..18, right x 6..12. The box covers the matches of left x 8..12 (they land at 6..10)
+        // and right x 12..16 (they land at 14..18). The side strips whose match falls outside
+        // the other image (left x 0, 1; right x 22, 23) are not covered.
         let w = 24;
         let row = |f: &dyn Fn(i64) -> f64| {
             Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w])
@@ -143,10 +144,10 @@ mod tests {
         // The background reads 0.4 px off here and there: steps under a pixel per pixel hide nothing.
         let left = row(&|x| if (12..18).contains(&x) { 6.0 } else { 2.0 + 0.4 * (x % 2) as f64 });
         let right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 - 0.4 * f64::from(u8::from(x % 3 == 0)) });
-        let hidden = hidden_from_other_view(&Tensor::cat(&[left, right], 0));
-        let columns = |view: i64| (0..w).filter(|&x| hidden.int64_value(&[view, 0, 0, x]) == 1).collect::<Vec<i64>>();
-        assert_eq!(columns(0), vec![0, 1, 8, 9, 10, 11]);
-        assert_eq!(columns(1), vec![12, 13, 14, 15, 22, 23]);
+        let covered = covered_in_other_view(&Tensor::cat(&[left, right], 0));
+        let columns = |view: i64| (0..w).filter(|&x| covered.int64_value(&[view, 0, 0, x]) == 1).collect::<Vec<i64>>();
+        assert_eq!(columns(0), vec![8, 9, 10, 11]);
+        assert_eq!(columns(1), vec![12, 13, 14, 15]);
     }
 
     #[test]
