@@ -83,11 +83,6 @@ pub struct TrainConfig {
     /// outside the other image), with the teacher's border fill; the check's other failures stay
     /// untaught, unlike `proxy_fill`.
     pub proxy_unseen_sides: bool,
-    /// With `proxy_fill`, the proxy teaches only the pixels whose match a nearer surface covers,
-    /// read from the filled teacher's own map (`model/plan/consistency.rs`): the left-right
-    /// check's background fill where view synthesis has nothing to say; the photometric loss
-    /// alone teaches the rest. With `proxy_unseen_sides` the side strips are taught too.
-    pub proxy_occluded_only: bool,
     /// Whose disparities teach the proxy term: `own` (the network's post-processed output,
     /// `hnet-plan`) or `matcher` (a frozen, untrained `hnet-plan`'s full inference, which any
     /// variant can learn from, the paper's `hnet` included; `train/matcher.rs`).
@@ -143,7 +138,6 @@ impl Default for TrainConfig {
             proxy_fill: false,
             proxy_full_only: false,
             proxy_unseen_sides: false,
-            proxy_occluded_only: false,
             proxy_teacher: ProxyTeacher::Own,
             proxy_min_texture: 0.0,
             lr_consistency: 0.0,
@@ -306,7 +300,6 @@ impl RunConfig {
             ("proxy_fill", self.train.proxy_fill),
             ("proxy_full_only", self.train.proxy_full_only),
             ("proxy_unseen_sides", self.train.proxy_unseen_sides),
-            ("proxy_occluded_only", self.train.proxy_occluded_only),
             ("proxy_teacher", !own),
             ("proxy_min_texture", self.train.proxy_min_texture > 0.0),
         ];
@@ -319,14 +312,6 @@ impl RunConfig {
             bail!("train.synthetic_baseline_min draws the synthetic world's rigs; the data here is {}", self.data);
         }
         let lr_check = self.model.plan.as_ref().is_some_and(|p| p.lr_check > 0.0);
-        if self.train.proxy_occluded_only && !self.train.proxy_fill {
-            bail!("train.proxy_occluded_only teaches the left-right check's fill: set train.proxy_fill");
-        }
-        if self.train.proxy_occluded_only && self.train.proxy_min_texture > 0.0 {
-            bail!(
-                "train.proxy_min_texture thins out confident matches, which train.proxy_occluded_only does not teach"
-            );
-        }
         if self.train.proxy_fill && own && !lr_check {
             bail!("train.proxy_fill fills what the left-right check fails: set model.lr_check");
         }

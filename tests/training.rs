@@ -264,31 +264,6 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
 }
 
 #[test]
-fn proxy_occluded_only_teaches_the_filled_teacher_where_a_nearer_surface_covers_the_match() {
-    // The first step's proxy term and coverage against the filled teacher computed here from the
-    // same start: taught only where its own map says a nearer surface covers the match.
-    let mut cfg = tiny(Variant::HnetPlan);
-    cfg.train.proxy_weight = 0.5;
-    cfg.train.proxy_fill = true;
-    cfg.train.proxy_occluded_only = true;
-    cfg.validate().unwrap();
-    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
-    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    let (_vs, net) = seeded(&cfg);
-    let (out, teacher) = net.forward_with_teacher(&l, &r, 96, true);
-    let hidden = Proxy::occluded_only(&teacher, 96);
-    let everywhere = Proxy::everywhere(&teacher, 96);
-    let outputs = out.loss_disps(cfg.train.scales);
-    let (term, coverage) = first_step(&cfg, None, &l, &r).proxy.unwrap();
-    assert!(coverage > 0.0 && coverage < 0.5, "the other camera misses {coverage} of the pixels");
-    assert!((coverage - hidden.coverage()).abs() < 1e-6, "{coverage} vs {}", hidden.coverage());
-    let by_hand = hidden.loss(&outputs).double_value(&[]);
-    assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
-    let all = everywhere.loss(&outputs).double_value(&[]);
-    assert!((term - all).abs() > 1e-3, "teaching the hidden pixels alone costs what teaching all does: {all} px");
-}
-
-#[test]
 fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     let config = |weight: f64| {
         let mut cfg = tiny(Variant::Backbone);

@@ -6,7 +6,7 @@
 //! network learns quickly what the matcher is sure of and, where the matcher fails (occlusions,
 //! low texture), what view synthesis says. No depth label is used.
 use crate::model::depth::disp_to_pixels;
-use crate::model::plan::consistency::{consistent, covered_in_other_view, outside_other_view};
+use crate::model::plan::consistency::{consistent, outside_other_view};
 use crate::model::plan::fine::WINDOW;
 use crate::model::plan::refine::feature_cosine;
 use crate::model::plan::window::horizontal_texture;
@@ -40,9 +40,6 @@ pub struct ProxyConfig {
     pub full_only: bool,
     /// The side strips one camera does not see are taught too (`train.proxy_unseen_sides`).
     pub unseen_sides: bool,
-    /// With `fill`, only the pixels the other camera does not see are taught
-    /// (`train.proxy_occluded_only`); the side strips too with `unseen_sides`.
-    pub occluded_only: bool,
     /// Whose disparities teach (`train.proxy_teacher`).
     pub teacher: ProxyTeacher,
     /// Pixels whose window has less horizontal texture than this are not taught
@@ -72,15 +69,6 @@ impl Proxy {
     /// is taught.
     pub fn everywhere(disp: &Tensor, disparity_width: i64) -> Self {
         Proxy { disp: disp.detach(), mask: disp.ones_like(), width: disparity_width }
-    }
-
-    /// From a teacher whose left-right check has filled the pixels it failed, teaching only those
-    /// whose match a nearer surface covers in its filled map ([`covered_in_other_view`]): the
-    /// background's disparity the fill gives them, where view synthesis has nothing to say. The
-    /// photometric loss alone teaches the rest.
-    pub fn occluded_only(disp: &Tensor, disparity_width: i64) -> Self {
-        let covered = covered_in_other_view(&disp_to_pixels(disp, disparity_width));
-        Proxy { disp: disp.detach(), mask: covered.to_kind(Kind::Float), width: disparity_width }
     }
 
     /// Also teaches the pixels whose match lies outside the other view: the side strips one camera
@@ -247,34 +235,6 @@ mod tests {
         // Mean of 0.5 · d over all pixels: 2 px, but 4.5 px at the right view's 9 px column.
         let expected = (2.0 * (2 * H * W - H) as f64 + 4.5 * H as f64) / (2 * H * W) as f64;
         assert!((teacher.loss(&[student]).double_value(&[]) - expected).abs() < 1e-4);
-    }
-
-    #[test]
-    fn a_filled_teacher_teaching_the_occluded_pixels_pulls_only_them() {
-        // One row of 16 px: background at 2 px, a box at 6 px over left x 8..12 and right x 2..6.
-        // The box covers the matches of left x 4..8 and right x 6..10; the side strips (left x 0,
-        // 1, right x 14, 15) are left to `teaching_unseen_sides`.
-        let row = |f: &dyn Fn(i64) -> f64| {
-            Tensor::from_slice(&(0..W).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, W])
-        };
-        let left = row(&|x| if (8..12).contains(&x) { 6.0 } else { 2.0 });
-        let right = row(&|x| if (2..6).contains(&x) { 6.0 } else { 2.0 });
-        let unit = crate::model::depth::pixels_to_disp(1.0, W);
-        let teacher = Proxy::occluded_only(&(Tensor::cat(&[left, right], 0) * unit), W);
-        let taught =
-            |view: i64| (0..W).filter(|&x| teacher.mask.int64_value(&[view, 0, 0, x]) == 1).collect::<Vec<_>>();
-        assert_eq!(taught(0), vec![4, 5, 6, 7]);
-        assert_eq!(taught(1), vec![6, 7, 8, 9]);
-        let with_sides = Proxy::occluded_only(&teacher.disp, W).teaching_unseen_sides();
-        assert_eq!((with_sides.coverage() * (2 * W) as f64).round(), 12.0, "the strips add 2 px per view");
-        // A student that reads the box's 6 px on every pixel is 4 px off on the taught background,
-        // and its gradient reaches those pixels alone.
-        let student = Tensor::full([2, 1, 1, W], 6.0 * unit, (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        let loss = teacher.loss(&[(student.narrow(0, 0, 1), student.narrow(0, 1, 1))]);
-        assert!((loss.double_value(&[]) - 4.0).abs() < 1e-4, "{}", loss.double_value(&[]));
-        loss.backward();
-        let reached = student.grad().ne(0.0).to_kind(Kind::Float);
-        assert!(reached.equal(&teacher.mask), "the gradient reached {:?}", reached);
     }
 
     #[test]

@@ -62,16 +62,15 @@ pub fn train_step(
                 }
                 (ProxyTeacher::Matcher, None) => bail!("train.proxy_teacher = \"matcher\" but no matcher was built"),
             };
-            let mut teacher = match (p.fill, p.occluded_only) {
-                (true, true) => Proxy::occluded_only(&teacher, width),
-                (true, false) => Proxy::everywhere(&teacher, width),
-                (false, _) => Proxy::new(&teacher, width, p.check_px),
+            let mut teacher = match p.fill {
+                true => Proxy::everywhere(&teacher, width),
+                false => Proxy::new(&teacher, width, p.check_px),
             };
             if p.min_texture > 0.0 {
                 teacher = teacher.without_flat_windows(&Tensor::cat(&[left, right], 0), p.min_texture);
             }
             // The side strips are taught after the texture check: no match of theirs is searched.
-            if p.unseen_sides && (!p.fill || p.occluded_only) {
+            if p.unseen_sides && !p.fill {
                 teacher = teacher.teaching_unseen_sides();
             }
             (out, Some((p, teacher)))
@@ -117,7 +116,6 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         fill: cfg.train.proxy_fill,
         full_only: cfg.train.proxy_full_only,
         unseen_sides: cfg.train.proxy_unseen_sides,
-        occluded_only: cfg.train.proxy_occluded_only,
         teacher: cfg.train.proxy_teacher,
         min_texture: cfg.train.proxy_min_texture,
     });

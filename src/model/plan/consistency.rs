@@ -39,37 +39,6 @@ pub fn outside_other_view(disp_px: &Tensor) -> Tensor {
     Tensor::cat(&[left, right], 0)
 }
 
-/// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) the other camera does not
-/// see because a nearer surface covers their match, read from this one map's geometry: in a left
-/// view, some x' > x with x' − d(x') ≤ x − d(x), a disparity that grows faster than one pixel per
-/// pixel. Read on a map the check has filled, these are the pixels beside a near object where
-/// view synthesis has nothing to say and the fill gives the background's disparity. The side
-/// strips whose match lies outside the other image are [`outside_other_view`]'s.
-pub fn covered_in_other_view(disp_px: &Tensor) -> Tensor {
-    let b = disp_px.size()[0] / 2;
-    let mirrored = |t: &Tensor| t.flip([3]);
-    let left = covered_in_right_view(&disp_px.narrow(0, 0, b));
-    let right = mirrored(&covered_in_right_view(&mirrored(&disp_px.narrow(0, b, b))));
-    Tensor::cat(&[left, right], 0)
-}
-
-/// Landings this close count as the same: disparities that went through network units and back.
-const LANDING_ROUNDING_PX: f64 = 0.01;
-
-/// Left views: the pixels whose landing x − d in the right view a pixel further right on the row
-/// reaches too (at or before it): a nearer surface covers it there.
-fn covered_in_right_view(own: &Tensor) -> Tensor {
-    let w = own.size()[3];
-    let x = Tensor::arange(w, (Kind::Float, own.device())).view([1, 1, 1, w]);
-    let landing = x - own;
-    // The least landing at or right of each column (a running minimum from the right), then
-    // shifted by one column: strictly right of it.
-    let from_right = landing.flip([3]).cummin(3).0.flip([3]);
-    let last = from_right.narrow(3, w - 1, 1).full_like(f64::INFINITY);
-    let beyond = Tensor::cat(&[from_right.narrow(3, 1, w - 1), last], 3);
-    beyond.le_tensor(&(landing + LANDING_ROUNDING_PX))
-}
-
 /// The check for left views `own` against the right views' disparities `other`.
 fn kept_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
     let w = own.size()[3];
@@ -129,25 +98,6 @@ mod tests {
         // Right view: its halo (x 12, 13) lands on the left view's background at x 18, 19 and is
         // filled with the background's 2 px; nothing else moves.
         assert!(err(&filled.get(1), &true_right.get(0)) < 1e-6, "right view after the check: {:?}", filled.get(1));
-    }
-
-    #[test]
-    fn the_covered_pixels_are_the_background_beside_a_nearer_box() {
-        // The scene of the test above, 24 px: background at 2 px, a box at 6 px over left x
-        // 12..18, right x 6..12. The box covers the matches of left x 8..12 (they land at 6..10)
-        // and right x 12..16 (they land at 14..18). The side strips whose match falls outside
-        // the other image (left x 0, 1; right x 22, 23) are not covered.
-        let w = 24;
-        let row = |f: &dyn Fn(i64) -> f64| {
-            Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w])
-        };
-        // The background reads 0.4 px off here and there: steps under a pixel per pixel hide nothing.
-        let left = row(&|x| if (12..18).contains(&x) { 6.0 } else { 2.0 + 0.4 * (x % 2) as f64 });
-        let right = row(&|x| if (6..12).contains(&x) { 6.0 } else { 2.0 - 0.4 * f64::from(u8::from(x % 3 == 0)) });
-        let covered = covered_in_other_view(&Tensor::cat(&[left, right], 0));
-        let columns = |view: i64| (0..w).filter(|&x| covered.int64_value(&[view, 0, 0, x]) == 1).collect::<Vec<i64>>();
-        assert_eq!(columns(0), vec![8, 9, 10, 11]);
-        assert_eq!(columns(1), vec![12, 13, 14, 15]);
     }
 
     #[test]
