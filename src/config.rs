@@ -94,6 +94,9 @@ pub struct TrainConfig {
     /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
     /// in pixels, as the proxy term); 0 = off.
     pub lr_consistency: f64,
+    /// Weight of the candidate-choice loss that teaches `model.fine_features` to choose among
+    /// propagation's candidates as their photometric errors do (`loss/candidates.rs`); 0 = off.
+    pub candidate_choice: f64,
     /// The learned refinement stages after the decoder (`hnet-plan`'s iterative refinement, edge
     /// refinement and full-resolution features) train at this multiple of the learning rate:
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
@@ -141,6 +144,7 @@ impl Default for TrainConfig {
             proxy_teacher: ProxyTeacher::Own,
             proxy_min_texture: 0.0,
             lr_consistency: 0.0,
+            candidate_choice: 0.0,
             refinement_lr_scale: 1.0,
             cross_view_lr_scale: 1.0,
         }
@@ -197,6 +201,9 @@ impl TrainConfig {
         }
         if !(self.lr_consistency >= 0.0 && self.lr_consistency.is_finite()) {
             bail!("train.lr_consistency must be a finite number ≥ 0, got {}", self.lr_consistency);
+        }
+        if !(self.candidate_choice >= 0.0 && self.candidate_choice.is_finite()) {
+            bail!("train.candidate_choice must be a finite number ≥ 0, got {}", self.candidate_choice);
         }
         for (key, scale) in
             [("refinement_lr_scale", self.refinement_lr_scale), ("cross_view_lr_scale", self.cross_view_lr_scale)]
@@ -293,8 +300,11 @@ impl RunConfig {
             bail!("train.proxy_weight needs a teacher: the plan's read-out refined on image windows (model.plan_readout and model.refine_image_patch, as in hnet-plan), or train.proxy_teacher = \"matcher\"");
         }
         let fine_features = self.model.plan.as_ref().is_some_and(|p| p.fine_features > 0);
-        if fine_features && self.train.proxy_weight == 0.0 {
-            bail!("model.fine_features learn from the proxy's confident matches: set train.proxy_weight");
+        if fine_features && self.train.proxy_weight == 0.0 && self.train.candidate_choice == 0.0 {
+            bail!("model.fine_features learn from the proxy's confident matches or from train.candidate_choice: set train.proxy_weight or train.candidate_choice");
+        }
+        if self.train.candidate_choice > 0.0 && !fine_features {
+            bail!("train.candidate_choice teaches the learned full-resolution features: set model.fine_features");
         }
         let settings = [
             ("proxy_fill", self.train.proxy_fill),

@@ -88,6 +88,8 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet-plan","model":{"edge_refinement":65}}"#, "model.edge_refinement"),
         (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),
+        (r#"{"variant":"hnet-plan","train":{"candidate_choice":1}}"#, "model.fine_features"),
+        (r#"{"variant":"hnet-plan","train":{"candidate_choice":-1}}"#, "train.candidate_choice"),
         (r#"{"variant":"hnet-plan","train":{"proxy_full_only":true}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet","train":{"proxy_teacher":"matcher"}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet","train":{"proxy_weight":0.5}}"#, "train.proxy_teacher"),

@@ -6,8 +6,10 @@ use hnet::config::{RunConfig, Variant};
 use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
+use hnet::loss::candidates::candidate_choice;
 use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
+use hnet::model::depth::disp_to_pixels;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
@@ -284,6 +286,47 @@ fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     let term = on.lr_consistency.expect("the term is logged when it is on");
     assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
     assert!((on.total - off.total - 2.0 * term).abs() < 1e-4, "{} vs {} + 2 × {term}", on.total, off.total);
+}
+
+#[test]
+fn train_candidate_choice_teaches_the_fine_features_their_candidates_regret() {
+    // `train.candidate_choice` with learned full-resolution features and no proxy: the first
+    // step's term against `candidate_choice` computed here from the same start, added to the
+    // total at its weight, and the only thing that moves the feature CNN.
+    let config = |weight: f64| {
+        let mut cfg = tiny(Variant::HnetPlan);
+        cfg.model = cfg.model.with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
+        cfg.train.candidate_choice = weight;
+        cfg
+    };
+    let cfg = config(2.0);
+    cfg.validate().unwrap();
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let (_vs, net) = seeded(&cfg);
+    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
+    let plan = cfg.model.plan.as_ref().unwrap();
+    let px = disp_to_pixels(out.decoder_full.as_ref().unwrap(), 96);
+    let images = Tensor::cat(&[&l, &r], 0);
+    let feats = out.fine_features.as_ref().unwrap();
+    let by_hand =
+        candidate_choice(feats, &images, &px, &plan.propagation_jumps, plan.refine_radius, cfg.train.ssim_weight)
+            .double_value(&[]);
+    assert!(by_hand > 1e-4, "random features should choose worse than the best candidate: {by_hand}");
+    let on = first_step(&cfg, None, &l, &r);
+    let term = on.candidate_choice.expect("the term is logged when it is on");
+    assert!((term - by_hand).abs() < 1e-5, "{term}, by hand {by_hand}");
+    // Without the term nothing teaches the features (the config refuses it), so compare the
+    // feature CNN's weights before and after one step with it.
+    let (vs, net) = seeded(&cfg);
+    let fine = |vs: &nn::VarStore| -> Vec<Tensor> {
+        vs.variables().into_iter().filter(|(k, _)| k.starts_with("fine.")).map(|(_, v)| v.copy()).collect()
+    };
+    let before = fine(&vs);
+    let mut opt = Adam::new(&vs, 1e-3);
+    train_step(&net, None, &mut opt, &loss_config(&cfg), &Batch::plain(&l, &r)).unwrap();
+    let moved = before.iter().zip(fine(&vs)).filter(|(a, b)| !a.equal(b)).count();
+    assert_eq!(moved, before.len(), "every fine-feature variable should move");
 }
 
 #[test]

@@ -3,6 +3,7 @@
 //! one (Eq. 7's photometric error) and an edge-aware smoothness term (Eq. 8) is added; the
 //! total is averaged over scales and views (Eq. 9).
 mod box3;
+pub mod candidates;
 pub mod consistency;
 pub mod fused;
 pub mod photometric;
@@ -36,6 +37,9 @@ pub struct LossConfig {
     pub proxy: Option<proxy::ProxyConfig>,
     /// Weight of the left-right disparity consistency term (`consistency.rs`, in pixels); 0 = off.
     pub lr_consistency: f64,
+    /// Weight of the candidate-choice loss of the learned full-resolution features
+    /// (`candidates.rs`); 0 = off.
+    pub candidate_choice: f64,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -153,6 +157,7 @@ mod tests {
             disparity_width: None,
             proxy: None,
             lr_consistency: 0.0,
+            candidate_choice: 0.0,
         }
     }
 

@@ -205,6 +205,9 @@ impl RunLog {
             line["proxy"] = json!(proxy);
             line["proxy_coverage"] = json!(coverage);
         }
+        if let Some(term) = loss.candidate_choice {
+            line["candidate_choice"] = json!(term);
+        }
         if let Some(term) = loss.lr_consistency {
             line["lr_consistency"] = json!(term);
         }

@@ -8,9 +8,11 @@ use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
+use crate::loss::candidates::candidate_choice;
 use crate::loss::consistency::lr_consistency;
 use crate::loss::proxy::{Proxy, ProxyConfig, ProxyTeacher};
 use crate::loss::{stereo_loss, LossConfig};
+use crate::model::depth::disp_to_pixels;
 use crate::model::memory::{available_bytes, check_fits};
 use crate::model::{HNet, Mode};
 use crate::profile::time;
@@ -31,6 +33,8 @@ pub struct StepLoss {
     pub proxy: Option<(f64, f64)>,
     /// The left-right consistency term in pixels (before its weight), when it is on.
     pub lr_consistency: Option<f64>,
+    /// The candidate-choice term (before its weight), when it is on.
+    pub candidate_choice: Option<f64>,
 }
 
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
@@ -94,6 +98,17 @@ pub fn train_step(
         terms.total = &terms.total + &term * loss_cfg.lr_consistency;
         term.double_value(&[])
     });
+    let candidates = match (&out.fine_features, &out.decoder_full, &net.cfg.plan) {
+        (Some(feats), Some(decoder), Some(plan)) if loss_cfg.candidate_choice > 0.0 => {
+            let images = Tensor::cat(&[&batch.left, &batch.right], 0);
+            let (jumps, radius) = (&plan.propagation_jumps, plan.refine_radius);
+            let px = disp_to_pixels(decoder, width);
+            let term = time("loss", || candidate_choice(feats, &images, &px, jumps, radius, loss_cfg.ssim_weight));
+            terms.total = &terms.total + &term * loss_cfg.candidate_choice;
+            Some(term.double_value(&[]))
+        }
+        _ => None,
+    };
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
@@ -106,6 +121,7 @@ pub fn train_step(
         smoothness: terms.smoothness,
         proxy,
         lr_consistency: consistency,
+        candidate_choice: candidates,
     })
 }
 
@@ -128,6 +144,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         disparity_width: None,
         proxy,
         lr_consistency: cfg.train.lr_consistency,
+        candidate_choice: cfg.train.candidate_choice,
     }
 }
 

@@ -123,12 +123,7 @@ fn rounds(
 /// held-out pairs with jumps; docs/experiments.md §12).
 fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, jump: i64) -> Tensor {
     let b = disp_px.size()[0] / 2;
-    let (h, w) = (disp_px.size()[2], disp_px.size()[3]);
-    let padded = disp_px.pad([jump, jump, jump, jump], "replicate", None);
-    let candidates: Vec<Tensor> = [(0, 0), (0, -jump), (0, jump), (-jump, 0), (jump, 0)]
-        .iter()
-        .map(|&(dy, dx)| padded.narrow(2, jump + dy, h).narrow(3, jump + dx, w))
-        .collect();
+    let candidates = neighbour_candidates(disp_px, jump);
     let pick = |left_view: bool, target: Target, range: (i64, i64)| {
         let cands: Vec<Tensor> = candidates.iter().map(|c| c.narrow(0, range.0, range.1)).collect();
         // The choice has no gradient (an argmax), so its scores are computed without a graph; the
@@ -144,6 +139,17 @@ fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp
         chosen
     };
     Tensor::cat(&[pick(true, Target::Left, (0, b)), pick(false, Target::Right, (b, b))], 0)
+}
+
+/// A round's candidates for every pixel of `disp_px [N, 1, H, W]`: its own disparity, then its
+/// neighbours' `jump` pixels to the left, right, top and bottom (replicated at the borders).
+pub(crate) fn neighbour_candidates(disp_px: &Tensor, jump: i64) -> Vec<Tensor> {
+    let (h, w) = (disp_px.size()[2], disp_px.size()[3]);
+    let padded = disp_px.pad([jump, jump, jump, jump], "replicate", None);
+    [(0, 0), (0, -jump), (0, jump), (-jump, 0), (jump, 0)]
+        .iter()
+        .map(|&(dy, dx)| padded.narrow(2, jump + dy, h).narrow(3, jump + dx, w))
+        .collect()
 }
 
 /// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
