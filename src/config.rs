@@ -330,8 +330,9 @@ impl RunConfig {
 }
 
 /// The files of `configs/`, built into the binary: (name, JSON).
-pub const BUILTIN_CONFIGS: [(&str, &str); 10] = [
+pub const BUILTIN_CONFIGS: [(&str, &str); 11] = [
     ("adapt-edge", include_str!("../configs/adapt-edge.json")),
+    ("adapt-fine", include_str!("../configs/adapt-fine.json")),
     ("backbone", include_str!("../configs/backbone.json")),
     ("cpu-small", include_str!("../configs/cpu-small.json")),
     ("demo", include_str!("../configs/demo.json")),
