@@ -178,9 +178,6 @@ impl TrainConfig {
         if !(self.lr_decay > 0.0 && self.lr_decay <= 1.0) {
             bail!("train.lr_decay must be in (0, 1], got {}", self.lr_decay);
         }
-        if !(self.smoothness >= 0.0 && self.smoothness.is_finite()) {
-            bail!("train.smoothness must be a finite number ≥ 0, got {}", self.smoothness);
-        }
         if !(0.0..=1.0).contains(&self.flip_prob) {
             bail!("train.flip_prob must be in [0, 1], got {}", self.flip_prob);
         }
@@ -193,17 +190,20 @@ impl TrainConfig {
         if !(0..self.width / 2).contains(&self.right_shift_px) {
             bail!("train.right_shift_px must be in [0, train.width / 2), got {}", self.right_shift_px);
         }
-        if !(self.proxy_weight >= 0.0 && self.proxy_weight.is_finite()) {
-            bail!("train.proxy_weight must be a finite number ≥ 0, got {}", self.proxy_weight);
-        }
         if !(0.0..=0.5).contains(&self.proxy_min_texture) {
             bail!("train.proxy_min_texture must be in [0, 0.5] (images in [0, 1]), got {}", self.proxy_min_texture);
         }
-        if !(self.lr_consistency >= 0.0 && self.lr_consistency.is_finite()) {
-            bail!("train.lr_consistency must be a finite number ≥ 0, got {}", self.lr_consistency);
-        }
-        if !(self.candidate_choice >= 0.0 && self.candidate_choice.is_finite()) {
-            bail!("train.candidate_choice must be a finite number ≥ 0, got {}", self.candidate_choice);
+        // The loss terms' weights (λ of Eq. 9 and the terms beyond the paper).
+        let weights = [
+            ("smoothness", self.smoothness),
+            ("proxy_weight", self.proxy_weight),
+            ("lr_consistency", self.lr_consistency),
+            ("candidate_choice", self.candidate_choice),
+        ];
+        for (key, weight) in weights {
+            if !(weight >= 0.0 && weight.is_finite()) {
+                bail!("train.{key} must be a finite number ≥ 0, got {weight}");
+            }
         }
         for (key, scale) in
             [("refinement_lr_scale", self.refinement_lr_scale), ("cross_view_lr_scale", self.cross_view_lr_scale)]
