@@ -36,6 +36,9 @@ pub struct TrainConfig {
     pub scales: usize,
     /// monodepth2's per-pixel minimum reprojection with auto-masking (not in the paper).
     pub automask: bool,
+    /// Pixels the other view does not see, by that view's own disparity (Wang et al. 2018's range
+    /// map, `loss/occlusion.rs`), are left out of Eq. 7's photometric error (not in the paper).
+    pub occlusion_mask: bool,
     /// Probability of a horizontal flip that swaps the views.
     pub flip_prob: f64,
     /// Colour jitter of the network input (brightness, contrast, saturation), 0 = off.
@@ -123,6 +126,7 @@ impl Default for TrainConfig {
             smoothness_order: SmoothnessOrder::First,
             scales: 4,
             automask: false,
+            occlusion_mask: false,
             flip_prob: 0.5,
             color_jitter: 0.2,
             right_shift_px: 0,
