@@ -17,7 +17,7 @@ use crate::warp::{reconstruct, Target};
 use fused::{photometric_term, FusedView};
 use occlusion::{hidden_floor, seen_by_other_view};
 use photometric::{photometric_error, SsimTarget};
-use smoothness::{edge_aware_smoothness, SmoothnessOrder};
+use smoothness::{edge_aware_smoothness, edge_aware_smoothness_on, SmoothnessOrder};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
@@ -45,6 +45,9 @@ pub struct LossConfig {
     /// Pixels the other view does not see, by its own disparity, are left out of Eq. 7
     /// (`occlusion.rs`).
     pub occlusion_mask: bool,
+    /// Weight of Eq. 8 on the full-resolution pixels the other view does not see, beside λ
+    /// everywhere (`occlusion.rs`; with `occlusion_mask`); 0 = off.
+    pub hidden_smoothness: f64,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -98,6 +101,7 @@ pub fn stereo_loss_by(
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
+    let mut hidden_smooth = Tensor::zeros([], (Kind::Float, left.device()));
     // Each view's SSIM statistics, and with automasking its identity error, are the same at every
     // output, so they are computed once.
     let views = [(left, right, Target::Left), (right, left, Target::Right)].map(|(target, source, which)| {
@@ -121,7 +125,14 @@ pub fn stereo_loss_by(
             // A tiny noise breaks ties with the identity error, drawn afresh for each output.
             let floor = identity.as_ref().map(|id| id + Tensor::randn_like(id) * 1e-5);
             // Pixels the other view does not see, by its disparity, add nothing (`occlusion.rs`).
-            let hidden = cfg.occlusion_mask.then(|| hidden_floor(&seen_by_other_view(&pxs[1 - i], *which)));
+            let seen = cfg.occlusion_mask.then(|| seen_by_other_view(&pxs[1 - i], *which));
+            if let (Some(seen), true) = (&seen, cfg.hidden_smoothness > 0.0) {
+                let full = resize_bilinear(disp, h, w);
+                let hidden = 1.0 - seen;
+                hidden_smooth += edge_aware_smoothness_on(&full, target, cfg.smoothness_order, Some(&hidden))
+                    * cfg.hidden_smoothness;
+            }
+            let hidden = seen.as_ref().map(hidden_floor);
             let floor = match (floor, hidden) {
                 (Some(f), Some(h)) => Some(f.minimum(&h)),
                 (f, h) => f.or(h),
@@ -149,7 +160,7 @@ pub fn stereo_loss_by(
     let n = (2 * disps.len().max(1)) as f64;
     let photo = photo / n;
     let smooth = smooth / n;
-    let total = &photo + &smooth * cfg.smoothness;
+    let total = &photo + &smooth * cfg.smoothness + hidden_smooth / n;
     LossTerms { photometric: photo.double_value(&[]), smoothness: smooth.double_value(&[]), total }
 }
 
@@ -170,6 +181,7 @@ mod tests {
             lr_consistency: 0.0,
             candidate_choice: 0.0,
             occlusion_mask: false,
+            hidden_smoothness: 0.0,
         }
     }
 
