@@ -254,13 +254,14 @@ mod tests {
         let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
         let dl = (&pl / unit).detach().set_requires_grad(true);
         let dr = &pr / unit;
-        let run = |mask: bool| {
+        let run_with = |mask: bool, hidden_smoothness: f64| {
             // No smoothness: the gradient is the photometric error's alone.
-            let cfg = LossConfig { scales: 1, occlusion_mask: mask, smoothness: 0.0, ..cfg() };
+            let cfg = LossConfig { scales: 1, occlusion_mask: mask, smoothness: 0.0, hidden_smoothness, ..cfg() };
             let terms = stereo_loss(&cfg, &[(dl.shallow_clone(), dr.shallow_clone())], &l, &r);
             let grad = Tensor::run_backward(&[&terms.total], &[&dl], false, false).remove(0);
             (terms.photometric, grad)
         };
+        let run = |mask: bool| run_with(mask, 0.0);
         let (plain, _) = run(false);
         let (masked, grad) = run(true);
         // The truth reconstructs a hidden pixel from its occluder: leaving them out lowers its error.
@@ -278,6 +279,10 @@ mod tests {
             at_hidden == 0.0 && at_seen > 0.0,
             "gradient inside hidden strips {at_hidden}, at seen pixels {at_seen}"
         );
+        // `hidden_smoothness` shapes them: Eq. 8 on the hidden pixels alone reaches inside the strips.
+        let (_, grad) = run_with(true, 1.0);
+        let shaped = grad.abs().masked_select(&inside).max().double_value(&[]);
+        assert!(shaped > 0.0, "hidden smoothness gives no gradient inside the strips");
     }
 
     #[test]
