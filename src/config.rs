@@ -36,12 +36,6 @@ pub struct TrainConfig {
     pub scales: usize,
     /// monodepth2's per-pixel minimum reprojection with auto-masking (not in the paper).
     pub automask: bool,
-    /// Pixels the other view does not see, by that view's own disparity (Wang et al. 2018's range
-    /// map, `loss/occlusion.rs`), are left out of Eq. 7's photometric error (not in the paper).
-    pub occlusion_mask: bool,
-    /// Weight of Eq. 8's smoothness on the pixels `occlusion_mask` leaves out, beside λ everywhere:
-    /// only smoothness shapes them, and at λ it barely does in a short run. 0 = off.
-    pub hidden_smoothness: f64,
     /// Probability of a horizontal flip that swaps the views.
     pub flip_prob: f64,
     /// Colour jitter of the network input (brightness, contrast, saturation), 0 = off.
@@ -129,8 +123,6 @@ impl Default for TrainConfig {
             smoothness_order: SmoothnessOrder::First,
             scales: 4,
             automask: false,
-            occlusion_mask: false,
-            hidden_smoothness: 0.0,
             flip_prob: 0.5,
             color_jitter: 0.2,
             right_shift_px: 0,
@@ -207,7 +199,6 @@ impl TrainConfig {
             ("proxy_weight", self.proxy_weight),
             ("lr_consistency", self.lr_consistency),
             ("candidate_choice", self.candidate_choice),
-            ("hidden_smoothness", self.hidden_smoothness),
         ];
         for (key, weight) in weights {
             if !(weight >= 0.0 && weight.is_finite()) {
@@ -314,11 +305,6 @@ impl RunConfig {
         }
         if self.train.candidate_choice > 0.0 && !fine_features {
             bail!("train.candidate_choice teaches the learned full-resolution features: set model.fine_features");
-        }
-        if self.train.hidden_smoothness > 0.0 && !self.train.occlusion_mask {
-            bail!(
-                "train.hidden_smoothness shapes the pixels train.occlusion_mask leaves out: set train.occlusion_mask"
-            );
         }
         let settings = [
             ("proxy_fill", self.train.proxy_fill),

@@ -9,7 +9,6 @@ use hnet::inference::load_model;
 use hnet::loss::candidates::candidate_choice;
 use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
-use hnet::loss::stereo_loss;
 use hnet::model::depth::disp_to_pixels;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
@@ -287,26 +286,6 @@ fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     let term = on.lr_consistency.expect("the term is logged when it is on");
     assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
     assert!((on.total - off.total - 2.0 * term).abs() < 1e-4, "{} vs {} + 2 × {term}", on.total, off.total);
-}
-
-#[test]
-fn train_occlusion_mask_leaves_the_hidden_pixels_out_of_the_photometric_term() {
-    let config = |mask: bool| {
-        let mut cfg = tiny(Variant::Backbone);
-        cfg.train.occlusion_mask = mask;
-        cfg.validate().unwrap();
-        cfg
-    };
-    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
-    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
-    // The step's photometric term against Eq. 9 with the mask, computed here from the same start.
-    let cfg = config(true);
-    let (_vs, net) = seeded(&cfg);
-    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
-    let by_hand = stereo_loss(&loss_config(&cfg), &out.loss_disps(cfg.train.scales), &l, &r).photometric;
-    let (off, on) = (first_step(&config(false), None, &l, &r), first_step(&cfg, None, &l, &r));
-    assert!((on.photometric - by_hand).abs() < 1e-6, "{} vs {by_hand} by hand", on.photometric);
-    assert!(on.photometric < off.photometric, "masked {} vs plain {}", on.photometric, off.photometric);
 }
 
 #[test]

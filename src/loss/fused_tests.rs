@@ -28,7 +28,7 @@ fn fused_value_and_gradient_match_autograd() {
     // (where the middle row takes both folds); disparities that sample beyond both borders.
     let o = (Kind::Float, Device::Cpu);
     for (seed, (h, w)) in [(2i64, 2i64), (3, 5), (4, 7), (16, 48), (11, 30)].into_iter().enumerate() {
-        for (automask, occlusion_mask) in [(false, false), (true, false), (false, true), (true, true)] {
+        for automask in [false, true] {
             tch::manual_seed(seed as i64);
             let (l, r) = (Tensor::rand([2, 3, h, w], o), Tensor::rand([2, 3, h, w], o));
             let scales = if h >= 8 { 3 } else { 1 };
@@ -42,8 +42,6 @@ fn fused_value_and_gradient_match_autograd() {
                 proxy: None,
                 lr_consistency: 0.0,
                 candidate_choice: 0.0,
-                occlusion_mask,
-                hidden_smoothness: 0.0,
             };
             // Network disparities whose pixels span −0.3 w … 1.3 w: some samples fall off each side.
             let unit = crate::model::depth::disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
@@ -52,17 +50,14 @@ fn fused_value_and_gradient_match_autograd() {
                 .collect();
             let (a, ga) = loss_and_grads(PhotometricPath::Autograd, &cfg, &disps, &l, &r);
             let (f, gf) = loss_and_grads(PhotometricPath::Fused, &cfg, &disps, &l, &r);
-            assert!(
-                (a - f).abs() <= 1e-5 * a.abs(),
-                "{h}×{w} automask {automask} occlusion {occlusion_mask}: loss {f} fused vs {a}"
-            );
+            assert!((a - f).abs() <= 1e-5 * a.abs(), "{h}×{w} automask {automask}: loss {f} fused vs {a}");
             for (s, (ga, gf)) in ga.iter().zip(&gf).enumerate() {
                 let scale = ga.abs().max().double_value(&[]);
                 let diff = (ga - gf).abs().max().double_value(&[]);
                 assert!(scale > 0.0, "{h}×{w} scale {s}: no gradient");
                 assert!(
                     diff <= 1e-4 * scale,
-                    "{h}×{w} automask {automask} occlusion {occlusion_mask} scale {s}: gradients differ by {diff} (largest {scale})"
+                    "{h}×{w} automask {automask} scale {s}: gradients differ by {diff} (largest {scale})"
                 );
             }
         }

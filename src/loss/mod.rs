@@ -6,7 +6,6 @@ mod box3;
 pub mod candidates;
 pub mod consistency;
 pub mod fused;
-pub mod occlusion;
 pub mod photometric;
 pub mod proxy;
 pub mod smoothness;
@@ -15,9 +14,8 @@ use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
 use fused::{photometric_term, FusedView};
-use occlusion::{hidden_floor, seen_by_other_view};
 use photometric::{photometric_error, SsimTarget};
-use smoothness::{edge_aware_smoothness, edge_aware_smoothness_on, SmoothnessOrder};
+use smoothness::{edge_aware_smoothness, SmoothnessOrder};
 use tch::{Device, Kind, Tensor};
 
 #[derive(Clone, Copy, Debug)]
@@ -42,12 +40,6 @@ pub struct LossConfig {
     /// Weight of the candidate-choice loss of the learned full-resolution features
     /// (`candidates.rs`); 0 = off.
     pub candidate_choice: f64,
-    /// Pixels the other view does not see, by its own disparity, are left out of Eq. 7
-    /// (`occlusion.rs`).
-    pub occlusion_mask: bool,
-    /// Weight of Eq. 8 on the full-resolution pixels the other view does not see, beside λ
-    /// everywhere (`occlusion.rs`; with `occlusion_mask`); 0 = off.
-    pub hidden_smoothness: f64,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -101,7 +93,6 @@ pub fn stereo_loss_by(
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
-    let mut hidden_smooth = Tensor::zeros([], (Kind::Float, left.device()));
     // Each view's SSIM statistics, and with automasking its identity error, are the same at every
     // output, so they are computed once.
     let views = [(left, right, Target::Left), (right, left, Target::Right)].map(|(target, source, which)| {
@@ -119,27 +110,14 @@ pub fn stereo_loss_by(
         (target, source, which, stats, identity)
     });
     for (dl, dr) in disps {
-        let pxs = [dl, dr].map(|disp| disp_to_pixels(&resize_bilinear(disp, h, w), cfg.disparity_width.unwrap_or(w)));
-        for (i, (disp, (target, source, which, stats, identity))) in [dl, dr].into_iter().zip(&views).enumerate() {
-            let px = &pxs[i];
+        for (disp, (target, source, which, stats, identity)) in [dl, dr].into_iter().zip(&views) {
+            let full = resize_bilinear(disp, h, w);
+            let px = disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w));
             // A tiny noise breaks ties with the identity error, drawn afresh for each output.
             let floor = identity.as_ref().map(|id| id + Tensor::randn_like(id) * 1e-5);
-            // Pixels the other view does not see, by its disparity, add nothing (`occlusion.rs`).
-            let seen = cfg.occlusion_mask.then(|| seen_by_other_view(&pxs[1 - i], *which));
-            if let (Some(seen), true) = (&seen, cfg.hidden_smoothness > 0.0) {
-                let full = resize_bilinear(disp, h, w);
-                let hidden = 1.0 - seen;
-                hidden_smooth += edge_aware_smoothness_on(&full, target, cfg.smoothness_order, Some(&hidden))
-                    * cfg.hidden_smoothness;
-            }
-            let hidden = seen.as_ref().map(hidden_floor);
-            let floor = match (floor, hidden) {
-                (Some(f), Some(h)) => Some(f.minimum(&h)),
-                (f, h) => f.or(h),
-            };
             photo += match stats {
                 ViewStats::Autograd(stats) => {
-                    let err = photometric_error(stats, &reconstruct(source, px, *which), cfg.ssim_weight);
+                    let err = photometric_error(stats, &reconstruct(source, &px, *which), cfg.ssim_weight);
                     match &floor {
                         Some(floor) => err.minimum(floor),
                         None => err,
@@ -160,7 +138,7 @@ pub fn stereo_loss_by(
     let n = (2 * disps.len().max(1)) as f64;
     let photo = photo / n;
     let smooth = smooth / n;
-    let total = &photo + &smooth * cfg.smoothness + hidden_smooth / n;
+    let total = &photo + &smooth * cfg.smoothness;
     LossTerms { photometric: photo.double_value(&[]), smoothness: smooth.double_value(&[]), total }
 }
 
@@ -180,8 +158,6 @@ mod tests {
             proxy: None,
             lr_consistency: 0.0,
             candidate_choice: 0.0,
-            occlusion_mask: false,
-            hidden_smoothness: 0.0,
         }
     }
 
@@ -236,53 +212,6 @@ mod tests {
         {
             assert!(loss > truth * 1.02, "{what}: {loss} vs truth {truth}");
         }
-    }
-
-    #[test]
-    fn the_occlusion_mask_leaves_out_the_pixels_the_other_view_does_not_see() {
-        use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
-        use crate::data::StereoDataset;
-        let world = SyntheticWorld::new(SyntheticConfig { width: 160, height: 64, seed: 3, count: 1 });
-        let p = world.get(0).unwrap();
-        let w = 160;
-        let unit = disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
-        let true_px = |depth: &Tensor| {
-            let px = (depth.clamp_min(1e-3).reciprocal() * (p.fx * p.baseline)) * depth.gt(0.0).to_kind(Kind::Float);
-            px.unsqueeze(0).unsqueeze(0)
-        };
-        let (pl, pr) = (true_px(p.depth_left.as_ref().unwrap()), true_px(p.depth_right.as_ref().unwrap()));
-        let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
-        let dl = (&pl / unit).detach().set_requires_grad(true);
-        let dr = &pr / unit;
-        let run_with = |mask: bool, hidden_smoothness: f64| {
-            // No smoothness: the gradient is the photometric error's alone.
-            let cfg = LossConfig { scales: 1, occlusion_mask: mask, smoothness: 0.0, hidden_smoothness, ..cfg() };
-            let terms = stereo_loss(&cfg, &[(dl.shallow_clone(), dr.shallow_clone())], &l, &r);
-            let grad = Tensor::run_backward(&[&terms.total], &[&dl], false, false).remove(0);
-            (terms.photometric, grad)
-        };
-        let run = |mask: bool| run_with(mask, 0.0);
-        let (plain, _) = run(false);
-        let (masked, grad) = run(true);
-        // The truth reconstructs a hidden pixel from its occluder: leaving them out lowers its error.
-        assert!(masked < plain * 0.95, "masked {masked} vs plain {plain}");
-        let hidden = occlusion::seen_by_other_view(&pr, Target::Left).eq(0.0);
-        let share = hidden.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
-        assert!(share > 0.01 && share < 0.3, "hidden share {share}");
-        // SSIM's 3×3 windows reach one pixel into the hidden strips: inside them, no gradient.
-        let seen = hidden.logical_not().to_kind(Kind::Float);
-        let inside = seen.max_pool2d([3, 3], [1, 1], [1, 1], [1, 1], false).eq(0.0);
-        assert!(inside.sum(Kind::Int64).int64_value(&[]) > 50, "too few hidden pixels away from seen ones");
-        let at_hidden = grad.abs().masked_select(&inside).max().double_value(&[]);
-        let at_seen = grad.abs().masked_select(&hidden.logical_not()).max().double_value(&[]);
-        assert!(
-            at_hidden == 0.0 && at_seen > 0.0,
-            "gradient inside hidden strips {at_hidden}, at seen pixels {at_seen}"
-        );
-        // `hidden_smoothness` shapes them: Eq. 8 on the hidden pixels alone reaches inside the strips.
-        let (_, grad) = run_with(true, 1.0);
-        let shaped = grad.abs().masked_select(&inside).max().double_value(&[]);
-        assert!(shaped > 0.0, "hidden smoothness gives no gradient inside the strips");
     }
 
     #[test]

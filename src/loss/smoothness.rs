@@ -22,17 +22,6 @@ pub enum SmoothnessOrder {
 /// Mean over pixels of Eq. 8 (or its second-order form) for `disp [B, 1, H, W]` and the image
 /// `[B, 3, H, W]` at the same size.
 pub fn edge_aware_smoothness(disp: &Tensor, image: &Tensor, order: SmoothnessOrder) -> Tensor {
-    edge_aware_smoothness_on(disp, image, order, None)
-}
-
-/// [`edge_aware_smoothness`] counting only the differences that touch a pixel where `pixels
-/// [B, 1, H, W]` is 1 (still divided by the number of all differences), or all without it.
-pub fn edge_aware_smoothness_on(
-    disp: &Tensor,
-    image: &Tensor,
-    order: SmoothnessOrder,
-    pixels: Option<&Tensor>,
-) -> Tensor {
     let mean = disp.mean_dim(&[2i64, 3][..], true, Kind::Float);
     let d = disp / (mean + 1e-7);
     // Differences of neighbours along `dim`: t[i + 1] − t[i].
@@ -40,27 +29,17 @@ pub fn edge_aware_smoothness_on(
         let n = t.size()[dim as usize];
         t.narrow(dim, 1, n - 1) - t.narrow(dim, 0, n - 1)
     };
-    // The larger of neighbours along `dim`: a difference touches a marked pixel if either end is.
-    let pair_max = |t: &Tensor, dim: i64| {
-        let n = t.size()[dim as usize];
-        t.narrow(dim, 1, n - 1).maximum(&t.narrow(dim, 0, n - 1))
-    };
     let along = |dim: i64| {
         let image_step = step(image, dim).abs().mean_dim(1i64, true, Kind::Float);
-        let (term, touched) = match order {
-            SmoothnessOrder::First => (step(&d, dim).abs() * image_step.neg().exp(), pixels.map(|m| pair_max(m, dim))),
+        let n = image_step.size()[dim as usize];
+        match order {
+            SmoothnessOrder::First => step(&d, dim).abs() * image_step.neg().exp(),
             SmoothnessOrder::Second => {
-                let spanned = pair_max(&image_step, dim);
-                (
-                    step(&step(&d, dim), dim).abs() * spanned.neg().exp(),
-                    pixels.map(|m| pair_max(&pair_max(m, dim), dim)),
-                )
+                let spanned = image_step.narrow(dim, 0, n - 1).maximum(&image_step.narrow(dim, 1, n - 1));
+                step(&step(&d, dim), dim).abs() * spanned.neg().exp()
             }
-        };
-        match touched {
-            Some(touched) => (term * touched).mean(Kind::Float),
-            None => term.mean(Kind::Float),
         }
+        .mean(Kind::Float)
     };
     along(3) + along(2)
 }
@@ -89,21 +68,6 @@ mod tests {
             Tensor::from_slice(&[0.0f32, 0.0, 1.0, 1.0]).view([1, 1, 1, 4]).expand([1, 3, 4, 4], false).contiguous();
         let discounted = edge_aware_smoothness(&step, &edge, SmoothnessOrder::First).double_value(&[]);
         assert!((discounted - expect * (-1.0f64).exp()).abs() < 1e-5);
-    }
-
-    #[test]
-    fn marked_pixels_count_only_the_differences_that_touch_them() {
-        let o = (Kind::Float, Device::Cpu);
-        let img = Tensor::zeros([1, 3, 4, 4], o);
-        let step =
-            Tensor::from_slice(&[1.0f32, 1.0, 2.0, 2.0]).view([1, 1, 1, 4]).expand([1, 1, 4, 4], false).contiguous();
-        let column = |x: i64| Tensor::zeros([1, 1, 4, 4], o).index_fill(3, &Tensor::from_slice(&[x]), 1.0);
-        let all = edge_aware_smoothness(&step, &img, SmoothnessOrder::First).double_value(&[]);
-        let on =
-            |x: i64| edge_aware_smoothness_on(&step, &img, SmoothnessOrder::First, Some(&column(x))).double_value(&[]);
-        // The step lies between columns 1 and 2: marking either end counts all of it, column 3 none.
-        assert!((on(1) - all).abs() < 1e-6 && (on(2) - all).abs() < 1e-6, "{} {} vs {all}", on(1), on(2));
-        assert_eq!(on(3), 0.0);
     }
 
     #[test]

@@ -145,8 +145,6 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         proxy,
         lr_consistency: cfg.train.lr_consistency,
         candidate_choice: cfg.train.candidate_choice,
-        occlusion_mask: cfg.train.occlusion_mask,
-        hidden_smoothness: cfg.train.hidden_smoothness,
     }
 }
 
