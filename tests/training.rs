@@ -293,13 +293,9 @@ fn train_candidate_choice_teaches_the_fine_features_their_candidates_regret() {
     // `train.candidate_choice` with learned full-resolution features and no proxy: the first
     // step's term against `candidate_choice` computed here from the same start, added to the
     // total at its weight, and the only thing that moves the feature CNN.
-    let config = |weight: f64| {
-        let mut cfg = tiny(Variant::HnetPlan);
-        cfg.model = cfg.model.with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
-        cfg.train.candidate_choice = weight;
-        cfg
-    };
-    let cfg = config(2.0);
+    let mut cfg = tiny(Variant::HnetPlan);
+    cfg.model = cfg.model.with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
+    cfg.train.candidate_choice = 2.0;
     cfg.validate().unwrap();
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));

@@ -8,7 +8,7 @@
 //! learned as MC-CNN's (Žbontar & LeCun 2016), but self-supervised.
 use super::photometric::{photometric_error, SsimTarget};
 use crate::model::plan::fine::WINDOW;
-use crate::model::plan::refine::{feature_cosine, neighbour_candidates, SIMILARITY_SCALE};
+use crate::model::plan::refine::{feature_cosine, neighbour_candidates, step_shifts, SIMILARITY_SCALE};
 use crate::model::plan::window::box_mean;
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
@@ -45,7 +45,7 @@ pub fn candidate_choice(
         let best = errors.amin(1, true);
         ((weights * &errors).sum_dim_intlist(1i64, true, Kind::Float) - best).mean(Kind::Float)
     };
-    let shifts: Vec<Tensor> = (-radius..=radius).map(|delta| &disp + delta as f64).collect();
+    let shifts: Vec<Tensor> = step_shifts(radius).into_iter().map(|delta| &disp + delta).collect();
     let sets = jumps.iter().map(|&jump| neighbour_candidates(&disp, jump)).chain(std::iter::once(shifts));
     let terms: Vec<Tensor> = sets.flat_map(|c| [regret(true, &c), regret(false, &c)]).collect();
     Tensor::stack(&terms, 0).mean(Kind::Float)

@@ -9,7 +9,7 @@
 //! its correlation looked up around the estimate, and a soft-argmax read-out of that volume at a
 //! learned temperature (GC-Net's soft argmin, Kendall et al. 2017, over the local window).
 use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d, IMAGE_STD};
-use super::refine::window_zncc;
+use super::refine::{step_shifts, window_zncc};
 use crate::warp::{reconstruct, Target};
 use tch::{nn, nn::Module, Kind, Tensor};
 
@@ -133,10 +133,9 @@ pub fn local_cost_volume(images: &Tensor, disp_px: &Tensor, radius: i64) -> Tens
     let zncc = window_zncc(images, COST_PATCH);
     let (dl, dr) = split_views(disp_px);
     let view = |left_view: bool, d: &Tensor, target: Target| {
-        Tensor::cat(
-            &(-radius..=radius).map(|delta| zncc(left_view, &(d + delta as f64), target)).collect::<Vec<_>>(),
-            1,
-        )
+        let planes: Vec<Tensor> =
+            step_shifts(radius).into_iter().map(|delta| zncc(left_view, &(d + delta), target)).collect();
+        Tensor::cat(&planes, 1)
     };
     Tensor::cat(&[view(true, &dl, Target::Left), view(false, &dr, Target::Right)], 0)
 }

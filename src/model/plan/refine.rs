@@ -152,6 +152,11 @@ pub(crate) fn neighbour_candidates(disp_px: &Tensor, jump: i64) -> Vec<Tensor> {
         .collect()
 }
 
+/// The shifts δ = −`radius` … `radius` (pixels) that a step compares around each disparity.
+pub(crate) fn step_shifts(radius: i64) -> Vec<f64> {
+    (-radius..=radius).map(|d| d as f64).collect()
+}
+
 /// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
 /// target)` `[B, 1, h, w]` at δ = −R … R, a softmax over δ, and the disparity moved by its mean δ.
 fn step_towards_best_match(
@@ -161,7 +166,7 @@ fn step_towards_best_match(
 ) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
-    let shifts: Vec<f64> = (-radius..=radius).map(|d| d as f64).collect();
+    let shifts = step_shifts(radius);
     let offsets = Tensor::from_slice(&shifts).to_kind(Kind::Float).to_device(disp_px.device()).view([1, -1, 1, 1]);
     // Left pixels match right ones at x − d; right pixels match left ones at x + d.
     let step = |left_view: bool, d: &Tensor, target: Target| {
