@@ -100,7 +100,7 @@ def main():
     ap.add_argument("--checkpoint", help="start from this run instead of from scratch")
     ap.add_argument("--out", default="runs/motorcycle")
     ap.add_argument("--sgbm-only", action="store_true")
-    ap.add_argument("--breakdown", action="store_true", help="bad-3 by region, with the adapted network alone")
+    ap.add_argument("--breakdown", action="store_true", help="bad-3 by region, with the adapted network alone and with its occlusion fills alone (--fills-only)")
     ap.add_argument("--extra", nargs=argparse.REMAINDER, default=[], help="more `hnet adapt` arguments")
     a = ap.parse_args()
     data = os.path.join(os.path.dirname(skimage.__file__), "data")
@@ -128,13 +128,18 @@ def main():
     adapted = os.path.join(a.out, "adapted")
     print(open(os.path.join(adapted, "adapt_metrics.json")).read())
     if a.breakdown:
-        alone = os.path.join(a.out, "network_alone")
-        subprocess.run([a.hnet, "predict", "--checkpoint", adapted, "--network-only", "--left", left, "--right", right,
-                        "--calib", calib, "--out", alone, *global_options(a.extra)], check=True)
+        def predict(stages, folder):
+            out = os.path.join(a.out, folder)
+            subprocess.run([a.hnet, "predict", "--checkpoint", adapted, stages, "--left", left, "--right", right,
+                            "--calib", calib, "--out", out, *global_options(a.extra)], check=True)
+            return disparity_from_depth(os.path.join(out, "motorcycle_left_depth.npy"))
         full = disparity_from_depth(os.path.join(adapted, "motorcycle_left_depth.npy"))
-        net = disparity_from_depth(os.path.join(alone, "motorcycle_left_depth.npy"))
+        net, fills = predict("--network-only", "network_alone"), predict("--fills-only", "network_and_fills")
+        s = score(fills, gt)
+        print(f"network and its occlusion fills (--fills-only): EPE {s['epe']:.2f} px, bad-3 {s['bad3']:.2f} %")
         masks = regions(gt)
-        print_breakdown(gt, masks, [("SGBM", d), ("full inference", full), ("network alone", net)])
+        print_breakdown(gt, masks, [("SGBM", d), ("full inference", full), ("network and fills", fills),
+                                    ("network alone", net)])
         picture = os.path.join(a.out, "bad3_regions.png")
         draw_breakdown(picture, cv2.imread(left), gt, masks, [("network alone", net), ("full inference", full)])
         print(f"bad-3 pixels by region (magenta: the right camera does not see them, orange: near an edge, red: the rest): {picture}")

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use serde_json::Value;
 use std::path::Path;
 
-pub use crate::model::config::{Fusion, Matching, ModelConfig, Scope, Variant};
+pub use crate::model::config::{Fusion, Matching, ModelConfig, Scope, Stages, Variant};
 
 /// Training settings; defaults are the paper's (§4.1) except the image size and batch.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

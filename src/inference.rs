@@ -3,6 +3,7 @@
 use crate::checkpoint::{load_meta, resolve, CheckpointMeta, MODEL_FILE};
 use crate::eval::DisparityPredictor;
 use crate::image_io::resize_bilinear;
+use crate::model::config::Stages;
 use crate::model::hnet::MIN_INPUT_SIDE;
 use crate::model::HNet;
 use anyhow::{bail, Context, Result};
@@ -73,9 +74,9 @@ pub fn load_model(path: &Path, device: Device) -> Result<LoadedModel> {
 }
 
 impl LoadedModel {
-    /// Runs only the stages with trained weights from now on (see [`crate::config::ModelConfig::network_only`]).
-    pub fn network_only(mut self) -> Self {
-        self.net.cfg = self.net.cfg.network_only();
+    /// Runs the inference stages `stages` selects from now on (see [`crate::config::ModelConfig::with_stages`]).
+    pub fn with_stages(mut self, stages: Stages) -> Self {
+        self.net.cfg = self.net.cfg.with_stages(stages);
         self
     }
 
@@ -164,14 +165,14 @@ impl DisparityPredictor for PostProcessed {
 pub struct PredictorOptions {
     /// monodepth2's post-processing ([`PostProcessed`]).
     pub post_process: bool,
-    /// Only the stages with trained weights ([`LoadedModel::network_only`]).
-    pub network_only: bool,
+    /// Which inference stages run ([`LoadedModel::with_stages`]).
+    pub stages: Stages,
     pub size: InputSize,
 }
 
 /// A boxed predictor for `hnet eval`.
 pub fn load_predictor(path: &Path, opts: PredictorOptions) -> Result<Box<dyn DisparityPredictor>> {
     let model = load_model(path, crate::device::selected())?.at_size(opts.size);
-    let model = if opts.network_only { model.network_only() } else { model };
+    let model = model.with_stages(opts.stages);
     Ok(if opts.post_process { Box::new(PostProcessed(model)) } else { Box::new(model) })
 }

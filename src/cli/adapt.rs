@@ -51,7 +51,7 @@ pub struct AdaptArgs {
     /// Adapt and predict with only the stages that have trained weights; the adapted checkpoint
     /// keeps them off.
     #[command(flatten)]
-    pub network_only: super::NetworkOnlyArg,
+    pub stages: super::StagesArg,
     /// The size the starting checkpoint is scored at before adapting (the adapted network
     /// predicts at the pair's own size).
     #[command(flatten)]
@@ -97,7 +97,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
     let (vs, mut net, cfg, before_disp) = match &args.start.checkpoint {
         Some(p) => {
             let m = load_model(p, device)?.at_size(args.size.size.unwrap_or(crate::inference::InputSize::Native));
-            let m = if args.network_only.network_only { m.network_only() } else { m };
+            let m = m.with_stages(args.stages.stages());
             let before = m.predict_pair(&left, &right)?.0;
             let mut cfg = m.meta.config;
             cfg.model = m.net.cfg.clone();
@@ -105,9 +105,7 @@ pub fn run(args: AdaptArgs) -> Result<()> {
         }
         None => {
             let mut cfg = args.start.fresh_config()?;
-            if args.network_only.network_only {
-                cfg.model = cfg.model.network_only();
-            }
+            cfg.model = cfg.model.with_stages(args.stages.stages());
             tch::manual_seed(args.seed as i64);
             let vs = nn::VarStore::new(device);
             let mut net = HNet::new(&vs.root(), &cfg.model);

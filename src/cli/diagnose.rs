@@ -33,7 +33,7 @@ pub struct DiagnoseArgs {
     #[arg(long, default_value_t = 4)]
     pub shift: i64,
     #[command(flatten)]
-    pub network_only: super::NetworkOnlyArg,
+    pub stages: super::StagesArg,
     /// Also print one training step's gradient norm per group of parameters.
     #[arg(long)]
     pub gradients: bool,
@@ -73,7 +73,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
-    let model = if args.network_only.network_only { model.network_only() } else { model };
+    let model = model.with_stages(args.stages.stages());
     let world = SyntheticWorld::new(SyntheticConfig {
         width: model.meta.width,
         height: model.meta.height,
@@ -94,7 +94,10 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
         false => None,
     };
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
-        let only = if args.network_only.network_only { ", network only" } else { "" };
+        let only = match args.stages.stages().label() {
+            "" => String::new(),
+            label => format!(", {label}"),
+        };
         println!(
             "{} at step {}{only}: {} held-out synthetic pairs (seed {}), {}x{}",
             model.dir.display(),

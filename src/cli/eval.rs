@@ -102,7 +102,7 @@ pub struct EvalArgs {
     #[arg(long, conflicts_with = "pred_disps")]
     pub post_process: bool,
     #[command(flatten)]
-    pub network_only: super::NetworkOnlyArg,
+    pub stages: super::StagesArg,
     #[command(flatten)]
     pub size: super::SizeArg,
     /// Also write the checkpoint's disparities as an N×H×W float32 .npy in split order (the
@@ -142,7 +142,7 @@ impl EvalArgs {
     fn predictor_options(&self, size: InputSize) -> PredictorOptions {
         PredictorOptions {
             post_process: self.post_process,
-            network_only: self.network_only.network_only,
+            stages: self.stages.stages(),
             size: self.size.size.unwrap_or(size),
         }
     }

@@ -45,14 +45,30 @@ impl JsonOut {
     }
 }
 
-/// `--network-only` as `predict`, `eval`, `adapt` and `diagnose` declare it.
+/// `--network-only` and `--fills-only` as `predict`, `eval`, `adapt` and `diagnose` declare them.
 #[derive(clap::Args, Debug, Clone, Copy)]
-pub struct NetworkOnlyArg {
+pub struct StagesArg {
     /// Run only the stages with trained weights (encoder, attention plans and their read-out,
     /// refinement on learned features, decoder): no matching of image windows, propagation,
     /// medians, left-right check or border fill (docs/hnet-plan.md lists the stages).
     #[arg(long)]
     pub network_only: bool,
+    /// Run the network, then only the fills of the pixels one camera does not see (the border
+    /// fill and the left-right check's fill): no matching of image windows, propagation on them or
+    /// medians. What matches is the network's; the fills touch no pixel its two views agree on.
+    #[arg(long, conflicts_with = "network_only")]
+    pub fills_only: bool,
+}
+
+impl StagesArg {
+    pub fn stages(&self) -> crate::config::Stages {
+        use crate::config::Stages;
+        match (self.network_only, self.fills_only) {
+            (true, _) => Stages::Network,
+            (_, true) => Stages::Fills,
+            _ => Stages::Full,
+        }
+    }
 }
 
 /// `--size` as `predict`, `eval` and `adapt` declare it.

@@ -16,7 +16,7 @@ pub struct PredictArgs {
     #[arg(long)]
     pub checkpoint: PathBuf,
     #[command(flatten)]
-    pub network_only: super::NetworkOnlyArg,
+    pub stages: super::StagesArg,
     #[command(flatten)]
     pub size: super::SizeArg,
     /// Left image, or a folder of left images.
@@ -129,7 +129,7 @@ pub fn run(args: PredictArgs) -> Result<()> {
     let calib = rig_calib(&args)?;
     let model =
         load_model(&args.checkpoint, crate::device::selected())?.at_size(args.size.size.unwrap_or(InputSize::Native));
-    let model = if args.network_only.network_only { model.network_only() } else { model };
+    let model = model.with_stages(args.stages.stages());
     std::fs::create_dir_all(&args.out).with_context(|| format!("cannot create {}", args.out.display()))?;
     // A bar for folders; each pair's line is printed above it.
     let bar = if pairs.len() > 1 { Progress::new("predicting", pairs.len(), "pairs") } else { Progress::hidden() };

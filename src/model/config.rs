@@ -108,6 +108,28 @@ pub enum Scope {
     Mnl,
 }
 
+/// Which of a network's inference stages run: all that its config enables, the network followed
+/// by the occlusion fills alone ([`ModelConfig::fills_only`]), or the network alone
+/// ([`ModelConfig::network_only`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Stages {
+    #[default]
+    Full,
+    Fills,
+    Network,
+}
+
+impl Stages {
+    /// How a report names the stages that ran ("" for all of them).
+    pub fn label(self) -> &'static str {
+        match self {
+            Stages::Full => "",
+            Stages::Fills => "network and occlusion fills",
+            Stages::Network => "network only",
+        }
+    }
+}
+
 /// The network's configuration. The paper's variants have no `plan`; `hnet-plan` has one, so a
 /// plan stage cannot be set on a network without the read-out it refines.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -267,16 +289,35 @@ impl ModelConfig {
     /// read-out, its refinement on the learned feature grids, the decoder, and the learned
     /// full-resolution features' propagation and step.
     pub fn network_only(&self) -> Self {
+        let mut m = self.fills_only();
+        if let Some(p) = m.plan.as_mut() {
+            (p.lr_check, p.border_fill) = (0.0, false);
+        }
+        m
+    }
+
+    /// This network followed only by the fills of the pixels one camera does not see
+    /// (`--fills-only`): the border fill and the left-right check's fill, which move no pixel that
+    /// the network's two views agree on. No ZNCC step on image windows, no propagation on them, no
+    /// medians: what matches is learned, what one camera cannot see is filled by geometry.
+    pub fn fills_only(&self) -> Self {
         let plan = self.plan.as_ref().map(|p| PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
             window_min_texture: 0.0,
-            lr_check: 0.0,
             median_filter: 0,
-            border_fill: false,
             ..p.clone()
         });
         ModelConfig { plan, ..self.clone() }
+    }
+
+    /// This network with the inference stages `stages` selects.
+    pub fn with_stages(&self, stages: Stages) -> Self {
+        match stages {
+            Stages::Full => self.clone(),
+            Stages::Fills => self.fills_only(),
+            Stages::Network => self.network_only(),
+        }
     }
 
     /// This config for images `width` pixels wide when it was trained at `trained_width`: the

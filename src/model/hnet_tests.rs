@@ -1,6 +1,6 @@
 //! Tests of [`super::HNet`]: shapes, starts, gradients and what each stage passes on.
 use super::*;
-use crate::model::config::Variant;
+use crate::model::config::{Stages, Variant};
 use tch::{Device, Kind};
 
 fn images(b: i64, h: i64, w: i64) -> (Tensor, Tensor) {
@@ -299,4 +299,40 @@ fn mismatched_inputs_are_rejected() {
     assert!(format!("{}", HNet::check_pair(&gray, &gray).unwrap_err()).contains("[3, H, W]"));
     let small = Tensor::rand([3, 20, 30], o);
     assert!(HNet::check_pair(&small, &small).is_ok(), "small pairs are padded, not refused");
+}
+
+#[test]
+fn fills_only_keeps_the_network_s_disparity_wherever_its_two_views_agree() {
+    // `--fills-only` on a fresh hnet-plan and a synthetic pair: the network's own disparity,
+    // except on the pixels the left-right check rejects and the edge strips, which the fills move.
+    use crate::data::synthetic::{render_pair, SyntheticConfig};
+    use crate::model::depth::disp_to_pixels;
+    use crate::model::plan::band::band_pixels;
+    use crate::model::plan::consistency::consistent;
+    tch::manual_seed(4);
+    let cfg = ModelConfig::preset(Variant::HnetPlan);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let net = HNet::new(&vs.root(), &cfg);
+    let (h, w) = (64, 160);
+    let pair = render_pair(&SyntheticConfig { width: w, height: h, seed: 9, count: 1 }, 0);
+    let both = |stages: &ModelConfig| {
+        let (dl, dr) = net.predict_pair_with(stages, &pair.left, &pair.right, (h, w), Device::Cpu);
+        disp_to_pixels(&Tensor::stack(&[dl, dr], 0).unsqueeze(1), w)
+    };
+    let (alone, filled) = (both(&cfg.network_only()), both(&cfg.with_stages(Stages::Fills)));
+    let plan = cfg.plan.as_ref().expect("hnet-plan has a plan");
+    let d_max = band_pixels(cfg.disparity_band, w).expect("a band");
+    // Left-view columns whose match cannot reach the strips either view's border fill may change.
+    let inner = |t: &Tensor| t.get(0).narrow(2, d_max, w - 2 * d_max);
+    let agree = inner(&consistent(&alone, plan.lr_check));
+    let agreed = agree.to_kind(Kind::Float).mean(Kind::Float).double_value(&[]);
+    assert!((0.2..0.98).contains(&agreed), "the views agree on {agreed} of the inner pixels");
+    let kept = inner(&alone).masked_select(&agree);
+    // Post-processing works in pixels and converts back: equal up to rounding.
+    let drift = (&kept - inner(&filled).masked_select(&agree)).abs().max().double_value(&[]);
+    assert!(drift < 1e-4, "a pixel both views agree on moved by {drift} px");
+    let moved = (inner(&alone) - inner(&filled)).abs().gt(0.5).logical_and(&agree.logical_not());
+    let moved = moved.to_kind(Kind::Float).sum(Kind::Float).double_value(&[]);
+    assert!(moved > 0.0, "the fills moved none of the rejected pixels");
+    assert!(!both(&cfg).equal(&filled), "the full inference matches image windows as well");
 }
