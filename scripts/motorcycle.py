@@ -141,7 +141,8 @@ def main():
         print_breakdown(gt, masks, [("SGBM", d), ("full inference", full), ("network and fills", fills),
                                     ("network alone", net)])
         picture = os.path.join(a.out, "bad3_regions.png")
-        draw_breakdown(picture, cv2.imread(left), gt, masks, [("network alone", net), ("full inference", full)])
+        draw_breakdown(picture, cv2.imread(left), gt, masks,
+                       [("network alone", net), ("network and fills", fills), ("full inference", full)])
         print(f"bad-3 pixels by region (magenta: the right camera does not see them, orange: near an edge, red: the rest): {picture}")
 
 
