@@ -135,6 +135,8 @@ def main():
     ap.add_argument("--no-sgbm", action="store_true")
     ap.add_argument("--network-only", action="store_true",
                     help="also score each run with only its trained stages (hnet predict --network-only)")
+    ap.add_argument("--fills-only", action="store_true",
+                    help="also score each run with only its occlusion fills after the network (hnet predict --fills-only)")
     ap.add_argument("--breakdown", action="store_true", help="also print where each run's abs_rel comes from")
     ap.add_argument("--json", help="write the table as JSON here")
     ap.add_argument("--pictures", help="write the first 4 pairs' depth, truth, SGBM and each run, to this PNG")
@@ -164,7 +166,9 @@ def main():
             ms.append(metrics(gt, sgbm[-1]))
         rows[f"SGBM (blockSize 5, 3-way, {num_disp} disparities)"] = mean(ms)
         columns.append(("SGBM", sgbm))
-    modes = [("", [])] + ([(" (network only)", ["--network-only"])] if a.network_only else [])
+    modes = [("", [])] + [(label, [flag]) for on, label, flag in [
+        (a.fills_only, " (network and fills)", "--fills-only"),
+        (a.network_only, " (network only)", "--network-only")] if on]
     for i, run in enumerate(a.runs):
         for j, (label, flags) in enumerate(modes):
             out = os.path.join(work, f"pred{i}-{j}")

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Times `hnet predict` on one 640x480 synthetic pair, full inference and --network-only, next to
+# Times `hnet predict` on one 640x480 synthetic pair, full inference, --fills-only and --network-only, next to
 # OpenCV SGBM (blockSize 5, 3-way, 64 disparities) on the same pair, all on 2 threads.
 #   scripts/predict-time.sh CHECKPOINT [HNET_BINARY]
 set -euo pipefail
@@ -7,7 +7,7 @@ here="$(cd "$(dirname "$0")" && pwd)"
 ckpt="$1"; hnet="${2:-target/debug/hnet}"
 work="$(mktemp -d)"
 "$hnet" synth --out "$work/pair" --count 1 --width 640 --height 480 --seed 7 >/dev/null
-for mode in "" "--network-only"; do
+for mode in "" "--fills-only" "--network-only"; do
   for rep in 1 2 3; do
     "$hnet" --threads 2 predict --checkpoint "$ckpt" --left "$work/pair/left" --right "$work/pair/right" --out "$work/out" $mode \
       | sed -n "s/.*(\(.*\) s)$/hnet predict ${mode:-(full)} run $rep: \1 s/p"

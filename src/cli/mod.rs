@@ -55,7 +55,8 @@ pub struct StagesArg {
     pub network_only: bool,
     /// Run the network, then only the fills of the pixels one camera does not see (the border
     /// fill and the left-right check's fill): no matching of image windows, propagation on them or
-    /// medians. What matches is the network's; the fills touch no pixel its two views agree on.
+    /// medians. What matches is the network's: the fills move only pixels its two views disagree on
+    /// and pixels by the sides whose match would fall outside the other image.
     #[arg(long, conflicts_with = "network_only")]
     pub fills_only: bool,
 }

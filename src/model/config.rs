@@ -297,9 +297,10 @@ impl ModelConfig {
     }
 
     /// This network followed only by the fills of the pixels one camera does not see
-    /// (`--fills-only`): the border fill and the left-right check's fill, which move no pixel that
-    /// the network's two views agree on. No ZNCC step on image windows, no propagation on them, no
-    /// medians: what matches is learned, what one camera cannot see is filled by geometry.
+    /// (`--fills-only`): the border fill and the left-right check's fill, which move only pixels the
+    /// network's two views disagree on and, by the sides, pixels whose match would leave the image.
+    /// No ZNCC step on image windows, no propagation on them, no medians: what matches is learned,
+    /// what one camera cannot see is filled by geometry.
     pub fn fills_only(&self) -> Self {
         let plan = self.plan.as_ref().map(|p| PlanConfig {
             refine_image_patch: 0,
