@@ -48,8 +48,8 @@ pub struct AdaptArgs {
     /// calib.json with fx, baseline (and Middlebury's doffs) for depth outputs and depth metrics.
     #[arg(long)]
     pub calib: Option<PathBuf>,
-    /// Adapt and predict with only the stages that have trained weights; the adapted checkpoint
-    /// keeps them off.
+    /// The stages to adapt and predict with (`--network-only`, `--fills-only`); the adapted
+    /// checkpoint keeps the others off.
     #[command(flatten)]
     pub stages: super::StagesArg,
     /// The size the starting checkpoint is scored at before adapting (the adapted network

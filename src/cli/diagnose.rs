@@ -94,10 +94,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
         false => None,
     };
     if !args.json.json.as_ref().is_some_and(|o| o.replaces_text()) {
-        let only = match args.stages.stages().label() {
-            "" => String::new(),
-            label => format!(", {label}"),
-        };
+        let only = args.stages.stages().label().map(|label| format!(", {label}")).unwrap_or_default();
         println!(
             "{} at step {}{only}: {} held-out synthetic pairs (seed {}), {}x{}",
             model.dir.display(),

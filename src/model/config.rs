@@ -120,12 +120,12 @@ pub enum Stages {
 }
 
 impl Stages {
-    /// How a report names the stages that ran ("" for all of them).
-    pub fn label(self) -> &'static str {
+    /// How a report names the stages that ran (none when all of them did).
+    pub fn label(self) -> Option<&'static str> {
         match self {
-            Stages::Full => "",
-            Stages::Fills => "network and occlusion fills",
-            Stages::Network => "network only",
+            Stages::Full => None,
+            Stages::Fills => Some("network and occlusion fills"),
+            Stages::Network => Some("network only"),
         }
     }
 }
