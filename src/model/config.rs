@@ -305,7 +305,6 @@ impl ModelConfig {
         let plan = self.plan.as_ref().map(|p| PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
-            propagation_anchor: 0.0,
             window_min_texture: 0.0,
             median_filter: 0,
             ..p.clone()
@@ -323,9 +322,9 @@ impl ModelConfig {
     }
 
     /// This config for images `width` pixels wide when it was trained at `trained_width`: the
-    /// settings in image pixels (side padding, propagation jumps, the anchor's penalty per pixel)
-    /// scale with the width, so they cover the same part of the scene; fractions of the width (the
-    /// band) and grid-cell radii need no change.
+    /// settings in image pixels (side padding, propagation jumps) scale with the width, so they
+    /// cover the same part of the scene; fractions of the width (the band) and grid-cell radii
+    /// need no change.
     pub fn for_width(&self, trained_width: i64, width: i64) -> Self {
         if width == trained_width || trained_width <= 0 {
             return self.clone();
@@ -342,8 +341,6 @@ impl ModelConfig {
                 .iter()
                 .map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64))
                 .collect(),
-            // A penalty per pixel: the same distance in the scene is k times as many pixels.
-            propagation_anchor: p.propagation_anchor / k,
             ..p.clone()
         });
         ModelConfig { side_padding, plan, ..self.clone() }

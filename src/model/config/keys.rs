@@ -72,13 +72,6 @@ pub(super) struct ModelKeys {
     /// most 8 rounds).
     #[serde(default = "default_propagation_jumps")]
     propagation_jumps: Vec<i64>,
-    /// A prior on the network for propagation and the image-window step: each candidate's ZNCC
-    /// is lowered by this much per pixel it lies from the pixel's own disparity as the network read
-    /// it (`model/plan/refine.rs`), so the images overrule the network only where their windows
-    /// tell the candidates apart. At inference only; 0 = off (the best-matching window wins,
-    /// however far from the network's); 0..=1.
-    #[serde(default)]
-    propagation_anchor: f64,
     /// Propagation and the image-window step leave alone the pixels whose window has less
     /// horizontal texture than this (root mean square of the grey image's horizontal difference,
     /// images in [0, 1]; `model/plan/window.rs`): every shift matches such a window alike, so the
@@ -160,7 +153,6 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
-                propagation_anchor: k.propagation_anchor,
                 window_min_texture: k.window_min_texture,
                 border_fill: k.border_fill,
                 median_filter: k.median_filter,
@@ -177,7 +169,6 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("gru_iterations", k.gru_iterations != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
-                    ("propagation_anchor", k.propagation_anchor != 0.0),
                     ("window_min_texture", k.window_min_texture != 0.0),
                     ("border_fill", k.border_fill),
                     ("median_filter", k.median_filter != 0),
@@ -239,7 +230,6 @@ impl From<ModelConfig> for ModelKeys {
             refine_image_patch: p.refine_image_patch,
             propagation_rounds: p.propagation_rounds,
             propagation_jumps: p.propagation_jumps,
-            propagation_anchor: p.propagation_anchor,
             window_min_texture: p.window_min_texture,
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,

@@ -20,7 +20,6 @@ pub struct PlanConfig {
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
-    pub propagation_anchor: f64,
     pub window_min_texture: f64,
     pub border_fill: bool,
     pub median_filter: i64,
@@ -43,7 +42,6 @@ impl PlanConfig {
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
-            propagation_anchor: 0.0,
             window_min_texture: 0.0,
             border_fill: false,
             median_filter: 0,
@@ -74,12 +72,6 @@ impl PlanConfig {
         }
         if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
             bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
-        }
-        if !(0.0..=1.0).contains(&self.propagation_anchor) {
-            bail!("model.propagation_anchor must be in [0, 1] (ZNCC per pixel), got {}", self.propagation_anchor);
-        }
-        if self.propagation_anchor > 0.0 && self.refine_image_patch == 0 {
-            bail!("model.propagation_anchor is a prior of the image-window stages: set model.refine_image_patch");
         }
         if !(0.0..=0.5).contains(&self.window_min_texture) {
             bail!("model.window_min_texture must be in [0, 0.5] (images in [0, 1]), got {}", self.window_min_texture);

@@ -39,11 +39,9 @@ pub fn post_process(
     if patch > 0 {
         let network = px.shallow_clone();
         px = time("propagation", || {
-            let (jumps, rounds) = (&stages.propagation_jumps, stages.propagation_rounds);
-            propagate_on_images(x, &px, patch, jumps, rounds, stages.propagation_anchor)
+            propagate_on_images(x, &px, patch, &stages.propagation_jumps, stages.propagation_rounds)
         });
-        let anchor = (stages.propagation_anchor > 0.0).then_some((&network, stages.propagation_anchor));
-        px = time("refinement", || clean(refine_on_images(x, &px, radius, patch, anchor)));
+        px = time("refinement", || clean(refine_on_images(x, &px, radius, patch)));
         if stages.window_min_texture > 0.0 {
             // Windows without horizontal texture match every shift alike: the network's stands.
             let flat = horizontal_texture(x, patch).lt(stages.window_min_texture);

@@ -41,17 +41,8 @@ fn candidate_offsets(jump: i64) -> [(i64, i64); CANDIDATES] {
 }
 
 /// Propagation of `disp_px [2B, 1, H, W]` (pixels, left views first) on CPU tensors `maps [2B,
-/// C, H, W]`: learned features for [`Similarity::Cosine`], images for [`Similarity::Zncc`]. Each
-/// candidate's similarity is lowered by `anchor` per pixel it lies from the pixel's own disparity
-/// in `disp_px` (0 = none; `super::refine::propagate_on_images`).
-pub fn propagate_cpu(
-    maps: &Tensor,
-    disp_px: &Tensor,
-    similarity: Similarity,
-    jumps: &[i64],
-    sweeps: i64,
-    anchor: f32,
-) -> Tensor {
+/// C, H, W]`: learned features for [`Similarity::Cosine`], images for [`Similarity::Zncc`].
+pub fn propagate_cpu(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, jumps: &[i64], sweeps: i64) -> Tensor {
     let s = maps.size();
     let g = Grid { n: s[0] as usize, c: s[1] as usize, h: s[2] as usize, w: s[3] as usize };
     let n = s[0];
@@ -72,12 +63,10 @@ pub fn propagate_cpu(
         (values(&mean), values(&var.clamp_min(0.0)))
     });
     let mut disp = values(&disp_px.detach());
-    let start = disp.to_vec();
     let plane = g.h * g.w;
     let mut source: Vec<u32> = (0..g.n).flat_map(|_| 0..plane as u32).collect();
     let rows: Vec<(usize, usize)> = (0..g.n).flat_map(|i| (0..g.h).map(move |y| (i, y))).collect();
     for jump in (0..sweeps).flat_map(|_| jumps.iter().copied()) {
-        let offsets = candidate_offsets(jump);
         let sampled = parallel_map(rows.clone(), |(i, y)| {
             let mut row = vec![0f32; CANDIDATES * planes_per * g.w];
             sample_row(&hwc, &disp, g, (i, y), jump, stats, &mut row);
@@ -99,9 +88,7 @@ pub fn propagate_cpu(
             let at = |candidate: usize, j: usize, x: usize| planes[candidate * planes_per + j][y * g.w + x];
             (0..g.w)
                 .map(|x| {
-                    let p = i * plane + y * g.w + x;
-                    let away = |candidate: usize| (disp[i * plane + neighbour(g, y, x, offsets[candidate])] - start[p]).abs();
-                    let similarity = |candidate: usize| match &own {
+                    let score = |candidate: usize| match &own {
                         None => at(candidate, 0, x),
                         Some((mean, var)) => {
                             let q = y * g.w + x;
@@ -112,13 +99,6 @@ pub fn propagate_cpu(
                                 cov -= m * mean[(i * g.c + ch) * plane + q];
                             }
                             cov / (var[i * plane + q] * jj.max(0.0)).max(1e-6).sqrt()
-                        }
-                    };
-                    let score = |candidate: usize| {
-                        if anchor > 0.0 {
-                            similarity(candidate) - anchor * away(candidate)
-                        } else {
-                            similarity(candidate)
                         }
                     };
                     let (mut best, mut chosen) = (score(0), 0);
@@ -133,6 +113,7 @@ pub fn propagate_cpu(
                 .collect::<Vec<usize>>()
         });
         let best: Vec<usize> = best.concat();
+        let offsets = candidate_offsets(jump);
         let (prev_disp, prev_source) = (disp.to_vec(), source.clone());
         for (p, &k) in best.iter().enumerate() {
             let (i, y, x) = (p / plane, (p % plane) / g.w, p % g.w);
@@ -287,9 +268,9 @@ mod tests {
     #[test]
     fn the_kernel_chooses_as_the_libtorch_rounds_do() {
         let (feats, disp) = inputs();
-        let fast = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2, 0.0);
+        let fast = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2);
         let reference =
-            super::super::refine::propagate_with_libtorch(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2, 0.0);
+            super::super::refine::propagate_with_libtorch(&feats, &disp, Similarity::Cosine { window: 3 }, &[8, 2], 2);
         assert_choices_agree(&fast, &reference);
     }
 
@@ -305,18 +286,10 @@ mod tests {
         tch::manual_seed(8);
         let o = (Kind::Float, Device::Cpu);
         let (images, disp) = (Tensor::rand([4, 3, 12, 40], o), Tensor::rand([4, 1, 12, 40], o) * 12.0);
-        for anchor in [0.0, 0.05] {
-            let fast = propagate_cpu(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2, anchor as f32);
-            let reference = super::super::refine::propagate_with_libtorch(
-                &images,
-                &disp,
-                Similarity::Zncc { patch: 5 },
-                &[8, 2],
-                2,
-                anchor,
-            );
-            assert_choices_agree(&fast, &reference);
-        }
+        let fast = propagate_cpu(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2);
+        let reference =
+            super::super::refine::propagate_with_libtorch(&images, &disp, Similarity::Zncc { patch: 5 }, &[8, 2], 2);
+        assert_choices_agree(&fast, &reference);
     }
 
     #[test]
@@ -336,7 +309,7 @@ mod tests {
     fn the_gradient_reaches_the_chosen_source_pixels() {
         let (feats, disp) = inputs();
         let disp = disp.set_requires_grad(true);
-        let out = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[4], 1, 0.0);
+        let out = propagate_cpu(&feats, &disp, Similarity::Cosine { window: 3 }, &[4], 1);
         out.sum(Kind::Float).backward();
         // Each output pixel adds one to its source's gradient: the gradient counts how often a
         // pixel was chosen, and sums to the number of pixels.

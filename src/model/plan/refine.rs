@@ -17,7 +17,7 @@ pub const SIMILARITY_SCALE: f64 = 10.0;
 /// window: per-pixel cosines of learned full-resolution features choose noisily, one speckle per
 /// pixel).
 pub fn refine(feats: &Tensor, disp_px: &Tensor, radius: i64, window: i64) -> Tensor {
-    step_towards_best_match(disp_px, radius, feature_cosine(feats, window), None)
+    step_towards_best_match(disp_px, radius, feature_cosine(feats, window))
 }
 
 /// The cosine of each pixel's feature vector with the other view's at its match x ∓ d (sampled
@@ -35,17 +35,9 @@ pub(crate) fn feature_cosine(feats: &Tensor, window: i64) -> impl Fn(bool, &Tens
 
 /// [`refine`] on the images `[2B, 3, H, W]` themselves: the similarity is the zero-mean normalised
 /// cross-correlation (ZNCC) of `patch`×`patch` windows, computed with box filters over the other
-/// view sampled at each shift (3 channels per shift instead of 3·patch² for patch vectors). With an
-/// anchor `(network [2B, 1, H, W], a)`, each shift's ZNCC is lowered by `a` per pixel its
-/// disparity lies from the network's, as in [`propagate_on_images`].
-pub fn refine_on_images(
-    images: &Tensor,
-    disp_px: &Tensor,
-    radius: i64,
-    patch: i64,
-    anchor: Option<(&Tensor, f64)>,
-) -> Tensor {
-    step_towards_best_match(disp_px, radius, window_zncc(images, patch), anchor)
+/// view sampled at each shift (3 channels per shift instead of 3·patch² for patch vectors).
+pub fn refine_on_images(images: &Tensor, disp_px: &Tensor, radius: i64, patch: i64) -> Tensor {
+    step_towards_best_match(disp_px, radius, window_zncc(images, patch))
 }
 
 /// The ZNCC of each pixel's `patch`×`patch` window with the other view's window at its match
@@ -82,41 +74,22 @@ pub(crate) fn window_zncc(images: &Tensor, patch: i64) -> impl Fn(bool, &Tensor,
 /// One round per entry of `jumps`, in order, and `sweeps` passes over them: long jumps first reach
 /// across a wide halo (a wheel's spokes), short ones settle the edge, as jump flooding does.
 /// `images [2B, 3, H, W]`, `disp_px [2B, 1, H, W]` (left views first).
-///
-/// With `anchor` > 0 a candidate's ZNCC is lowered by `anchor` per pixel it lies from the pixel's
-/// own disparity in `disp_px` (the network's): a data term plus a prior, as semi-global matching
-/// adds its penalties to the cost. Where the windows match every candidate alike (far ground, flat
-/// walls), the network's disparity then stands, instead of whichever neighbour's wins by chance.
-pub fn propagate_on_images(
-    images: &Tensor,
-    disp_px: &Tensor,
-    patch: i64,
-    jumps: &[i64],
-    sweeps: i64,
-    anchor: f64,
-) -> Tensor {
-    propagate(images, disp_px, Similarity::Zncc { patch }, jumps, sweeps, anchor)
+pub fn propagate_on_images(images: &Tensor, disp_px: &Tensor, patch: i64, jumps: &[i64], sweeps: i64) -> Tensor {
+    propagate(images, disp_px, Similarity::Zncc { patch }, jumps, sweeps)
 }
 
 /// [`propagate_on_images`] with learned features `[2B, C, H, W]` (`model/plan/fine.rs`) compared by
 /// their cosine averaged over `window`×`window` pixels instead of image windows.
 pub fn propagate_on_features(feats: &Tensor, disp_px: &Tensor, window: i64, jumps: &[i64], sweeps: i64) -> Tensor {
-    propagate(feats, disp_px, Similarity::Cosine { window }, jumps, sweeps, 0.0)
+    propagate(feats, disp_px, Similarity::Cosine { window }, jumps, sweeps)
 }
 
 /// Propagation on the CPU by one pass per round (`model/plan/propagation.rs`), elsewhere through
 /// libtorch's ops.
-fn propagate(
-    maps: &Tensor,
-    disp_px: &Tensor,
-    similarity: Similarity,
-    jumps: &[i64],
-    sweeps: i64,
-    anchor: f64,
-) -> Tensor {
+fn propagate(maps: &Tensor, disp_px: &Tensor, similarity: Similarity, jumps: &[i64], sweeps: i64) -> Tensor {
     match maps.device() {
-        tch::Device::Cpu => propagate_cpu(maps, disp_px, similarity, jumps, sweeps, anchor as f32),
-        _ => propagate_with_libtorch(maps, disp_px, similarity, jumps, sweeps, anchor),
+        tch::Device::Cpu => propagate_cpu(maps, disp_px, similarity, jumps, sweeps),
+        _ => propagate_with_libtorch(maps, disp_px, similarity, jumps, sweeps),
     }
 }
 
@@ -127,52 +100,36 @@ pub(super) fn propagate_with_libtorch(
     similarity: Similarity,
     jumps: &[i64],
     sweeps: i64,
-    anchor: f64,
 ) -> Tensor {
-    let start = (anchor > 0.0).then(|| (disp_px.detach(), anchor));
     // The maps' own window statistics are the same in every round: computed once.
     match similarity {
-        Similarity::Zncc { patch } => rounds(&window_zncc(maps, patch), disp_px, jumps, sweeps, start),
-        Similarity::Cosine { window } => rounds(&feature_cosine(maps, window), disp_px, jumps, sweeps, start),
+        Similarity::Zncc { patch } => rounds(&window_zncc(maps, patch), disp_px, jumps, sweeps),
+        Similarity::Cosine { window } => rounds(&feature_cosine(maps, window), disp_px, jumps, sweeps),
     }
 }
-
-/// A prior on propagation's candidates: the start disparity and the similarity each pixel of
-/// distance from it costs.
-type Anchor = Option<(Tensor, f64)>;
 
 fn rounds(
     similarity: &impl Fn(bool, &Tensor, Target) -> Tensor,
     disp_px: &Tensor,
     jumps: &[i64],
     sweeps: i64,
-    anchor: Anchor,
 ) -> Tensor {
     let rounds = (0..sweeps).flat_map(|_| jumps.iter().copied());
-    rounds.fold(disp_px.shallow_clone(), |d, jump| propagation_round(similarity, &d, jump, &anchor))
+    rounds.fold(disp_px.shallow_clone(), |d, jump| propagation_round(similarity, &d, jump))
 }
 
 /// One round of [`propagate_on_images`]: the pixel's own disparity and its four neighbours' at
 /// distance `jump` (the 3×3 offsets with diagonals cost 1.8× as much and measured 0.004 worse on
 /// held-out pairs with jumps; docs/experiments.md §12).
-fn propagation_round(
-    similarity: &impl Fn(bool, &Tensor, Target) -> Tensor,
-    disp_px: &Tensor,
-    jump: i64,
-    anchor: &Anchor,
-) -> Tensor {
+fn propagation_round(similarity: &impl Fn(bool, &Tensor, Target) -> Tensor, disp_px: &Tensor, jump: i64) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let candidates = neighbour_candidates(disp_px, jump);
     let pick = |left_view: bool, target: Target, range: (i64, i64)| {
         let cands: Vec<Tensor> = candidates.iter().map(|c| c.narrow(0, range.0, range.1)).collect();
-        let score = |c: &Tensor| match anchor {
-            None => similarity(left_view, c, target),
-            Some((start, a)) => similarity(left_view, c, target) - (c - start.narrow(0, range.0, range.1)).abs() * *a,
-        };
         // The choice has no gradient (an argmax), so its scores are computed without a graph; the
         // chosen disparity keeps its own. A running maximum, where the first best candidate wins
         // as in an argmax: an argmax across five channels took 22 ms here, this a fraction of one.
-        let scores: Vec<Tensor> = tch::no_grad(|| cands.iter().map(score).collect());
+        let scores: Vec<Tensor> = tch::no_grad(|| cands.iter().map(|c| similarity(left_view, c, target)).collect());
         let (mut best, mut chosen) = (scores[0].shallow_clone(), cands[0].shallow_clone());
         for (cand, score) in cands.iter().zip(&scores).skip(1) {
             let better = score.gt_tensor(&best);
@@ -202,12 +159,10 @@ pub(crate) fn step_shifts(radius: i64) -> Vec<f64> {
 
 /// The refinement step shared by both similarities: for each view, `similarity(left_view, d + δ,
 /// target)` `[B, 1, h, w]` at δ = −R … R, a softmax over δ, and the disparity moved by its mean δ.
-/// An anchor `(start, a)` lowers each shift's similarity by `a` per pixel from `start`.
 fn step_towards_best_match(
     disp_px: &Tensor,
     radius: i64,
     similarity: impl Fn(bool, &Tensor, Target) -> Tensor,
-    anchor: Option<(&Tensor, f64)>,
 ) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (dl, dr) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
@@ -215,14 +170,7 @@ fn step_towards_best_match(
     let offsets = Tensor::from_slice(&shifts).to_kind(Kind::Float).to_device(disp_px.device()).view([1, -1, 1, 1]);
     // Left pixels match right ones at x − d; right pixels match left ones at x + d.
     let step = |left_view: bool, d: &Tensor, target: Target| {
-        let score = |shifted: Tensor| match anchor {
-            None => similarity(left_view, &shifted, target),
-            Some((start, a)) => {
-                let start = start.narrow(0, if left_view { 0 } else { b }, b);
-                similarity(left_view, &shifted, target) - (&shifted - start).abs() * a
-            }
-        };
-        let s: Vec<Tensor> = shifts.iter().map(|&delta| score(d + delta)).collect();
+        let s: Vec<Tensor> = shifts.iter().map(|&delta| similarity(left_view, &(d + delta), target)).collect();
         let weights = (Tensor::cat(&s, 1) * SIMILARITY_SCALE).softmax(1, Kind::Float);
         d + (weights * &offsets).sum_dim_intlist(1i64, true, Kind::Float)
     };
@@ -259,7 +207,7 @@ mod tests {
         let pair = Tensor::cat(&[wide.narrow(3, 0, 64), wide.narrow(3, d, 64) * 0.5 + 0.2], 0); // left x ↔ right x − 5
         let mut disp = Tensor::full([2, 1, 8, 64], 3.5, (Kind::Float, Device::Cpu));
         for _ in 0..3 {
-            disp = refine_on_images(&pair, &disp, 2, 5, None);
+            disp = refine_on_images(&pair, &disp, 2, 5);
         }
         let err = (disp.get(0).narrow(2, 10, 50) - d as f64).abs().mean(Kind::Float).double_value(&[]);
         assert!(err < 0.3, "mean error {err} px after refining on image patches (1.5 px before)");
@@ -303,7 +251,7 @@ mod tests {
         let images = edge_scene(h, w);
         // Visible pixels near the edge, away from the image sides and the rows' ends.
         let (disp, err) = blended_edge(h, w, (3, h - 6));
-        let out = propagate_on_images(&images, &disp, 5, &[4], 3, 0.0);
+        let out = propagate_on_images(&images, &disp, 5, &[4], 3);
         let (before, after) = (err(&disp), err(&out));
         assert!(before > 0.5 && after < 0.2, "mean error near the edge {before:.2} px → {after:.2} px");
     }
@@ -336,39 +284,11 @@ mod tests {
         let halo_err = |d: &Tensor| {
             (d.get(0).get(0).narrow(0, 3, h - 6).narrow(1, 4, 12) - 2.0).abs().mean(Kind::Float).double_value(&[])
         };
-        let jumps = halo_err(&propagate_on_images(&images, &disp, 5, &[16, 8], 1, 0.0));
-        let short = halo_err(&propagate_on_images(&images, &disp, 5, &[4], 2, 0.0));
+        let jumps = halo_err(&propagate_on_images(&images, &disp, 5, &[16, 8], 1));
+        let short = halo_err(&propagate_on_images(&images, &disp, 5, &[4], 2));
         assert!(
             jumps < 0.2 && short > 1.0,
             "halo error after 2 rounds: {jumps:.2} px with jumps of 16 and 8 px, {short:.2} px with 4 px ones"
-        );
-    }
-
-    #[test]
-    fn an_anchor_keeps_the_network_where_windows_cannot_tell_and_still_fixes_a_halo() {
-        // Left: texture 12 px away in columns 0..32, then noise that the right view does not share
-        // (no match anywhere). The network reads 12 px up to column 26, then 3 px: a 6-column halo
-        // over the texture, and 3 px over the noise.
-        tch::manual_seed(11);
-        let (h, w, d, o) = (16i64, 64i64, 12i64, (Kind::Float, Device::Cpu));
-        let texture = Tensor::rand([1, 3, h, 32 + d], o);
-        let left = Tensor::cat(&[texture.narrow(3, 0, 32), Tensor::rand([1, 3, h, w - 32], o)], 3);
-        let right = Tensor::cat(&[texture.narrow(3, d, 32 - d), Tensor::rand([1, 3, h, w - 32 + d], o)], 3);
-        let images = Tensor::cat(&[left, right], 0);
-        let x = Tensor::arange(w, o);
-        let network = (x.lt(26.0).to_kind(Kind::Float) * 9.0 + 3.0).view([1, 1, 1, w]).expand([2, 1, h, w], false);
-        let rows = |t: &Tensor, from: i64, to: i64| t.get(0).get(0).narrow(0, 3, h - 6).narrow(1, from, to - from);
-        let run = |anchor: f64| propagate_on_images(&images, &network, 5, &[16, 8, 4], 2, anchor);
-        let moved = |t: &Tensor| (rows(t, 40, w) - 3.0).abs().gt(0.5).to_kind(Kind::Float).mean(Kind::Float);
-        let (free, anchored) = (run(0.0), run(0.05));
-        let halo = (rows(&anchored, 26, 30) - 12.0).abs().mean(Kind::Float).double_value(&[]);
-        let (moved_free, moved_anchored) = (moved(&free).double_value(&[]), moved(&anchored).double_value(&[]));
-        assert!(halo < 0.5, "the halo over the texture is {halo:.2} px off with the anchor");
-        assert!(
-            moved_free > 0.2 && moved_anchored < 0.02,
-            "noise pixels moved off the network's 3 px: {:.0} % free, {:.0} % anchored",
-            100.0 * moved_free,
-            100.0 * moved_anchored
         );
     }
 
@@ -379,7 +299,7 @@ mod tests {
         let textured = Tensor::rand([2, 3, 8, 32], (Kind::Float, Device::Cpu));
         let images = Tensor::cat(&[Tensor::full([2, 3, 8, 32], 0.7, (Kind::Float, Device::Cpu)), textured], 3);
         let disp = Tensor::full([2, 1, 8, 64], 2.0, (Kind::Float, Device::Cpu)).set_requires_grad(true);
-        let out = refine_on_images(&images, &disp, 2, 5, None);
+        let out = refine_on_images(&images, &disp, 2, 5);
         assert_eq!(out.isfinite().all().int64_value(&[]), 1, "non-finite refined disparity");
         out.sum(Kind::Float).backward();
         assert_eq!(disp.grad().isfinite().all().int64_value(&[]), 1, "non-finite gradient");
