@@ -3,7 +3,8 @@
 uses (training uses the run's seed, validation seed + 1000003), predicts them with each hnet run
 given and with OpenCV SGBM (blockSize 5, 3-way mode, holes filled from the left), and prints one
 table of the standard depth metrics (per-image means, ground truth in (1e-3, 80) m, predictions
-clamped to that range, as `hnet eval` does).
+clamped to that range, as `hnet eval` does), and abs_log, the mean |ln(pred / gt)|, which unlike
+abs_rel weighs depth read too far and too near by the same factor alike.
 
     scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--network-only] [--json out.json]
                         [--pictures out.png] RUN...
@@ -25,6 +26,9 @@ def metrics(gt, pred):
         "sq_rel": float(np.mean((g - p) ** 2 / g)),
         "rmse": float(np.sqrt(np.mean((g - p) ** 2))),
         "rmse_log": float(np.sqrt(np.mean((np.log(g) - np.log(p)) ** 2))),
+        # Mean |ln(pred / gt)|: weighs a depth read k times too far and k times too near alike,
+        # where abs_rel charges the too-far one more.
+        "abs_log": float(np.mean(np.abs(np.log(g) - np.log(p)))),
         "a1": float(np.mean(thresh < 1.25)),
         "a2": float(np.mean(thresh < 1.25 ** 2)),
         "a3": float(np.mean(thresh < 1.25 ** 3)),
@@ -184,7 +188,7 @@ def main():
                 for g, (frac, part, pixels) in breakdown(gts, preds, fx * baseline, greys).items():
                     print(f"  {g:20s} {part:.4f} ({100 * frac:4.1f} % of it) on {100 * pixels:4.1f} % of the pixels")
     print(f"\n{a.count} held-out synthetic pairs, {a.width}x{a.height}, seed {a.seed} ({data})\n")
-    keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "a1", "a2", "a3"]
+    keys = ["abs_rel", "sq_rel", "rmse", "rmse_log", "abs_log", "a1", "a2", "a3"]
     print("| method | " + " | ".join(keys) + " |")
     print("|---|" + "---|" * len(keys))
     for name, m in rows.items():
