@@ -4,7 +4,7 @@ uses (training uses the run's seed, validation seed + 1000003), predicts them wi
 given and with OpenCV SGBM (blockSize 5, 3-way mode, holes filled from the left), and prints one
 table of the standard depth metrics (per-image means, ground truth in (1e-3, 80) m, predictions
 clamped to that range, as `hnet eval` does), and abs_log, the mean |ln(pred / gt)|, which unlike
-abs_rel weighs depth read too far and too near by the same factor alike.
+abs_rel charges depth read k times too far and k times too near alike.
 
     scripts/accuracy.sh [--count 32] [--seed 424242] [--width 320 --height 96] [--network-only] [--json out.json]
                         [--pictures out.png] RUN...
