@@ -97,6 +97,9 @@ pub struct TrainConfig {
     /// Weight of the candidate-choice loss that teaches `model.fine_features` to choose among
     /// propagation's candidates as their photometric errors do (`loss/candidates.rs`); 0 = off.
     pub candidate_choice: f64,
+    /// Weight of the ternary census loss on the full-resolution output (`loss/census.rs`, 7×7
+    /// windows, beside Eq. 7); 0 = off.
+    pub census_weight: f64,
     /// The learned refinement stages after the decoder (`hnet-plan`'s iterative refinement, edge
     /// refinement and full-resolution features) train at this multiple of the learning rate:
     /// their last convolutions start at zero and at the backbone's rate move little in a short run.
@@ -145,6 +148,7 @@ impl Default for TrainConfig {
             proxy_min_texture: 0.0,
             lr_consistency: 0.0,
             candidate_choice: 0.0,
+            census_weight: 0.0,
             refinement_lr_scale: 1.0,
             cross_view_lr_scale: 1.0,
         }
@@ -199,6 +203,7 @@ impl TrainConfig {
             ("proxy_weight", self.proxy_weight),
             ("lr_consistency", self.lr_consistency),
             ("candidate_choice", self.candidate_choice),
+            ("census_weight", self.census_weight),
         ];
         for (key, weight) in weights {
             if !(weight >= 0.0 && weight.is_finite()) {

@@ -90,6 +90,7 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet-plan","train":{"candidate_choice":1}}"#, "model.fine_features"),
         (r#"{"variant":"hnet-plan","train":{"candidate_choice":-1}}"#, "train.candidate_choice"),
+        (r#"{"variant":"hnet","train":{"census_weight":-0.5}}"#, "train.census_weight"),
         (r#"{"variant":"hnet-plan","train":{"proxy_full_only":true}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet","train":{"proxy_teacher":"matcher"}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet","train":{"proxy_weight":0.5}}"#, "train.proxy_teacher"),

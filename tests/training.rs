@@ -7,6 +7,7 @@ use hnet::data::synthetic::{render_pair, SyntheticConfig};
 use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
 use hnet::loss::candidates::candidate_choice;
+use hnet::loss::census::census_loss;
 use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
 use hnet::model::depth::disp_to_pixels;
@@ -265,27 +266,74 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     assert!((term - with_sides.loss(&outputs).double_value(&[])).abs() < 1e-4, "{term}");
 }
 
-#[test]
-fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
+/// A loss term beyond Eq. 9 that `set` switches on at a weight: the first step logs it (`logged`)
+/// as `by_hand` computes it on the fresh network's outputs, and adds it to the total at its weight.
+fn check_added_term(
+    set: fn(&mut RunConfig, f64),
+    logged: fn(&StepLoss) -> Option<f64>,
+    by_hand: impl Fn(&hnet::model::HNetOutput, &Tensor, &Tensor) -> f64,
+    floor: f64,
+) {
     let config = |weight: f64| {
         let mut cfg = tiny(Variant::Backbone);
-        cfg.train.lr_consistency = weight;
+        set(&mut cfg, weight);
         cfg.validate().unwrap();
         cfg
     };
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
     let stepped = |weight: f64| first_step(&config(weight), None, &l, &r);
-    let cfg = config(0.0);
-    let (_vs, net) = seeded(&cfg);
-    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
-    let by_hand = lr_consistency(&out.loss_disps(cfg.train.scales), 64, 96, 96).double_value(&[]);
-    assert!(by_hand > 1e-3, "a fresh network's views should disagree somewhat: {by_hand} px");
+    let (_vs, net) = seeded(&config(0.0));
+    let expected = by_hand(&net.forward_crop(&l, &r, hnet::model::Mode::Train, 96), &l, &r);
+    assert!(expected > floor, "a fresh network's term should be above {floor}: {expected}");
     let (off, on) = (stepped(0.0), stepped(2.0));
-    assert_eq!(off.lr_consistency, None);
-    let term = on.lr_consistency.expect("the term is logged when it is on");
-    assert!((term - by_hand).abs() < 1e-4, "{term} px, by hand {by_hand} px");
+    assert_eq!(logged(&off), None);
+    let term = logged(&on).expect("the term is logged when it is on");
+    assert!((term - expected).abs() < 1e-4, "{term}, by hand {expected}");
     assert!((on.total - off.total - 2.0 * term).abs() < 1e-4, "{} vs {} + 2 × {term}", on.total, off.total);
+}
+
+#[test]
+fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
+    // A fresh network's views disagree somewhat (in pixels).
+    let scales = tiny(Variant::Backbone).train.scales;
+    check_added_term(
+        |cfg, w| cfg.train.lr_consistency = w,
+        |step| step.lr_consistency,
+        |out, _, _| lr_consistency(&out.loss_disps(scales), 64, 96, 96).double_value(&[]),
+        1e-3,
+    );
+}
+
+#[test]
+fn train_census_adds_the_census_term_of_the_full_resolution_output() {
+    // A fresh network's reconstructions differ from the views.
+    check_added_term(
+        |cfg, w| cfg.train.census_weight = w,
+        |step| step.census,
+        |out, l, r| census_loss(&out.trained_full_res(), l, r, 96).double_value(&[]),
+        0.05,
+    );
+}
+
+#[test]
+fn census_trains_the_decoder_under_learned_features() {
+    // The learned features' matches pass no gradient, so the term is on the decoder's own output.
+    let mut cfg = tiny(Variant::HnetPlan);
+    cfg.model = cfg.model.with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
+    let (vs, net) = seeded(&cfg);
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let out = net.forward_crop(&l, &r, hnet::model::Mode::Train, 96);
+    assert!(!out.disps[0].requires_grad(), "the learned features' matches are detached");
+    census_loss(&out.trained_full_res(), &l, &r, 96).backward();
+    let reached: f64 = vs
+        .variables()
+        .iter()
+        .filter(|(name, _)| name.starts_with("decoder"))
+        .map(|(_, t)| if t.grad().defined() { t.grad().abs().sum(tch::Kind::Float).double_value(&[]) } else { 0.0 })
+        .sum();
+    assert!(reached > 0.0, "no gradient reached the decoder");
 }
 
 #[test]

@@ -4,6 +4,7 @@
 //! total is averaged over scales and views (Eq. 9).
 mod box3;
 pub mod candidates;
+pub mod census;
 pub mod consistency;
 pub mod fused;
 pub mod photometric;
@@ -40,6 +41,8 @@ pub struct LossConfig {
     /// Weight of the candidate-choice loss of the learned full-resolution features
     /// (`candidates.rs`); 0 = off.
     pub candidate_choice: f64,
+    /// Weight of the census loss on the full-resolution output (`census.rs`); 0 = off.
+    pub census: f64,
 }
 
 /// The total loss and its two parts (already averaged as in Eq. 9).
@@ -158,6 +161,7 @@ mod tests {
             proxy: None,
             lr_consistency: 0.0,
             candidate_choice: 0.0,
+            census: 0.0,
         }
     }
 

@@ -36,6 +36,12 @@ impl HNetOutput {
         split_views(&self.disps[scale])
     }
 
+    /// The full-resolution (left, right) disparities that a loss on them trains: the decoder's own
+    /// where the learned features' matching replaced them (that matching passes no gradient).
+    pub fn trained_full_res(&self) -> (Tensor, Tensor) {
+        split_views(self.decoder_full.as_ref().unwrap_or(&self.disps[0]))
+    }
+
     /// What the loss of Eq. 9 sees: the (left, right) disparities of the first `scales` scales,
     /// then the plan's read-out (trained by view synthesis too, so the matching learns directly) and
     /// the decoder's own full-resolution output where learned features' matching replaced it, and

@@ -211,6 +211,9 @@ impl RunLog {
         if let Some(term) = loss.lr_consistency {
             line["lr_consistency"] = json!(term);
         }
+        if let Some(term) = loss.census {
+            line["census"] = json!(term);
+        }
         self.append(&line)
     }
 

@@ -9,6 +9,7 @@ use crate::config::RunConfig;
 use crate::data::StereoDataset;
 use crate::eval::metrics::DepthMetrics;
 use crate::loss::candidates::candidate_choice;
+use crate::loss::census::census_loss;
 use crate::loss::consistency::lr_consistency;
 use crate::loss::proxy::{Proxy, ProxyConfig, ProxyTeacher};
 use crate::loss::{stereo_loss, LossConfig};
@@ -35,6 +36,8 @@ pub struct StepLoss {
     pub lr_consistency: Option<f64>,
     /// The candidate-choice term (before its weight), when it is on.
     pub candidate_choice: Option<f64>,
+    /// The census term (before its weight), when it is on.
+    pub census: Option<f64>,
 }
 
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
@@ -98,6 +101,11 @@ pub fn train_step(
         terms.total = &terms.total + &term * loss_cfg.lr_consistency;
         term.double_value(&[])
     });
+    let census = (loss_cfg.census > 0.0).then(|| {
+        let term = time("loss", || census_loss(&out.trained_full_res(), &batch.left, &batch.right, width));
+        terms.total = &terms.total + &term * loss_cfg.census;
+        term.double_value(&[])
+    });
     let candidates = match (&out.fine_features, &out.decoder_full, &net.cfg.plan) {
         (Some(feats), Some(decoder), Some(plan)) if loss_cfg.candidate_choice > 0.0 => {
             let images = Tensor::cat(&[&batch.left, &batch.right], 0);
@@ -122,6 +130,7 @@ pub fn train_step(
         proxy,
         lr_consistency: consistency,
         candidate_choice: candidates,
+        census,
     })
 }
 
@@ -145,6 +154,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         proxy,
         lr_consistency: cfg.train.lr_consistency,
         candidate_choice: cfg.train.candidate_choice,
+        census: cfg.train.census_weight,
     }
 }
 
