@@ -2,8 +2,8 @@
 //! soft form of Meister et al. 2018, UnFlow). Each pixel is described by the signs of its 7×7
 //! neighbours' differences from it, t = δ / √(0.81 + δ²) on a 0–255 grey scale, and a view is
 //! compared with its reconstruction by a soft Hamming distance Σ (Δt)² / (0.1 + (Δt)²). Its
-//! window is wider than SSIM's 3×3 and it ignores brightness and contrast, so shifts that weak
-//! texture leaves Eq. 7 nearly flat on still score apart.
+//! window is wider than SSIM's 3×3 and brightness or contrast barely move it, so shifts on which
+//! weak texture leaves Eq. 7 nearly flat may still score apart.
 use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
 use crate::warp::{reconstruct, Target};
