@@ -4,8 +4,7 @@
 //! compared with its reconstruction by a soft Hamming distance Σ (Δt)² / (0.1 + (Δt)²). Its
 //! window is wider than SSIM's 3×3 and brightness or contrast barely move it, so shifts on which
 //! weak texture leaves Eq. 7 nearly flat may still score apart.
-use crate::image_io::resize_bilinear;
-use crate::model::depth::disp_to_pixels;
+use super::image_pixels;
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
 
@@ -40,7 +39,7 @@ pub fn census_loss(disps: &(Tensor, Tensor), left: &Tensor, right: &Tensor, disp
     let (dl, dr) = disps;
     let mut total = Tensor::zeros([], (Kind::Float, left.device()));
     for (disp, target, source, which) in [(dl, left, right, Target::Left), (dr, right, left, Target::Right)] {
-        let px = disp_to_pixels(&resize_bilinear(disp, h, w), disparity_width);
+        let px = image_pixels(disp, h, w, disparity_width);
         let want = tch::no_grad(|| signature(target));
         let got = signature(&reconstruct(source, &px, which));
         let d = distance(&want, &got).narrow(2, RADIUS, h - 2 * RADIUS).narrow(3, RADIUS, w - 2 * RADIUS);

@@ -4,8 +4,7 @@
 //! which Eq. 9 trains separately, and is zero for any pair of maps that agree. Pixels whose match
 //! lies outside the other image (the side strips one camera does not see) have nothing to agree
 //! with and are left out.
-use crate::image_io::resize_bilinear;
-use crate::model::depth::disp_to_pixels;
+use super::image_pixels;
 use crate::model::plan::consistency::outside_other_view;
 use crate::warp::{reconstruct, Target};
 use tch::{Kind, Tensor};
@@ -16,7 +15,7 @@ use tch::{Kind, Tensor};
 pub fn lr_consistency(disps: &[(Tensor, Tensor)], h: i64, w: i64, disparity_width: i64) -> Tensor {
     let mut total = Tensor::zeros([], (Kind::Float, disps[0].0.device()));
     for (dl, dr) in disps {
-        let [pl, pr] = [dl, dr].map(|d| disp_to_pixels(&resize_bilinear(d, h, w), disparity_width));
+        let [pl, pr] = [dl, dr].map(|d| image_pixels(d, h, w, disparity_width));
         let seen = outside_other_view(&Tensor::cat(&[&pl, &pr], 0)).logical_not().to_kind(Kind::Float);
         let gap =
             Tensor::cat(&[&pl - reconstruct(&pr, &pl, Target::Left), &pr - reconstruct(&pl, &pr, Target::Right)], 0);

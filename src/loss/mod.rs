@@ -45,6 +45,12 @@ pub struct LossConfig {
     pub census: f64,
 }
 
+/// Network disparities `disp` of any size as pixel shifts of the `h`×`w` images the loss compares,
+/// upsampled bilinearly; disparities are in units of a `disparity_width` image.
+pub fn image_pixels(disp: &Tensor, h: i64, w: i64, disparity_width: i64) -> Tensor {
+    disp_to_pixels(&resize_bilinear(disp, h, w), disparity_width)
+}
+
 /// The total loss and its two parts (already averaged as in Eq. 9).
 pub struct LossTerms {
     pub total: Tensor,
@@ -114,8 +120,7 @@ pub fn stereo_loss_by(
     });
     for (dl, dr) in disps {
         for (disp, (target, source, which, stats, identity)) in [dl, dr].into_iter().zip(&views) {
-            let full = resize_bilinear(disp, h, w);
-            let px = disp_to_pixels(&full, cfg.disparity_width.unwrap_or(w));
+            let px = image_pixels(disp, h, w, cfg.disparity_width.unwrap_or(w));
             // A tiny noise breaks ties with the identity error, drawn afresh for each output.
             let floor = identity.as_ref().map(|id| id + Tensor::randn_like(id) * 1e-5);
             photo += match stats {
