@@ -402,6 +402,32 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     assert!(cross["shift_response_px"].as_f64().unwrap() > 1.5, "{cross}");
     assert!(cross["shift_back_response_px"].as_f64().unwrap() < -1.5, "{cross}");
     assert_eq!(cross["shift_back_pairs"], cross["pairs"], "{cross}");
+    // The post-processing started from the true disparity, scored beside the full inference.
+    let floor = &report["post_floor"];
+    assert_eq!(floor["pairs"].as_u64(), Some(2), "{floor}");
+    for k in ["from_truth", "full_inference"] {
+        let abs_rel = floor[k]["abs_rel"].as_f64().unwrap();
+        assert!((0.0..1.0).contains(&abs_rel), "{k}: {floor}");
+    }
+    // With --network-only nothing post-processes, so there is no floor to report.
+    let o = hnet(&[
+        "diagnose",
+        "--from-scratch",
+        "--variant",
+        "hnet-plan",
+        "--width",
+        "96",
+        "--height",
+        "64",
+        "--count",
+        "1",
+        "--network-only",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert!(report["post_floor"].is_null(), "{report}");
     // The backbone sees one view: no probe moves it at all.
     let o = hnet(&[
         "diagnose",
@@ -426,6 +452,7 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     assert!(report["cross_view"]["shift_back_response_px"].is_null(), "{report}");
     assert_eq!(report["cross_view"]["shift_back_pairs"].as_u64(), Some(0), "{report}");
     assert!(report["blocks"].as_array().unwrap().is_empty());
+    assert!(report["post_floor"].is_null(), "{report}");
 }
 
 #[test]

@@ -1,12 +1,14 @@
 //! `hnet diagnose`: does the network use the second view (the cross-view probe), does each
 //! attention block's plan find the true match on held-out synthetic pairs, does Sinkhorn meet its
-//! marginals, does the network's disparity follow the plan, and where does the gradient go?
+//! marginals, does the network's disparity follow the plan, what does the post-processing make of
+//! the true disparity, and where does the gradient go?
 use crate::checkpoint::CheckpointMeta;
 use crate::data::synthetic::{SyntheticConfig, SyntheticWorld};
 use crate::data::StereoDataset;
 use crate::diagnose::cross_view::{cross_view, CrossView};
 use crate::diagnose::gradients::{gradient_norms, table as gradient_table, GroupNorm};
 use crate::diagnose::matching::{diagnose, table};
+use crate::diagnose::post_floor::{post_floor, PostFloor};
 use crate::inference::{load_model, LoadedModel};
 use crate::model::HNet;
 use crate::train::Batch;
@@ -46,6 +48,8 @@ pub struct DiagnoseArgs {
 struct Report {
     cross_view: CrossView,
     blocks: Vec<crate::diagnose::matching::BlockMatching>,
+    /// `hnet-plan`'s post-processing started from the true disparity (null without one).
+    post_floor: Option<PostFloor>,
     gradients: Option<Vec<GroupNorm>>,
 }
 
@@ -83,6 +87,7 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
     let cross = cross_view(&model, &world, args.shift)?;
     // Attention diagnostics need MEA blocks; other variants get the cross-view probe alone.
     let blocks = if model.net.cfg.has_attention() { diagnose(&model, &world)? } else { vec![] };
+    let floor = post_floor(&model, &world)?;
     let gradients = match args.gradients {
         true => {
             let pairs: Vec<_> = (0..args.count.min(4)).map(|i| world.get(i)).collect::<Result<_>>()?;
@@ -108,12 +113,15 @@ pub fn run(args: DiagnoseArgs) -> Result<()> {
         if !blocks.is_empty() {
             print!("{}", table(&blocks));
         }
+        if let Some(f) = &floor {
+            print!("{}", f.report());
+        }
         if let Some(g) = &gradients {
             print!("{}", gradient_table(g));
         }
     }
     if let Some(out) = &args.json.json {
-        out.write(&Report { cross_view: cross, blocks, gradients })?;
+        out.write(&Report { cross_view: cross, blocks, post_floor: floor, gradients })?;
     }
     Ok(())
 }
