@@ -1,8 +1,9 @@
 //! What the stages without trained weights do to a perfect network: `hnet-plan`'s
 //! post-processing (`model/plan/post.rs`) started from the true disparity of both views, scored
 //! as validation scores (depth capped at 80 m). Matching image windows moves even true
-//! disparities to where the windows agree best, so this is a floor under what any network reaches
-//! with the full inference; the network's own full inference on the same pairs is scored beside it.
+//! disparities to where the windows agree best, so this is what a network that read the truth
+//! exactly would score with the full inference: the floor a better network approaches (a wrong
+//! start can land nearer by chance, pixel by pixel). The network's own full inference is beside it.
 use crate::config::ModelConfig;
 use crate::data::{StereoDataset, StereoPair};
 use crate::eval::metrics::{valid_pairs, DepthMetrics};
@@ -73,7 +74,7 @@ impl PostFloor {
     /// The lines `hnet diagnose` prints.
     pub fn report(&self) -> String {
         format!(
-            "post-processing from the true disparity ({} pairs): abs_rel {:.4}, δ<1.25 {:.3}; no network reads better with the full inference, which reads abs_rel {:.4}, δ<1.25 {:.3} with this one\n",
+            "post-processing from the true disparity ({} pairs): abs_rel {:.4}, δ<1.25 {:.3}, what a network that read the truth exactly scores with the full inference; this network's full inference: abs_rel {:.4}, δ<1.25 {:.3}\n",
             self.pairs, self.from_truth.abs_rel, self.from_truth.a1, self.full_inference.abs_rel, self.full_inference.a1
         )
     }
