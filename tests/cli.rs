@@ -364,26 +364,22 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
 fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("d.json");
-    let o = hnet(&[
-        "diagnose",
-        "--from-scratch",
-        "--variant",
-        "hnet-plan",
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--count",
-        "2",
-        // 2 px: at 96 wide the scenes' disparities reach about 10 px, and the shift back is read
-        // where the network sees at least twice the shift.
-        "--shift",
-        "2",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    // `hnet diagnose --from-scratch` of `variant` at 96×64 on `count` pairs; its JSON report.
+    let diagnose = |variant: &str, count: &str, more: &[&str]| -> serde_json::Value {
+        let size = ["--width", "96", "--height", "64", "--count", count];
+        let args = [
+            &["diagnose", "--from-scratch", "--variant", variant][..],
+            &size,
+            more,
+            &["--json", json.to_str().unwrap()],
+        ];
+        let o = hnet(&args.concat());
+        assert!(o.status.success(), "{}", text(&o));
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
+    };
+    // 2 px: at 96 wide the scenes' disparities reach about 10 px, and the shift back is read
+    // where the network sees at least twice the shift.
+    let report = diagnose("hnet-plan", "2", &["--shift", "2"]);
     let blocks = report["blocks"].as_array().unwrap();
     assert_eq!(blocks.len(), 3, "hnet-plan has three encoder MEA blocks: {blocks:?}");
     for b in blocks {
@@ -410,41 +406,10 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
         assert!((0.0..1.0).contains(&abs_rel), "{k}: {floor}");
     }
     // With --network-only nothing post-processes, so there is no floor to report.
-    let o = hnet(&[
-        "diagnose",
-        "--from-scratch",
-        "--variant",
-        "hnet-plan",
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--count",
-        "1",
-        "--network-only",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let report = diagnose("hnet-plan", "1", &["--network-only"]);
     assert!(report["post_floor"].is_null(), "{report}");
     // The backbone sees one view: no probe moves it at all.
-    let o = hnet(&[
-        "diagnose",
-        "--from-scratch",
-        "--variant",
-        "backbone",
-        "--width",
-        "96",
-        "--height",
-        "64",
-        "--count",
-        "1",
-        "--json",
-        json.to_str().unwrap(),
-    ]);
-    assert!(o.status.success(), "{}", text(&o));
-    let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let report = diagnose("backbone", "1", &[]);
     assert_eq!(report["cross_view"]["same_view_drop"].as_f64(), Some(0.0), "{report}");
     assert_eq!(report["cross_view"]["shift_response_px"].as_f64(), Some(0.0), "{report}");
     // A fresh backbone reads under 2 px everywhere at this size, so no pixel is far enough for
