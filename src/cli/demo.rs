@@ -3,6 +3,7 @@
 //! again, and writes example depth maps, so a newcomer sees the network learn depth unsupervised.
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
+use crate::diagnose::post_floor::truth_floor;
 use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};
 use crate::train::source;
@@ -123,6 +124,14 @@ pub fn run(args: DemoArgs) -> Result<()> {
         println!(
             "abs_rel of the network alone: untrained {:.4} -> trained {:.4}",
             before_net.abs_rel, after_net.abs_rel
+        );
+    }
+    if let Some((_, truth)) = truth_floor(&trainer.net.cfg, val_set.as_ref(), trainer.device())? {
+        write_metrics(&run_dir.join("metrics_truth_post_processed.json"), &truth)?;
+        println!(
+            "the post-processing started from the true disparity: abs_rel {:.4} ({:.0}% of the untrained network's), what a network that read every pixel right would score with the full inference",
+            truth.abs_rel,
+            100.0 * truth.abs_rel / before.abs_rel
         );
     }
     for e in &examples {

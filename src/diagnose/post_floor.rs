@@ -29,23 +29,34 @@ pub struct PostFloor {
 /// [`PostFloor`] on every pair of `data` with both views' depth, at the model's input size; `None`
 /// when the model's stages have no post-processing (another variant, or `--network-only`).
 pub fn post_floor(model: &LoadedModel, data: &dyn StereoDataset) -> Result<Option<PostFloor>> {
-    let cfg = &model.net.cfg;
+    let device = model.vs.device();
+    let Some((pairs, from_truth)) = truth_floor(&model.net.cfg, data, device)? else { return Ok(None) };
+    let size = (model.meta.height, model.meta.width);
+    let full_inference = validate_with(&model.net, &model.net.cfg, device, data, size)?;
+    Ok(Some(PostFloor { pairs, from_truth, full_inference }))
+}
+
+/// The mean metrics of `cfg`'s post-processing started from the true disparity of every pair of
+/// `data` with both views' depth (pairs at the size the stages are set for), and how many pairs
+/// that was; `None` when `cfg` has no post-processing.
+pub fn truth_floor(
+    cfg: &ModelConfig,
+    data: &dyn StereoDataset,
+    device: Device,
+) -> Result<Option<(usize, DepthMetrics)>> {
     if !cfg.plan.as_ref().is_some_and(|p| p.has_post_processing()) {
         return Ok(None);
     }
-    let device = model.vs.device();
     let mut per_image = Vec::new();
     for i in 0..data.len() {
-        let pair = data.get(i)?;
-        if let Some(m) = truth_post_processed(&pair, cfg, device)? {
+        if let Some(m) = truth_post_processed(&data.get(i)?, cfg, device)? {
             per_image.push(m);
         }
     }
-    let Some(from_truth) = DepthMetrics::mean(&per_image) else {
-        bail!("`{}` has no pairs with both views' ground-truth depth", data.describe())
-    };
-    let full_inference = validate_with(&model.net, cfg, device, data, (model.meta.height, model.meta.width))?;
-    Ok(Some(PostFloor { pairs: per_image.len(), from_truth, full_inference }))
+    match DepthMetrics::mean(&per_image) {
+        Some(m) => Ok(Some((per_image.len(), m))),
+        None => bail!("`{}` has no pairs with both views' ground-truth depth", data.describe()),
+    }
 }
 
 /// The metrics of `cfg`'s post-processing run on `pair`'s true disparities (fx·B / depth; unknown
