@@ -140,7 +140,7 @@ impl Cli {
 pub enum Command {
     /// Train on the synthetic world for a few minutes and show before/after metrics and depth maps.
     Demo(demo::DemoArgs),
-    /// Does the matching find the true match, and does the disparity follow it? (held-out synthetic pairs)
+    /// Does the matching find the true match, does the disparity follow it, and what does the post-processing make of the true disparity? (held-out synthetic pairs)
     Diagnose(diagnose::DiagnoseArgs),
     /// Self-supervised training (synthetic world, KITTI, Cityscapes or a folder of pairs).
     Train(train::TrainArgs),
