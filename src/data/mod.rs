@@ -31,6 +31,14 @@ pub struct StereoPair {
     pub name: String,
 }
 
+impl StereoPair {
+    /// The true disparity in pixels of `depth` `[H, W]`, one of this pair's depth maps: fx·B / depth,
+    /// 0 (infinitely far) where the depth is unknown.
+    pub fn disparity_px(&self, depth: &Tensor) -> Tensor {
+        (depth.clamp_min(1e-3).reciprocal() * (self.fx * self.baseline)).where_self(&depth.gt(0.0), &depth.zeros_like())
+    }
+}
+
 /// A finite, indexable collection of stereo pairs.
 pub trait StereoDataset: Send + Sync {
     fn len(&self) -> usize;

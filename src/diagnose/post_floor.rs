@@ -67,10 +67,7 @@ pub fn truth_post_processed(pair: &StereoPair, cfg: &ModelConfig, device: Device
         return Ok(None);
     };
     let fb = pair.fx * pair.baseline;
-    let disparity = |depth: &Tensor| {
-        let known = depth.gt(0.0);
-        (depth.clamp_min(MIN_DEPTH as f64).reciprocal() * fb).where_self(&known, &depth.zeros_like()).unsqueeze(0)
-    };
+    let disparity = |depth: &Tensor| pair.disparity_px(depth).unsqueeze(0);
     let w = pair.left.size()[2];
     let sides = SidePadding { pad: cfg.side_padding, image_w: w };
     let images = sides.apply(&Tensor::stack(&[&pair.left, &pair.right], 0).to_device(device));

@@ -205,10 +205,7 @@ mod tests {
         let p = world.get(0).unwrap();
         let w = 160;
         let unit = disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);
-        let net_disp = |depth: &Tensor| {
-            let px = (depth.clamp_min(1e-3).reciprocal() * (p.fx * p.baseline)) * depth.gt(0.0).to_kind(Kind::Float);
-            (px / unit).unsqueeze(0).unsqueeze(0)
-        };
+        let net_disp = |depth: &Tensor| (p.disparity_px(depth) / unit).unsqueeze(0).unsqueeze(0);
         let (dl, dr) = (net_disp(p.depth_left.as_ref().unwrap()), net_disp(p.depth_right.as_ref().unwrap()));
         assert!((&dl - &dr).abs().max().double_value(&[]) > 0.5 / unit, "the two views' disparities should differ");
         let (l, r) = (p.left.unsqueeze(0), p.right.unsqueeze(0));
