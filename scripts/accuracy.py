@@ -14,6 +14,7 @@ import numpy as np
 import cv2
 
 MIN_D, MAX_D = 1e-3, 80.0
+BAND = 0.2  # the presets' model.disparity_band: largest disparity as a fraction of the width
 
 
 def metrics(gt, pred):
@@ -38,18 +39,51 @@ def metrics(gt, pred):
 FLAT = 0.006  # 5x5 horizontal texture below which a window is flat (train.proxy_min_texture's scale)
 
 
+def is_textured(left_grey):
+    """The 5x5 RMS of the grey left image's horizontal central difference, as
+    `model::plan::window::horizontal_texture`, at least FLAT."""
+    gx = np.zeros_like(left_grey); gx[:, 1:-1] = (left_grey[:, 2:] - left_grey[:, :-2]) / 2
+    return np.sqrt(cv2.blur(gx * gx, (5, 5))) >= FLAT
+
+
 def pixel_classes(gt, left_grey, fb):
     """Pixel classes from the truth: within 3 px of a depth edge (a true disparity jump over 1 px
     to a neighbour), 3-8 px from one, and farther, textured or flat (the 5x5 RMS of the grey left
-    image's horizontal central difference, as `model::plan::window::horizontal_texture`)."""
+    image's horizontal central difference, `is_textured`)."""
     disp = fb / np.maximum(gt, MIN_D)
     jump = np.zeros(disp.shape, bool)
     big_x, big_y = np.abs(np.diff(disp, axis=1)) > 1.0, np.abs(np.diff(disp, axis=0)) > 1.0
     jump[:, 1:] |= big_x; jump[:, :-1] |= big_x; jump[1:] |= big_y; jump[:-1] |= big_y
     dist = cv2.distanceTransform((~jump).astype(np.uint8), cv2.DIST_L2, 3)
-    gx = np.zeros_like(left_grey); gx[:, 1:-1] = (left_grey[:, 2:] - left_grey[:, :-2]) / 2
-    textured = np.sqrt(cv2.blur(gx * gx, (5, 5))) >= FLAT
+    textured = is_textured(left_grey)
     return [dist <= 3, (dist > 3) & (dist <= 8), (dist > 8) & textured, (dist > 8) & ~textured]
+
+
+REPEAT_PEAK, REPEAT_DIP, REPEAT_WINDOW = 0.9, 0.3, 9
+
+
+def repeated(left_grey, band_px):
+    """Pixels of a repeated pattern: textured pixels whose 9x9 window of the grey left image
+    matches the same image shifted left within the disparity band a second time (ZNCC >= 0.9 at
+    some shift, after it fell to 0.3 or less at a smaller one). The right view then matches there at a
+    wrong disparity as well as at the true one (stripes, tiles); the dip leaves out smooth shading,
+    which matches itself at every small shift."""
+    k = (REPEAT_WINDOW, REPEAT_WINDOW)
+    mean_a = cv2.blur(left_grey, k)
+    var_a = cv2.blur(left_grey * left_grey, k) - mean_a * mean_a
+    lowest = np.ones(left_grey.shape, np.float32)
+    second_peak = np.zeros(left_grey.shape, bool)
+    for s in range(1, int(band_px) + 1):
+        b = np.empty_like(left_grey)
+        b[:, s:] = left_grey[:, :-s]
+        b[:, :s] = left_grey[:, :1]
+        mean_b = cv2.blur(b, k)
+        cov = cv2.blur(left_grey * b, k) - mean_a * mean_b
+        var_b = cv2.blur(b * b, k) - mean_b * mean_b
+        zncc = cov / np.sqrt(np.maximum(var_a * var_b, 1e-8))
+        second_peak |= (lowest <= REPEAT_DIP) & (zncc >= REPEAT_PEAK)
+        lowest = np.minimum(lowest, zncc)
+    return is_textured(left_grey) & second_peak
 
 
 def breakdown(gts, preds, fb, greys):
@@ -57,7 +91,8 @@ def breakdown(gts, preds, fb, greys):
     images, each image's pixels weighted as in the mean) and its share of the pixels."""
     groups = ["disparity < 3 px", "3-6 px", "6-10 px", "10-15 px", ">= 15 px", "first 16 columns",
               "predicted too far", "gross (> 2 px off)", "within 2 px",
-              "<= 3 px from an edge", "3-8 px from an edge", "farther, textured", "farther, flat"]
+              "<= 3 px from an edge", "3-8 px from an edge", "farther, textured", "farther, flat",
+              "repeated pattern"]
     share = {g: [0.0, 0] for g in groups}
     total, count = 0.0, 0
     for gt, pred, grey in zip(gts, preds, greys):
@@ -68,7 +103,7 @@ def breakdown(gts, preds, fb, greys):
         cols = np.arange(gt.shape[1])[None, :]
         sel = dict(zip(groups, [gd < 3, (gd >= 3) & (gd < 6), (gd >= 6) & (gd < 10), (gd >= 10) & (gd < 15), gd >= 15,
                                 np.broadcast_to(cols < 16, gt.shape), p > gt, np.abs(gd - pd) > 2, np.abs(gd - pd) <= 2]
-                                + pixel_classes(gt, grey, fb)))
+                                + pixel_classes(gt, grey, fb) + [repeated(grey, BAND * gt.shape[1])]))
         for g in groups:
             s = m & sel[g]
             share[g][0] += rel[s].sum()
