@@ -347,7 +347,9 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
         .unwrap();
     let log = run.join("metrics.jsonl");
     let start = std::time::Instant::now();
-    while std::fs::read_to_string(&log).map_or(0, |t| t.lines().count()) < 3 {
+    let steps_logged =
+        || std::fs::read_to_string(&log).map_or(0, |t| t.lines().filter(|l| l.contains("\"loss\"")).count());
+    while steps_logged() < 3 {
         assert!(start.elapsed().as_secs() < 120, "training never started");
         std::thread::sleep(std::time::Duration::from_millis(100));
     }

@@ -182,7 +182,7 @@ fn the_loop_decays_the_rate_validates_each_epoch_and_keeps_the_newest_checkpoint
     assert!(lrs[..4].iter().all(|&lr| lr == 1e-3) && lrs[4..].iter().all(|&lr| (lr - 1e-4).abs() < 1e-12), "{lrs:?}");
     let val_steps: Vec<i64> =
         log.iter().filter(|v| v["val"].is_object()).map(|v| v["step"].as_i64().unwrap()).collect();
-    assert_eq!(val_steps, [2, 4, 6], "one validation per epoch end");
+    assert_eq!(val_steps, [0, 2, 4, 6], "the untrained network, then one validation per epoch end");
     // A checkpoint every step, of which the two newest stay; `latest` names the last.
     let mut kept: Vec<String> = std::fs::read_dir(dir.path().join("checkpoints"))
         .unwrap()

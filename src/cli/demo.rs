@@ -88,17 +88,17 @@ pub fn run(args: DemoArgs) -> Result<()> {
     println!("validation: {} held-out synthetic pairs with ground truth\n", val_set.len());
     // One network in memory from start to end: measured untrained, trained, measured again.
     let mut trainer = Trainer::new(&cfg, crate::device::selected())?;
-    let before = trainer.validate(val_set.as_ref())?;
-    let before_net = trainer.validate_network_only(val_set.as_ref())?;
     let constant = constant_median_baseline(val_set.as_ref())?;
-    println!("untrained network:\n{}\n", before.table());
     println!("best constant prediction (median ground-truth depth everywhere):\n{}\n", constant.table());
-    write_metrics(&run_dir.join("metrics_before.json"), &before)?;
     write_metrics(&run_dir.join("metrics_constant.json"), &constant)?;
 
     install_interrupt_handler();
     let opts = TrainOptions { run_dir: run_dir.clone(), max_steps: Some(steps), max_minutes: None, progress: true };
+    // The loop measures the untrained network at step 0, the first point of its validation curve.
     let summary = train(&opts, &mut trainer, train_set.as_ref(), Some(val_set.as_ref()))?;
+    let start = summary.start.expect("a fresh run with a validation set is validated at step 0");
+    let (before, before_net) = (start.full, start.network_only.unwrap_or(start.full));
+    write_metrics(&run_dir.join("metrics_before.json"), &before)?;
     // The loop validates at its last step; an interrupted run is measured where it stopped.
     let after = match summary.val {
         Some(m) if !summary.interrupted => m,

@@ -65,9 +65,19 @@ pub struct TrainSummary {
     pub steps: i64,
     pub epochs: usize,
     pub checkpoint: PathBuf,
+    /// The validation before the first step, for a run that started at step 0.
+    pub start: Option<Validation>,
     /// The last validation, if the run reached one.
     pub val: Option<DepthMetrics>,
     pub interrupted: bool,
+}
+
+/// One validation pass: the full inference, and the network alone where the network has stages
+/// without trained weights after it.
+#[derive(Clone, Copy, Debug)]
+pub struct Validation {
+    pub full: DepthMetrics,
+    pub network_only: Option<DepthMetrics>,
 }
 
 /// Learning rate at `epoch`: `lr`, multiplied by `lr_decay` from `lr_decay_epoch` on.
@@ -280,7 +290,7 @@ pub fn train(
     );
 
     let save = |tr: &Trainer| tr.save(&opts.run_dir, tr.step as usize / spe);
-    let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<DepthMetrics>> {
+    let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<Validation>> {
         let Some(v) = val_set else { return Ok(None) };
         let m = tr.validate(v)?;
         let network_only = match tr.net.cfg.has_post_processing() {
@@ -288,13 +298,19 @@ pub fn train(
             false => None,
         };
         log.validation(tr.step, epoch, &m, network_only.as_ref(), what)?;
-        Ok(Some(m))
+        Ok(Some(Validation { full: m, network_only }))
     };
     // A fresh run saves its start, so that a crash before the first checkpoint can resume; a
     // resumed run already has that checkpoint (saving it again would only risk it).
     let mut last_ckpt = match &trainer.resumed_from {
         Some(dir) => dir.clone(),
         None => save(trainer)?,
+    };
+    // A fresh run is measured before its first step too: its validation curve starts where
+    // training started.
+    let start = match (&trainer.resumed_from, start_step) {
+        (None, 0) => validate(trainer, 0, "before training (step 0)".into())?,
+        _ => None,
     };
     let mut val = None;
     let mut order = (usize::MAX, Vec::new()); // (epoch, its order of pairs)
@@ -308,7 +324,9 @@ pub fn train(
         if opts.max_minutes.is_some_and(|m| log.minutes() >= m) {
             if step > start_step {
                 last_ckpt = save(trainer)?;
-                val = validate(trainer, step as usize / spe, format!("time limit at step {step}:"))?.or(val);
+                val = validate(trainer, step as usize / spe, format!("time limit at step {step}:"))?
+                    .map(|v| v.full)
+                    .or(val);
             }
             break;
         }
@@ -336,7 +354,7 @@ pub fn train(
             last_ckpt = save(trainer)?;
         }
         if epoch_done || step == end_step {
-            val = validate(trainer, epoch, format!("step {step} epoch {epoch}"))?.or(val);
+            val = validate(trainer, epoch, format!("step {step} epoch {epoch}"))?.map(|v| v.full).or(val);
         }
     }
     if interrupted {
@@ -348,6 +366,7 @@ pub fn train(
         steps: trainer.step,
         epochs: trainer.step as usize / spe,
         checkpoint: last_ckpt,
+        start,
         val,
         interrupted,
     })
