@@ -168,8 +168,8 @@ pub fn run(args: TrainArgs) -> Result<()> {
     let summary = train(&opts, &mut trainer, train_set.as_ref(), val_set.as_deref())?;
     println!("run folder: {}", run_dir.display());
     println!("checkpoint: {} (step {}, epoch {})", summary.checkpoint.display(), summary.steps, summary.epochs);
-    if let Some(m) = summary.val {
-        println!("validation:\n{}", m.table());
+    if let Some(v) = summary.val {
+        println!("validation:\n{}", v.full.table());
     }
     if summary.interrupted {
         std::process::exit(130);

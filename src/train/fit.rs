@@ -68,7 +68,7 @@ pub struct TrainSummary {
     /// The validation before the first step, for a run that started at step 0.
     pub start: Option<Validation>,
     /// The last validation, if the run reached one.
-    pub val: Option<DepthMetrics>,
+    pub val: Option<Validation>,
     pub interrupted: bool,
 }
 
@@ -324,9 +324,7 @@ pub fn train(
         if opts.max_minutes.is_some_and(|m| log.minutes() >= m) {
             if step > start_step {
                 last_ckpt = save(trainer)?;
-                val = validate(trainer, step as usize / spe, format!("time limit at step {step}:"))?
-                    .map(|v| v.full)
-                    .or(val);
+                val = validate(trainer, step as usize / spe, format!("time limit at step {step}:"))?.or(val);
             }
             break;
         }
@@ -354,7 +352,7 @@ pub fn train(
             last_ckpt = save(trainer)?;
         }
         if epoch_done || step == end_step {
-            val = validate(trainer, epoch, format!("step {step} epoch {epoch}"))?.map(|v| v.full).or(val);
+            val = validate(trainer, epoch, format!("step {step} epoch {epoch}"))?.or(val);
         }
     }
     if interrupted {
