@@ -252,8 +252,9 @@ impl RunLog {
 }
 
 /// Trains `trainer` on `train_set` until its epochs (or `opts`' limits) are done, validating on
-/// `val_set` before the first step of a fresh run, at each epoch end and at the last step, logging each step to `metrics.jsonl` and
-/// saving checkpoints at epoch ends, every `checkpoint_every` steps, at the end and on Ctrl-C.
+/// `val_set` before the first step of a fresh run, at each epoch end and at the last step, logging
+/// each step to `metrics.jsonl` and saving checkpoints at epoch ends, every `checkpoint_every`
+/// steps, at the end and on Ctrl-C.
 pub fn train(
     opts: &TrainOptions,
     trainer: &mut Trainer,
