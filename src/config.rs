@@ -91,6 +91,10 @@ pub struct TrainConfig {
     /// this (root mean square of the grey image's horizontal difference, images in [0, 1];
     /// `loss/proxy.rs`): the teacher's matches there pass its left-right check by chance. 0 = off.
     pub proxy_min_texture: f64,
+    /// Where a window repeats within the disparity band (stripes, tiles; `loss/repeated.rs`) and
+    /// the proxy teaches, the proxy alone decides: those pixels leave Eq. 7's photometric term,
+    /// whose second minimum there is as deep as the true one.
+    pub proxy_decides_repeated: bool,
     /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
     /// in pixels, as the proxy term); 0 = off.
     pub lr_consistency: f64,
@@ -146,6 +150,7 @@ impl Default for TrainConfig {
             proxy_unseen_sides: false,
             proxy_teacher: ProxyTeacher::Own,
             proxy_min_texture: 0.0,
+            proxy_decides_repeated: false,
             lr_consistency: 0.0,
             candidate_choice: 0.0,
             census_weight: 0.0,
@@ -317,6 +322,7 @@ impl RunConfig {
             ("proxy_unseen_sides", self.train.proxy_unseen_sides),
             ("proxy_teacher", !own),
             ("proxy_min_texture", self.train.proxy_min_texture > 0.0),
+            ("proxy_decides_repeated", self.train.proxy_decides_repeated),
         ];
         for (key, on) in settings {
             if on && self.train.proxy_weight == 0.0 {

@@ -10,6 +10,8 @@ use hnet::loss::candidates::candidate_choice;
 use hnet::loss::census::census_loss;
 use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
+use hnet::loss::repeated::repeated_in_pairs;
+use hnet::loss::{stereo_loss_by, PhotometricPath};
 use hnet::model::depth::disp_to_pixels;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
@@ -264,6 +266,36 @@ fn the_proxy_term_follows_proxy_full_only_and_proxy_unseen_sides() {
     assert!(coverage > checked.coverage(), "{coverage} vs {}", checked.coverage());
     assert!((coverage - with_sides.coverage()).abs() < 1e-6, "{coverage} vs {}", with_sides.coverage());
     assert!((term - with_sides.loss(&outputs).double_value(&[])).abs() < 1e-4, "{term}");
+}
+
+#[test]
+fn proxy_decides_repeated_takes_taught_stripes_out_of_the_photometric_term() {
+    // A pair of vertical stripes (period 8 px) over a faint texture, 4 px apart: the stripes repeat
+    // within the band, so where the teacher is sure of them the first step's photometric term
+    // leaves them out, exactly as the loss computed here by hand with that mask.
+    let mut cfg = tiny(Variant::HnetPlan);
+    cfg.train.proxy_weight = 0.5;
+    cfg.train.proxy_decides_repeated = true;
+    cfg.validate().unwrap();
+    tch::manual_seed(5);
+    let x = Tensor::arange(100, (tch::Kind::Float, Device::Cpu));
+    let stripes = (x * (2.0 * std::f64::consts::PI / 8.0)).sin().view([1, 1, 1, 100]) * 0.3 + 0.5;
+    let wide = stripes + Tensor::rand([1, 3, 64, 100], (tch::Kind::Float, Device::Cpu)) * 0.1;
+    let (l, r) = (wide.narrow(3, 4, 96).contiguous(), wide.narrow(3, 0, 96).contiguous());
+    let step = first_step(&cfg, None, &l, &r);
+    let (_vs, net) = seeded(&cfg);
+    let (out, teacher) = net.forward_with_teacher(&l, &r, 96, false);
+    let taught = Proxy::new(&teacher, 96, cfg.train.proxy_check_px).mask.gt(0.0);
+    let mask = repeated_in_pairs(&l, &r, cfg.model.disparity_band).logical_and(&taught);
+    let share = mask.to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[]);
+    assert!(share > 0.2, "the teacher should be sure of some stripes: {share}");
+    let outputs = out.loss_disps(cfg.train.scales);
+    let photometric = |m: Option<&Tensor>| {
+        stereo_loss_by(PhotometricPath::for_images(&l, &r), &loss_config(&cfg), &outputs, &l, &r, m).photometric
+    };
+    let (by_hand, everywhere) = (photometric(Some(&mask)), photometric(None));
+    assert!((step.photometric - by_hand).abs() < 1e-5, "{} vs by hand {by_hand}", step.photometric);
+    assert!(by_hand < 0.9 * everywhere, "{by_hand} vs {everywhere} with every pixel");
 }
 
 /// A loss term beyond Eq. 9 that `set` switches on at a weight: the first step logs it (`logged`)

@@ -8,7 +8,7 @@ use crate::eval::metrics::DepthMetrics;
 use crate::image_io::{colorize_inverse, save_rgb, write_bytes_atomic};
 use crate::train::source;
 use crate::train::validate::{constant_median_baseline, predict_metric_depth};
-use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer, Validation};
+use crate::train::{install_interrupt_handler, train, TrainOptions, Trainer};
 use anyhow::{bail, Result};
 use clap::Args;
 use std::path::{Path, PathBuf};
@@ -102,10 +102,7 @@ pub fn run(args: DemoArgs) -> Result<()> {
     // The loop validates at its last step; an interrupted run is measured where it stopped.
     let after = match summary.val {
         Some(v) if !summary.interrupted => v,
-        _ => Validation {
-            full: trainer.validate(val_set.as_ref())?,
-            network_only: Some(trainer.validate_network_only(val_set.as_ref())?),
-        },
+        _ => trainer.validation(val_set.as_ref())?,
     };
     let (after, after_net) = (after.full, after.network_only.unwrap_or(after.full));
     write_metrics(&run_dir.join("metrics_after.json"), &after)?;

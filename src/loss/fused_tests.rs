@@ -16,7 +16,7 @@ fn loss_and_grads(
         .map(|d| (d.narrow(0, 0, d.size()[0] / 2), d.narrow(0, d.size()[0] / 2, d.size()[0] / 2)))
         .collect();
     tch::manual_seed(11); // the same tie-breaking noise for both paths
-    let terms = stereo_loss_by(path, cfg, &pairs, l, r);
+    let terms = stereo_loss_by(path, cfg, &pairs, l, r, None);
     let refs: Vec<&Tensor> = leaves.iter().collect();
     let grads = Tensor::run_backward(&[&terms.total], &refs, false, false);
     (terms.total.double_value(&[]), grads)

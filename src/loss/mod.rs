@@ -9,6 +9,7 @@ pub mod consistency;
 pub mod fused;
 pub mod photometric;
 pub mod proxy;
+pub mod repeated;
 pub mod smoothness;
 
 use crate::image_io::resize_bilinear;
@@ -88,41 +89,55 @@ enum ViewStats {
 /// one output (a scale, or hnet-plan's read-out); `left`, `right` are the un-jittered input
 /// images `[B, 3, H, W]`. Every entry given is used.
 pub fn stereo_loss(cfg: &LossConfig, disps: &[(Tensor, Tensor)], left: &Tensor, right: &Tensor) -> LossTerms {
-    stereo_loss_by(PhotometricPath::for_images(left, right), cfg, disps, left, right)
+    stereo_loss_by(PhotometricPath::for_images(left, right), cfg, disps, left, right, None)
 }
 
-/// [`stereo_loss`] with the photometric error computed by `path`.
+/// [`stereo_loss`] with the photometric error computed by `path`, and, where `left_out
+/// [2B, 1, H, W]` (left views first) is true, no photometric error and no gradient from it (the
+/// pixels count as explained, as auto-masking's do).
 pub fn stereo_loss_by(
     path: PhotometricPath,
     cfg: &LossConfig,
     disps: &[(Tensor, Tensor)],
     left: &Tensor,
     right: &Tensor,
+    left_out: Option<&Tensor>,
 ) -> LossTerms {
     let (h, w) = (left.size()[2], left.size()[3]);
     let mut photo = Tensor::zeros([], (Kind::Float, left.device()));
     let mut smooth = Tensor::zeros([], (Kind::Float, left.device()));
     // Each view's SSIM statistics, and with automasking its identity error, are the same at every
     // output, so they are computed once.
-    let views = [(left, right, Target::Left), (right, left, Target::Right)].map(|(target, source, which)| {
-        let ssim = (path == PhotometricPath::Autograd || cfg.automask).then(|| SsimTarget::new(target));
-        // Pixels the unwarped source already explains (static scene, no parallax) are masked by
-        // taking the minimum with the identity error.
-        let identity = ssim
-            .as_ref()
-            .filter(|_| cfg.automask)
-            .map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
-        let stats = match path {
-            PhotometricPath::Autograd => ViewStats::Autograd(ssim.expect("built for the autograd path")),
-            PhotometricPath::Fused => ViewStats::Fused(FusedView::new(target, source)),
-        };
-        (target, source, which, stats, identity)
-    });
+    let b = left.size()[0];
+    let views =
+        [(left, right, Target::Left, 0), (right, left, Target::Right, b)].map(|(target, source, which, first)| {
+            let ssim = (path == PhotometricPath::Autograd || cfg.automask).then(|| SsimTarget::new(target));
+            // Pixels the unwarped source already explains (static scene, no parallax) are masked by
+            // taking the minimum with the identity error.
+            let identity = ssim
+                .as_ref()
+                .filter(|_| cfg.automask)
+                .map(|t| tch::no_grad(|| photometric_error(t, source, cfg.ssim_weight)));
+            // A left-out pixel's floor is 0: its error is 0, whatever the disparity.
+            let left_out = left_out.map(|m| m.narrow(0, first, b));
+            let stats = match path {
+                PhotometricPath::Autograd => ViewStats::Autograd(ssim.expect("built for the autograd path")),
+                PhotometricPath::Fused => ViewStats::Fused(FusedView::new(target, source)),
+            };
+            (target, source, which, stats, identity, left_out)
+        });
     for (dl, dr) in disps {
-        for (disp, (target, source, which, stats, identity)) in [dl, dr].into_iter().zip(&views) {
+        for (disp, (target, source, which, stats, identity, left_out)) in [dl, dr].into_iter().zip(&views) {
             let px = image_pixels(disp, h, w, cfg.disparity_width.unwrap_or(w));
             // A tiny noise breaks ties with the identity error, drawn afresh for each output.
             let floor = identity.as_ref().map(|id| id + Tensor::randn_like(id) * 1e-5);
+            let floor = match (floor, left_out) {
+                (floor, None) => floor,
+                (Some(floor), Some(m)) => Some(floor.masked_fill(m, 0.0)),
+                (None, Some(m)) => {
+                    Some(Tensor::full([b, 1, h, w], f64::INFINITY, (Kind::Float, left.device())).masked_fill(m, 0.0))
+                }
+            };
             photo += match stats {
                 ViewStats::Autograd(stats) => {
                     let err = photometric_error(stats, &reconstruct(source, &px, *which), cfg.ssim_weight);
@@ -217,6 +232,35 @@ mod tests {
             [("swapped", at(&dr, &dl)), ("left halved", at(&(&dl * 0.5), &dr)), ("right halved", at(&dl, &(&dr * 0.5)))]
         {
             assert!(loss > truth * 1.02, "{what}: {loss} vs truth {truth}");
+        }
+    }
+
+    #[test]
+    fn left_out_pixels_cost_nothing_and_get_no_gradient() {
+        // At a wrong constant disparity every pixel has an error and a gradient, on both paths;
+        // leaving out the left half of the columns takes both away there and nowhere else (but for
+        // the two columns beside the cut, which share SSIM's 3×3 windows with the other half).
+        let (l, r) = pair(4);
+        let one = LossConfig { scales: 1, smoothness: 0.0, ..cfg() };
+        let left_out = Tensor::zeros([2, 1, 16, 48], (Kind::Bool, Device::Cpu));
+        let _ = left_out.narrow(3, 0, 24).fill_(1);
+        for path in [PhotometricPath::Autograd, PhotometricPath::Fused] {
+            let grads = |mask: Option<&Tensor>| {
+                let d = constant_disps(1.0, 48).swap_remove(0);
+                let (dl, dr) = (d.0.set_requires_grad(true), d.1.set_requires_grad(true));
+                let terms = stereo_loss_by(path, &one, &[(dl.shallow_clone(), dr.shallow_clone())], &l, &r, mask);
+                terms.total.backward();
+                (terms.photometric, dl.grad().abs(), dr.grad().abs())
+            };
+            let (all, gl, gr) = grads(None);
+            let (some, ml, mr) = grads(Some(&left_out));
+            assert!(some < 0.7 * all && some > 0.3 * all, "{path:?}: {some} of {all}");
+            for (g, m) in [(gl, ml), (gr, mr)] {
+                assert_eq!(m.narrow(3, 0, 23).max().double_value(&[]), 0.0, "{path:?}");
+                assert!(g.narrow(3, 0, 23).sum(Kind::Float).double_value(&[]) > 0.0, "{path:?}");
+                let kept = (m.narrow(3, 25, 23) - g.narrow(3, 25, 23)).abs().max().double_value(&[]);
+                assert!(kept < 1e-6, "{path:?}: the kept pixels' gradient changed by {kept}");
+            }
         }
     }
 

@@ -45,6 +45,8 @@ pub struct ProxyConfig {
     /// Pixels whose window has less horizontal texture than this are not taught
     /// (`train.proxy_min_texture`; 0 = all are).
     pub min_texture: f64,
+    /// Taught pixels of a repeated pattern leave the photometric term (`train.proxy_decides_repeated`).
+    pub decides_repeated: bool,
 }
 
 /// The teacher's disparities and which of their pixels are confident.

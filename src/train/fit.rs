@@ -2,6 +2,7 @@
 //! schedule, validation at each epoch end, JSON-lines metrics, checkpoints, time limits and Ctrl-C.
 use super::matcher::Matcher;
 use super::trainer::{Batch, StepLoss, Trainer};
+use super::validate::Validation;
 use crate::config::RunConfig;
 use crate::data::augmentation::Augmentation;
 use crate::data::StereoDataset;
@@ -70,14 +71,6 @@ pub struct TrainSummary {
     /// The last validation, if the run reached one.
     pub val: Option<Validation>,
     pub interrupted: bool,
-}
-
-/// One validation pass: the full inference, and the network alone where the network has stages
-/// without trained weights after it.
-#[derive(Clone, Copy, Debug)]
-pub struct Validation {
-    pub full: DepthMetrics,
-    pub network_only: Option<DepthMetrics>,
 }
 
 /// Learning rate at `epoch`: `lr`, multiplied by `lr_decay` from `lr_decay_epoch` on.
@@ -293,13 +286,9 @@ pub fn train(
     let save = |tr: &Trainer| tr.save(&opts.run_dir, tr.step as usize / spe);
     let validate = |tr: &Trainer, epoch: usize, what: String| -> Result<Option<Validation>> {
         let Some(v) = val_set else { return Ok(None) };
-        let m = tr.validate(v)?;
-        let network_only = match tr.net.cfg.has_post_processing() {
-            true => Some(tr.validate_network_only(v)?),
-            false => None,
-        };
-        log.validation(tr.step, epoch, &m, network_only.as_ref(), what)?;
-        Ok(Some(Validation { full: m, network_only }))
+        let m = tr.validation(v)?;
+        log.validation(tr.step, epoch, &m.full, m.network_only.as_ref(), what)?;
+        Ok(Some(m))
     };
     // A fresh run saves its start, so that a crash before the first checkpoint can resume; a
     // resumed run already has that checkpoint (saving it again would only risk it).

@@ -10,7 +10,6 @@ pub mod source;
 pub mod trainer;
 pub mod validate;
 
-pub use fit::{
-    default_run_dir, install_interrupt_handler, refuse_existing_run, train, TrainOptions, TrainSummary, Validation,
-};
+pub use fit::{default_run_dir, install_interrupt_handler, refuse_existing_run, train, TrainOptions, TrainSummary};
 pub use trainer::{Batch, StepLoss, Trainer};
+pub use validate::Validation;

@@ -3,16 +3,16 @@
 use super::adam::Adam;
 use super::checkpoint;
 use super::matcher::Matcher;
-use super::validate::{validate, validate_with};
+use super::validate::{validate, validate_with, Validation};
 use crate::checkpoint::{CheckpointMeta, MODEL_FILE, OPTIMIZER_FILE};
 use crate::config::RunConfig;
 use crate::data::StereoDataset;
-use crate::eval::metrics::DepthMetrics;
 use crate::loss::candidates::candidate_choice;
 use crate::loss::census::census_loss;
 use crate::loss::consistency::lr_consistency;
 use crate::loss::proxy::{Proxy, ProxyConfig, ProxyTeacher};
-use crate::loss::{stereo_loss, LossConfig};
+use crate::loss::repeated::repeated_in_pairs;
+use crate::loss::{stereo_loss_by, LossConfig, PhotometricPath};
 use crate::model::depth::disp_to_pixels;
 use crate::model::memory::{available_bytes, check_fits};
 use crate::model::{HNet, Mode};
@@ -84,7 +84,14 @@ pub fn train_step(
         }
     };
     let disps = out.loss_disps(loss_cfg.scales);
-    let mut terms = time("loss", || stereo_loss(loss_cfg, &disps, &batch.left, &batch.right));
+    // Pixels of a repeated pattern that the proxy teaches are left to it alone.
+    let left_out = proxy.as_ref().filter(|(p, _)| p.decides_repeated).map(|(_, teacher)| {
+        let repeated = time("loss", || repeated_in_pairs(&batch.left, &batch.right, net.cfg.disparity_band));
+        repeated.logical_and(&teacher.mask.gt(0.0))
+    });
+    let path = PhotometricPath::for_images(&batch.left, &batch.right);
+    let mut terms =
+        time("loss", || stereo_loss_by(path, loss_cfg, &disps, &batch.left, &batch.right, left_out.as_ref()));
     let proxy = proxy.map(|(p, teacher)| {
         // The full-resolution output is the first of the outputs.
         let mut term = teacher.loss(if p.full_only { &disps[..1] } else { &disps });
@@ -143,6 +150,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         unseen_sides: cfg.train.proxy_unseen_sides,
         teacher: cfg.train.proxy_teacher,
         min_texture: cfg.train.proxy_min_texture,
+        decides_repeated: cfg.train.proxy_decides_repeated,
     });
     LossConfig {
         ssim_weight: cfg.train.ssim_weight,
@@ -274,20 +282,16 @@ impl Trainer {
         Ok(loss)
     }
 
-    /// The depth metrics of the network as it is now on `data` (at the training size).
-    pub fn validate(&self, data: &dyn StereoDataset) -> Result<DepthMetrics> {
-        validate(&self.net, self.device(), data, (self.cfg.train.height, self.cfg.train.width))
-    }
-
-    /// [`Self::validate`] with only the stages that have trained weights (`--network-only`).
-    pub fn validate_network_only(&self, data: &dyn StereoDataset) -> Result<DepthMetrics> {
-        validate_with(
-            &self.net,
-            &self.net.cfg.network_only(),
-            self.device(),
-            data,
-            (self.cfg.train.height, self.cfg.train.width),
-        )
+    /// One validation pass of the network as it is now on `data` (at the training size): the full
+    /// inference, and the network alone where stages without trained weights follow it.
+    pub fn validation(&self, data: &dyn StereoDataset) -> Result<Validation> {
+        let size = (self.cfg.train.height, self.cfg.train.width);
+        let full = validate(&self.net, self.device(), data, size)?;
+        let network_only = match self.net.cfg.has_post_processing() {
+            true => Some(validate_with(&self.net, &self.net.cfg.network_only(), self.device(), data, size)?),
+            false => None,
+        };
+        Ok(Validation { full, network_only })
     }
 
     /// A checkpoint of the run as it is now, `epoch` epochs in, under `run_dir`.

@@ -10,6 +10,14 @@ use tch::{Device, Tensor};
 
 pub use crate::eval::protocol::{MAX_DEPTH, MIN_DEPTH};
 
+/// One validation pass: the full inference, and the network alone where the network has stages
+/// without trained weights after it.
+#[derive(Clone, Copy, Debug)]
+pub struct Validation {
+    pub full: DepthMetrics,
+    pub network_only: Option<DepthMetrics>,
+}
+
 /// Metric depth of the left view `[H, W]` for a pair `[3, H, W]` through the stages of `stages`
 /// (the network's config or [`crate::config::ModelConfig::network_only`]): the images are resized to the
 /// network's input `size` (h, w), and the disparity back to H×W before conversion.
