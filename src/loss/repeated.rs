@@ -1,7 +1,7 @@
 //! Pixels of a repeated pattern (stripes, tiles, checkerboards): where a window matches its own
 //! row again at another shift inside the disparity band, Eq. 7's photometric error has a second
 //! minimum as deep as the true one, and view synthesis cannot tell the two apart. Training can
-//! leave such pixels out of the photometric term (`train.photometric_skips_repeated`) and let the
+//! leave such pixels out of the photometric term (`train.proxy_decides_repeated`) and let the
 //! proxy's confident matches teach them. The test is the one `scripts/accuracy.py --breakdown`
 //! counts with.
 use crate::model::plan::window::horizontal_texture;
