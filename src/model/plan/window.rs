@@ -8,11 +8,19 @@ pub fn unit_vectors(feats: &Tensor) -> Tensor {
 }
 
 /// The mean of `t [N, C, H, W]` over each `window`×`window` neighbourhood (those cut by the
-/// border average what they hold); 1 = `t` itself.
+/// border average what they hold); 1 = `t` itself. Taken as a row's mean, then a column's: a cut
+/// window is still a rectangle, so this is the 2-D mean at 2k instead of k² reads a pixel.
 pub fn box_mean(t: Tensor, window: i64) -> Tensor {
     match window {
         1 => t,
-        k => t.avg_pool2d([k, k], [1, 1], [k / 2, k / 2], false, false, None::<i64>),
+        k => t.avg_pool2d([1, k], [1, 1], [0, k / 2], false, false, None::<i64>).avg_pool2d(
+            [k, 1],
+            [1, 1],
+            [k / 2, 0],
+            false,
+            false,
+            None::<i64>,
+        ),
     }
 }
 
@@ -35,6 +43,24 @@ pub fn horizontal_texture(images: &Tensor, window: i64) -> Tensor {
 mod tests {
     use super::*;
     use tch::Device;
+
+    #[test]
+    fn box_mean_is_the_mean_of_what_each_window_holds_by_hand() {
+        let o = (Kind::Float, Device::Cpu);
+        let t = Tensor::arange(20, o).view([1, 1, 4, 5]).square();
+        let mean = box_mean(t.shallow_clone(), 3);
+        let at = |y: i64, x: i64| t.double_value(&[0, 0, y, x]);
+        for (y, x) in [(0, 0), (1, 2), (3, 4), (2, 0)] {
+            let cells: Vec<f64> = (y - 1..=y + 1)
+                .flat_map(|j| (x - 1..=x + 1).map(move |i| (j, i)))
+                .filter(|&(j, i)| (0..4).contains(&j) && (0..5).contains(&i))
+                .map(|(j, i)| at(j, i))
+                .collect();
+            let by_hand = cells.iter().sum::<f64>() / cells.len() as f64;
+            let got = mean.double_value(&[0, 0, y, x]);
+            assert!((got - by_hand).abs() < 1e-4, "({y}, {x}): {got} vs {by_hand}");
+        }
+    }
 
     #[test]
     fn horizontal_texture_sees_columns_change_and_not_rows() {
