@@ -8,7 +8,10 @@
 //! The equality is wrong where the other camera does not see the pixel: there the other view sees
 //! a nearer surface, d_other(match) > d. The `visibility` form asks only for what holds at every
 //! pixel, d ≤ d_other(match) (a point nearer than what the other camera sees at its match would
-//! hide it), so the true maps cost nothing and a halo of the occluder's disparity does.
+//! hide it), so the true maps cost nothing and a halo of the occluder's disparity does. Its
+//! gradient moves the pixel alone, not the other view's map at its match: that map is seen by the
+//! camera whose pixel it is, and the photometric term holds it there, where a halo's pixels are
+//! hidden and the photometric term misleads them.
 use super::image_pixels;
 use crate::model::plan::consistency::outside_other_view;
 use crate::warp::{reconstruct, Target};
@@ -24,7 +27,7 @@ pub enum LrConsistencyForm {
     #[default]
     Equal,
     /// max(0, d − d_other(match)): no pixel is nearer than what the other camera sees there,
-    /// which pixels hidden from the other camera satisfy too.
+    /// which pixels hidden from the other camera satisfy too; d_other gets no gradient.
     Visibility,
 }
 
@@ -43,11 +46,15 @@ pub fn lr_consistency(
     for (dl, dr) in disps {
         let [pl, pr] = [dl, dr].map(|d| image_pixels(d, h, w, disparity_width));
         let seen = outside_other_view(&Tensor::cat(&[&pl, &pr], 0)).logical_not().to_kind(Kind::Float);
-        let gap =
-            Tensor::cat(&[&pl - reconstruct(&pr, &pl, Target::Left), &pr - reconstruct(&pl, &pr, Target::Right)], 0);
+        let gap = |other_l: &Tensor, other_r: &Tensor| {
+            Tensor::cat(
+                &[&pl - reconstruct(other_r, &pl, Target::Left), &pr - reconstruct(other_l, &pr, Target::Right)],
+                0,
+            )
+        };
         let cost = match form {
-            LrConsistencyForm::Equal => gap.abs(),
-            LrConsistencyForm::Visibility => gap.relu(),
+            LrConsistencyForm::Equal => gap(&pl, &pr).abs(),
+            LrConsistencyForm::Visibility => gap(&pl.detach(), &pr.detach()).relu(),
         };
         total += (cost * &seen).sum(Kind::Float) / seen.sum(Kind::Float).clamp_min(1.0);
     }
@@ -116,18 +123,29 @@ mod tests {
 
     #[test]
     fn the_gradient_reaches_both_views() {
-        for form in [Equal, Visibility] {
-            let left = row(|_| 2.0).set_requires_grad(true);
-            let right = row(|x| 3.0 + 0.1 * x as f64).set_requires_grad(true);
-            let coarse = left.avg_pool2d([1, 2], [1, 2], [0, 0], false, true, None);
-            let outputs = [(left.shallow_clone(), right.shallow_clone()), (coarse, right.shallow_clone())];
-            lr_consistency(&outputs, 1, W, W, form).backward();
-            for (name, t) in [("left", &left), ("right", &right)] {
-                assert!(
-                    t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0,
-                    "{form:?}: no gradient to the {name} view"
-                );
-            }
+        let left = row(|_| 2.0).set_requires_grad(true);
+        let right = row(|x| 3.0 + 0.1 * x as f64).set_requires_grad(true);
+        let coarse = left.avg_pool2d([1, 2], [1, 2], [0, 0], false, true, None);
+        let outputs = [(left.shallow_clone(), right.shallow_clone()), (coarse, right.shallow_clone())];
+        lr_consistency(&outputs, 1, W, W, Equal).backward();
+        for (name, t) in [("left", &left), ("right", &right)] {
+            assert!(t.grad().abs().sum(Kind::Float).double_value(&[]) > 0.0, "no gradient to the {name} view");
         }
+    }
+
+    #[test]
+    fn the_visibility_form_moves_the_nearer_pixel_alone() {
+        // Left 2 px, right 3 px + a slope: only the right view's pixels read nearer than the
+        // left view at their match. They move back; the left view, the reference, does not.
+        let left = row(|_| 2.0).set_requires_grad(true);
+        let right = row(|x| 3.0 + 0.1 * x as f64).set_requires_grad(true);
+        lr_consistency(&[(left.shallow_clone(), right.shallow_clone())], 1, W, W, Visibility).backward();
+        let grad = |t: &Tensor| t.grad().abs().sum(Kind::Float).double_value(&[]);
+        assert!(grad(&right) > 0.0, "the nearer view gets no gradient");
+        assert_eq!(grad(&left), 0.0, "the reference view moved");
+        assert!(
+            right.grad().max().double_value(&[]) > 0.0,
+            "a nearer pixel should move back (its gradient is positive)"
+        );
     }
 }
