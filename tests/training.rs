@@ -296,6 +296,12 @@ fn proxy_decides_repeated_takes_taught_stripes_out_of_the_photometric_term() {
     let (by_hand, everywhere) = (photometric(Some(&mask)), photometric(None));
     assert!((step.photometric - by_hand).abs() < 1e-5, "{} vs by hand {by_hand}", step.photometric);
     assert!(by_hand < 0.9 * everywhere, "{by_hand} vs {everywhere} with every pixel");
+    // A batch that carries where its images repeat (as the loader does with a matcher) is read,
+    // not searched again: marked nowhere, no pixel leaves the photometric term.
+    let (vs, net) = seeded(&cfg);
+    let batch = Batch { repeated: Some(mask.zeros_like()), ..Batch::plain(&l, &r) };
+    let carried = train_step(&net, None, &mut Adam::new(&vs, 1e-4), &loss_config(&cfg), &batch).unwrap();
+    assert!((carried.photometric - everywhere).abs() < 1e-5, "{} vs {everywhere}", carried.photometric);
 }
 
 /// A loss term beyond Eq. 9 that `set` switches on at a weight: the first step logs it (`logged`)
@@ -344,7 +350,9 @@ fn train_lr_consistency_form_visibility_adds_the_one_sided_term() {
     check_added_term(
         |cfg, w| {
             cfg.train.lr_consistency = w;
-            cfg.train.lr_consistency_form = LrConsistencyForm::Visibility;
+            if w > 0.0 {
+                cfg.train.lr_consistency_form = LrConsistencyForm::Visibility;
+            }
         },
         |step| step.lr_consistency,
         |out, _, _| {
@@ -492,6 +500,50 @@ fn a_pair_s_taught_disparities_follow_its_flip_and_shift() {
             assert!(close > 0.7, "{applied:?}, view {view}: only {close} of the sure pixels agree within 1 px");
         }
     }
+}
+
+#[test]
+fn a_pair_s_repeated_pattern_follows_its_flip_and_shift() {
+    // Where a pair's images repeat is found once, before augmentation, and carried through the
+    // flip and the shift as the taught disparities are. On the augmented pair itself the test
+    // finds the same pixels: all of them after a flip (a mirrored row repeats as the row does);
+    // after a shift, all of the left view and of the right view away from its sides: the columns
+    // within the band of its right side, where the shifted view repeats its last column, and the
+    // half window at its left side, which the test leaves out and the shift brought in.
+    use hnet::data::augmentation::{shift_left, Applied};
+    let (h, w) = (64, 96);
+    tch::manual_seed(5);
+    let x = Tensor::arange(w + 4, (tch::Kind::Float, Device::Cpu));
+    let stripes = (x * (2.0 * std::f64::consts::PI / 8.0)).sin().view([1, 1, w + 4]) * 0.3 + 0.5;
+    let wide = stripes + Tensor::rand([3, h, w + 4], (tch::Kind::Float, Device::Cpu)) * 0.1;
+    let (l, r) = (wide.narrow(2, 4, w).contiguous(), wide.narrow(2, 0, w).contiguous());
+    let matcher = Matcher::new(0, Device::Cpu);
+    let kept = matcher.repeated_pair(0, &l, &r);
+    assert_eq!(kept.size(), [2, 1, h, w]);
+    let share = |m: &Tensor| m.to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[]);
+    assert!(share(&kept) > 0.3, "the stripes should repeat: {}", share(&kept));
+    let band = hnet::model::plan::band::band_pixels(matcher.disparity_band(), w).unwrap();
+    for applied in [Applied { flipped: true, shift: 0 }, Applied { flipped: false, shift: 6 }] {
+        let (al, ar) = match applied.flipped {
+            true => (r.flip([2]), l.flip([2])),
+            false => (l.shallow_clone(), r.shallow_clone()),
+        };
+        let ar = shift_left(&ar, applied.shift);
+        let direct = repeated_in_pairs(&al.unsqueeze(0), &ar.unsqueeze(0), matcher.disparity_band());
+        let carried = applied.disparities(&kept.to_kind(tch::Kind::Float), 0.0).gt(0.5);
+        let (first, last) = match applied.shift {
+            0 => (0, w),
+            k => (hnet::loss::repeated::WINDOW / 2, w - band - k),
+        };
+        let differ = |view: i64| {
+            let cols = |m: &Tensor| m.get(view).narrow(2, first, last - first);
+            share(&cols(&direct).ne_tensor(&cols(&carried)))
+        };
+        assert_eq!(differ(0), 0.0, "{applied:?}: the left view's repeated pixels moved");
+        assert_eq!(differ(1), 0.0, "{applied:?}: the right view's repeated pixels moved");
+    }
+    // Asked again, the pair's answer is the kept one.
+    assert!(matcher.repeated_pair(0, &l.zeros_like(), &r.zeros_like()).equal(&kept));
 }
 
 #[test]

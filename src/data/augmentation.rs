@@ -26,6 +26,9 @@ pub struct Batch {
     /// The proxy teacher's disparities of these pairs `[2B, 1, H, W]` (left views first), when
     /// the loader already has them; otherwise the training step asks the teacher.
     pub teacher: Option<Tensor>,
+    /// Where these pairs' images repeat within the band `[2B, 1, H, W]` (`loss/repeated.rs`), when
+    /// the loader already has it; otherwise the training step finds it, if it needs it.
+    pub repeated: Option<Tensor>,
 }
 
 /// What [`Augmentation::apply`] did to one pair's geometry; colour jitter moves no disparity.
@@ -62,6 +65,7 @@ impl Batch {
             left_in: left.shallow_clone(),
             right_in: right.shallow_clone(),
             teacher: None,
+            repeated: None,
         }
     }
 }
@@ -92,7 +96,7 @@ impl Augmentation {
             Some((b, c, s)) => (color_jitter(&left, b, c, s), color_jitter(&right, b, c, s)),
             None => (left.shallow_clone(), right.shallow_clone()),
         };
-        (Batch { left, right, left_in, right_in, teacher: None }, Applied { flipped, shift })
+        (Batch { left, right, left_in, right_in, teacher: None, repeated: None }, Applied { flipped, shift })
     }
 }
 

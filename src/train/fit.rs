@@ -17,7 +17,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
-use tch::{Device, Tensor};
+use tch::{Device, Kind, Tensor};
 
 static INTERRUPTED: AtomicBool = AtomicBool::new(false);
 
@@ -94,7 +94,8 @@ fn epoch_order(n: usize, seed: u64, epoch: usize) -> Vec<usize> {
 
 /// Batch `step` of the epoch in `order`, augmented. With a matcher, each pair's teacher
 /// disparities (taught once per pair, [`Matcher::teach_pair`]) are carried through the
-/// augmentation into the batch.
+/// augmentation into the batch, and so is where its images repeat when the proxy decides there
+/// (`train.proxy_decides_repeated`, [`Matcher::repeated_pair`]).
 fn load_batch(
     data: &dyn StereoDataset,
     order: &[usize],
@@ -110,6 +111,7 @@ fn load_batch(
     let within = (step as usize) % spe;
     let (mut l, mut r, mut li, mut ri) = (vec![], vec![], vec![], vec![]);
     let (mut teach_l, mut teach_r) = (vec![], vec![]);
+    let (mut repeat_l, mut repeat_r) = (vec![], vec![]);
     for k in 0..t.batch_size as usize {
         let idx = order[(within * t.batch_size as usize + k) % order.len()];
         let pair = data.get(idx).with_context(|| format!("loading training pair {idx}"))?;
@@ -121,6 +123,12 @@ fn load_batch(
             let d = applied.disparities(&taught, pixels_to_disp(1.0, t.width));
             teach_l.push(d.get(0));
             teach_r.push(d.get(1));
+            if t.proxy_decides_repeated {
+                let repeated = m.repeated_pair(idx, &left, &right).to_kind(Kind::Float);
+                let carried = applied.disparities(&repeated, 0.0).gt(0.5);
+                repeat_l.push(carried.get(0));
+                repeat_r.push(carried.get(1));
+            }
         }
         l.push(a.left);
         r.push(a.right);
@@ -129,7 +137,8 @@ fn load_batch(
     }
     let st = |v: Vec<Tensor>| Tensor::stack(&v, 0).to_device(device);
     let teacher = matcher.map(|_| Tensor::cat(&[st(teach_l), st(teach_r)], 0));
-    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri), teacher })
+    let repeated = (!repeat_l.is_empty()).then(|| Tensor::cat(&[st(repeat_l), st(repeat_r)], 0));
+    Ok(Batch { left: st(l), right: st(r), left_in: st(li), right_in: st(ri), teacher, repeated })
 }
 
 /// Steps of one epoch: the config's, or one pass over `n` distinct pairs.

@@ -6,6 +6,7 @@
 //! (`docs/hnet-plan.md`), better than SGBM.
 use crate::config::{ModelConfig, RunConfig, Variant};
 use crate::loss::proxy::ProxyTeacher;
+use crate::loss::repeated::repeated_in_pairs;
 use crate::model::HNet;
 use std::cell::RefCell;
 use std::collections::HashMap;
@@ -22,13 +23,27 @@ pub struct Matcher {
     cache: RefCell<Taught>,
 }
 
-/// The disparities the matcher gave each training pair, by the pair's index and `fill`.
+/// The disparities the matcher gave each training pair, by the pair's index and `fill`, and where
+/// each pair's images repeat within the band, by its index.
 #[derive(Default)]
 struct Taught {
     pairs: HashMap<(usize, bool), Tensor>,
+    repeated: HashMap<usize, Tensor>,
     bytes: i64,
     /// Pairs taught, cached or not (what the cache saves is the rest of the draws).
     runs: usize,
+}
+
+impl Taught {
+    /// Whether `t` fits in what [`CACHE_BYTES`] leave; if so, it is counted in.
+    fn room_for(&mut self, t: &Tensor) -> bool {
+        let bytes = (t.numel() * t.kind().elt_size_in_bytes()) as i64;
+        let fits = self.bytes + bytes <= CACHE_BYTES;
+        if fits {
+            self.bytes += bytes;
+        }
+        fits
+    }
 }
 
 impl Matcher {
@@ -77,19 +92,34 @@ impl Matcher {
         let d = self.teach(&left, &right, disparity_width, fill);
         let mut cache = self.cache.borrow_mut();
         cache.runs += 1;
-        let bytes = (d.numel() * d.kind().elt_size_in_bytes()) as i64;
-        if cache.bytes + bytes <= CACHE_BYTES {
-            cache.bytes += bytes;
+        if cache.room_for(&d) {
             cache.pairs.insert((index, fill), d.shallow_clone());
         }
         d
+    }
+
+    /// Where training pair `index`'s images repeat within the band the matcher matches in
+    /// (`loss::repeated::repeated_in_pairs` of `left`, `right` `[3, H, W]` before augmentation):
+    /// `[2, 1, H, W]`, left view first. It depends on the pair alone, so it is found once and kept
+    /// as [`Self::teach_pair`]'s answers are; the augmentation carries it as it carries those.
+    pub fn repeated_pair(&self, index: usize, left: &Tensor, right: &Tensor) -> Tensor {
+        if let Some(r) = self.cache.borrow().repeated.get(&index) {
+            return r.shallow_clone();
+        }
+        let r = repeated_in_pairs(&left.unsqueeze(0), &right.unsqueeze(0), self.disparity_band());
+        let mut cache = self.cache.borrow_mut();
+        if cache.room_for(&r) {
+            cache.repeated.insert(index, r.shallow_clone());
+        }
+        r
     }
 
     /// Matches within `band` (`model.disparity_band`, a fraction of the input width), as the
     /// network it teaches does: on crops narrower than the pair, the same band in the pair's pixels.
     pub fn set_disparity_band(&mut self, band: f64) {
         self.net.set_disparity_band(band);
-        self.cache.borrow_mut().pairs.clear();
+        let mut cache = self.cache.borrow_mut();
+        (cache.pairs, cache.repeated, cache.bytes) = (HashMap::new(), HashMap::new(), 0);
     }
 
     /// The band it matches within (`model.disparity_band`).

@@ -86,7 +86,10 @@ pub fn train_step(
     let disps = out.loss_disps(loss_cfg.scales);
     // Pixels of a repeated pattern that the proxy teaches are left to it alone.
     let left_out = proxy.as_ref().filter(|(p, _)| p.decides_repeated).map(|(_, teacher)| {
-        let repeated = time("loss", || repeated_in_pairs(&batch.left, &batch.right, net.cfg.disparity_band));
+        let repeated = match &batch.repeated {
+            Some(r) => r.shallow_clone(),
+            None => time("loss", || repeated_in_pairs(&batch.left, &batch.right, net.cfg.disparity_band)),
+        };
         repeated.logical_and(&teacher.mask.gt(0.0))
     });
     let path = PhotometricPath::for_images(&batch.left, &batch.right);
