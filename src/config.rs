@@ -2,7 +2,6 @@
 //! rows), and optional `model`, `train` and `data` sections whose keys override the variant's preset
 //! and the training defaults. Unknown keys are errors that name the key and the file.
 use crate::data::spec::DataSource;
-use crate::loss::consistency::LrConsistencyForm;
 use crate::loss::proxy::ProxyTeacher;
 use crate::loss::smoothness::SmoothnessOrder;
 use anyhow::{bail, Context, Result};
@@ -99,10 +98,6 @@ pub struct TrainConfig {
     /// Weight of the left-right disparity consistency loss (Godard et al. 2017, `loss/consistency.rs`;
     /// in pixels, as the proxy term); 0 = off.
     pub lr_consistency: f64,
-    /// What that term asks: `equal` (Godard et al.: each view's disparity equals the other's at
-    /// its match) or `visibility` (no pixel is nearer than what the other camera sees at its
-    /// match, which pixels hidden from the other camera satisfy too; `loss/consistency.rs`).
-    pub lr_consistency_form: LrConsistencyForm,
     /// Weight of the candidate-choice loss that teaches `model.fine_features` to choose among
     /// propagation's candidates as their photometric errors do (`loss/candidates.rs`); 0 = off.
     pub candidate_choice: f64,
@@ -157,7 +152,6 @@ impl Default for TrainConfig {
             proxy_min_texture: 0.0,
             proxy_decides_repeated: false,
             lr_consistency: 0.0,
-            lr_consistency_form: LrConsistencyForm::Equal,
             candidate_choice: 0.0,
             census_weight: 0.0,
             refinement_lr_scale: 1.0,
@@ -334,9 +328,6 @@ impl RunConfig {
             if on && self.train.proxy_weight == 0.0 {
                 bail!("train.{key} is a setting of proxy supervision: set train.proxy_weight");
             }
-        }
-        if self.train.lr_consistency_form != LrConsistencyForm::Equal && self.train.lr_consistency == 0.0 {
-            bail!("train.lr_consistency_form is a setting of the left-right term: set train.lr_consistency");
         }
         if self.train.synthetic_baseline_min < 1.0 && self.data != DataSource::Synthetic {
             bail!("train.synthetic_baseline_min draws the synthetic world's rigs; the data here is {}", self.data);

@@ -103,8 +103,6 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet-plan","train":{"proxy_decides_repeated":true}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet-plan","train":{"proxy_weight":0.5,"proxy_min_texture":-0.1}}"#, "train.proxy_min_texture"),
         (r#"{"variant":"hnet","train":{"smoothness_order":"third"}}"#, "smoothness_order"),
-        (r#"{"variant":"hnet","train":{"lr_consistency":0.1,"lr_consistency_form":"both"}}"#, "lr_consistency_form"),
-        (r#"{"variant":"hnet","train":{"lr_consistency_form":"visibility"}}"#, "train.lr_consistency"),
         (r#"{"variant":"hnet-plan","model":{"window_min_texture":0.9}}"#, "model.window_min_texture"),
         (
             r#"{"variant":"hnet-plan","model":{"window_min_texture":0.01,"refine_image_patch":0,"propagation_rounds":0}}"#,

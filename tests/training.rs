@@ -8,7 +8,7 @@ use hnet::data::{StereoDataset, StereoPair};
 use hnet::inference::load_model;
 use hnet::loss::candidates::candidate_choice;
 use hnet::loss::census::census_loss;
-use hnet::loss::consistency::{lr_consistency, LrConsistencyForm};
+use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
 use hnet::loss::repeated::repeated_in_pairs;
 use hnet::loss::{stereo_loss_by, PhotometricPath};
@@ -338,31 +338,8 @@ fn train_lr_consistency_adds_the_left_right_term_of_the_network_s_outputs() {
     check_added_term(
         |cfg, w| cfg.train.lr_consistency = w,
         |step| step.lr_consistency,
-        |out, _, _| lr_consistency(&out.loss_disps(scales), 64, 96, 96, LrConsistencyForm::Equal).double_value(&[]),
+        |out, _, _| lr_consistency(&out.loss_disps(scales), 64, 96, 96).double_value(&[]),
         1e-3,
-    );
-}
-
-#[test]
-fn train_lr_consistency_form_visibility_adds_the_one_sided_term() {
-    // A fresh network reads some pixels nearer than the other view at their match.
-    let scales = tiny(Variant::Backbone).train.scales;
-    check_added_term(
-        |cfg, w| {
-            cfg.train.lr_consistency = w;
-            if w > 0.0 {
-                cfg.train.lr_consistency_form = LrConsistencyForm::Visibility;
-            }
-        },
-        |step| step.lr_consistency,
-        |out, _, _| {
-            let disps = out.loss_disps(scales);
-            let one_sided = lr_consistency(&disps, 64, 96, 96, LrConsistencyForm::Visibility).double_value(&[]);
-            let equal = lr_consistency(&disps, 64, 96, 96, LrConsistencyForm::Equal).double_value(&[]);
-            assert!(one_sided < equal, "the one-sided gap {one_sided} should be below the two-sided {equal}");
-            one_sided
-        },
-        1e-4,
     );
 }
 

@@ -41,7 +41,6 @@ fn fused_value_and_gradient_match_autograd() {
                 disparity_width: None,
                 proxy: None,
                 lr_consistency: 0.0,
-                lr_consistency_form: crate::loss::consistency::LrConsistencyForm::Equal,
                 candidate_choice: 0.0,
                 census: 0.0,
             };

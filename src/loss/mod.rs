@@ -39,8 +39,6 @@ pub struct LossConfig {
     pub proxy: Option<proxy::ProxyConfig>,
     /// Weight of the left-right disparity consistency term (`consistency.rs`, in pixels); 0 = off.
     pub lr_consistency: f64,
-    /// What the left-right term asks (`consistency.rs`).
-    pub lr_consistency_form: consistency::LrConsistencyForm,
     /// Weight of the candidate-choice loss of the learned full-resolution features
     /// (`candidates.rs`); 0 = off.
     pub candidate_choice: f64,
@@ -182,7 +180,6 @@ mod tests {
             disparity_width: None,
             proxy: None,
             lr_consistency: 0.0,
-            lr_consistency_form: consistency::LrConsistencyForm::Equal,
             candidate_choice: 0.0,
             census: 0.0,
         }

@@ -107,7 +107,7 @@ pub fn train_step(
     });
     let consistency = (loss_cfg.lr_consistency > 0.0).then(|| {
         let (h, w) = (batch.left.size()[2], batch.left.size()[3]);
-        let term = time("loss", || lr_consistency(&disps, h, w, width, loss_cfg.lr_consistency_form));
+        let term = time("loss", || lr_consistency(&disps, h, w, width));
         terms.total = &terms.total + &term * loss_cfg.lr_consistency;
         term.double_value(&[])
     });
@@ -164,7 +164,6 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         disparity_width: None,
         proxy,
         lr_consistency: cfg.train.lr_consistency,
-        lr_consistency_form: cfg.train.lr_consistency_form,
         candidate_choice: cfg.train.candidate_choice,
         census: cfg.train.census_weight,
     }
