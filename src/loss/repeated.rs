@@ -4,7 +4,7 @@
 //! leave such pixels out of the photometric term (`train.proxy_decides_repeated`) and let the
 //! proxy's confident matches teach them. The test is the one `scripts/accuracy.py --breakdown`
 //! counts with.
-use crate::model::plan::window::{box_mean, horizontal_texture};
+use crate::model::plan::window::horizontal_texture;
 use tch::{Kind, Tensor};
 
 /// Side of the window whose self-similarity is measured.
@@ -68,9 +68,18 @@ pub fn repeated_pattern(images: &Tensor, band_px: i64, left_view: bool) -> Tenso
     horizontal_texture(images, 5).ge(FLAT).logical_and(&second_peak)
 }
 
-/// The mean over each [`WINDOW`]² window.
+/// The mean over each [`WINDOW`]² window, as two 1-D means (a row's, then a column's): the same
+/// as one 2-D mean, windows cut by the border included, at a fraction of the cost.
 fn window_mean(t: &Tensor) -> Tensor {
-    box_mean(t.shallow_clone(), WINDOW)
+    let (k, r) = (WINDOW, WINDOW / 2);
+    t.avg_pool2d([1, k], [1, 1], [0, r], false, false, None::<i64>).avg_pool2d(
+        [k, 1],
+        [1, 1],
+        [r, 0],
+        false,
+        false,
+        None::<i64>,
+    )
 }
 
 /// [`repeated_pattern`] of a pair batch laid out as the loss's views, `[2B, 1, H, W]` (left

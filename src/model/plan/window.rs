@@ -8,19 +8,11 @@ pub fn unit_vectors(feats: &Tensor) -> Tensor {
 }
 
 /// The mean of `t [N, C, H, W]` over each `window`×`window` neighbourhood (those cut by the
-/// border average what they hold); 1 = `t` itself. Taken as a row's mean, then a column's: a cut
-/// window is still a rectangle, so this is the 2-D mean at 2k instead of k² reads a pixel.
+/// border average what they hold); 1 = `t` itself.
 pub fn box_mean(t: Tensor, window: i64) -> Tensor {
     match window {
         1 => t,
-        k => t.avg_pool2d([1, k], [1, 1], [0, k / 2], false, false, None::<i64>).avg_pool2d(
-            [k, 1],
-            [1, 1],
-            [k / 2, 0],
-            false,
-            false,
-            None::<i64>,
-        ),
+        k => t.avg_pool2d([k, k], [1, 1], [k / 2, k / 2], false, false, None::<i64>),
     }
 }
 
