@@ -495,18 +495,19 @@ fn a_pair_s_repeated_pattern_follows_its_flip_and_shift() {
     let wide = stripes + Tensor::rand([3, h, w + 4], (tch::Kind::Float, Device::Cpu)) * 0.1;
     let (l, r) = (wide.narrow(2, 4, w).contiguous(), wide.narrow(2, 0, w).contiguous());
     let matcher = Matcher::new(0, Device::Cpu);
-    let kept = matcher.repeated_pair(0, &l, &r);
+    let band_share = matcher.disparity_band();
+    let kept = matcher.repeated_pair(0, &l, &r, band_share);
     assert_eq!(kept.size(), [2, 1, h, w]);
     let share = |m: &Tensor| m.to_kind(tch::Kind::Float).mean(tch::Kind::Float).double_value(&[]);
     assert!(share(&kept) > 0.3, "the stripes should repeat: {}", share(&kept));
-    let band = hnet::model::plan::band::band_pixels(matcher.disparity_band(), w).unwrap();
+    let band = hnet::model::plan::band::band_pixels(band_share, w).unwrap();
     for applied in [Applied { flipped: true, shift: 0 }, Applied { flipped: false, shift: 6 }] {
         let (al, ar) = match applied.flipped {
             true => (r.flip([2]), l.flip([2])),
             false => (l.shallow_clone(), r.shallow_clone()),
         };
         let ar = shift_left(&ar, applied.shift);
-        let direct = repeated_in_pairs(&al.unsqueeze(0), &ar.unsqueeze(0), matcher.disparity_band());
+        let direct = repeated_in_pairs(&al.unsqueeze(0), &ar.unsqueeze(0), band_share);
         let carried = applied.disparities(&kept.to_kind(tch::Kind::Float), 0.0).gt(0.5);
         let (first, last) = match applied.shift {
             0 => (0, w),
@@ -519,8 +520,9 @@ fn a_pair_s_repeated_pattern_follows_its_flip_and_shift() {
         assert_eq!(differ(0), 0.0, "{applied:?}: the left view's repeated pixels moved");
         assert_eq!(differ(1), 0.0, "{applied:?}: the right view's repeated pixels moved");
     }
-    // Asked again, the pair's answer is the kept one.
-    assert!(matcher.repeated_pair(0, &l.zeros_like(), &r.zeros_like()).equal(&kept));
+    // Asked again, the pair's answer is the kept one; within another band it is found afresh.
+    assert!(matcher.repeated_pair(0, &l.zeros_like(), &r.zeros_like(), band_share).equal(&kept));
+    assert!(!matcher.repeated_pair(0, &l.zeros_like(), &r.zeros_like(), 0.3).equal(&kept));
 }
 
 #[test]

@@ -124,7 +124,7 @@ fn load_batch(
             teach_l.push(d.get(0));
             teach_r.push(d.get(1));
             if t.proxy_decides_repeated {
-                let repeated = m.repeated_pair(idx, &left, &right).to_kind(Kind::Float);
+                let repeated = m.repeated_pair(idx, &left, &right, cfg.model.disparity_band).to_kind(Kind::Float);
                 let carried = applied.disparities(&repeated, 0.0).gt(0.5);
                 repeat_l.push(carried.get(0));
                 repeat_r.push(carried.get(1));

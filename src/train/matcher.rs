@@ -24,11 +24,11 @@ pub struct Matcher {
 }
 
 /// The disparities the matcher gave each training pair, by the pair's index and `fill`, and where
-/// each pair's images repeat within the band, by its index.
+/// each pair's images repeat, by its index and the band (its bits).
 #[derive(Default)]
 struct Taught {
     pairs: HashMap<(usize, bool), Tensor>,
-    repeated: HashMap<usize, Tensor>,
+    repeated: HashMap<(usize, u64), Tensor>,
     bytes: i64,
     /// Pairs taught, cached or not (what the cache saves is the rest of the draws).
     runs: usize,
@@ -98,18 +98,20 @@ impl Matcher {
         d
     }
 
-    /// Where training pair `index`'s images repeat within the band the matcher matches in
-    /// (`loss::repeated::repeated_in_pairs` of `left`, `right` `[3, H, W]` before augmentation):
-    /// `[2, 1, H, W]`, left view first. It depends on the pair alone, so it is found once and kept
-    /// as [`Self::teach_pair`]'s answers are; the augmentation carries it as it carries those.
-    pub fn repeated_pair(&self, index: usize, left: &Tensor, right: &Tensor) -> Tensor {
-        if let Some(r) = self.cache.borrow().repeated.get(&index) {
+    /// Where training pair `index`'s images repeat within `band` (the trained network's
+    /// `model.disparity_band`; `loss::repeated::repeated_in_pairs` of `left`, `right` `[3, H, W]`
+    /// before augmentation): `[2, 1, H, W]`, left view first. It depends on the pair alone, so it is
+    /// found once and kept as [`Self::teach_pair`]'s answers are; the augmentation carries it as
+    /// it carries those.
+    pub fn repeated_pair(&self, index: usize, left: &Tensor, right: &Tensor, band: f64) -> Tensor {
+        let key = (index, band.to_bits());
+        if let Some(r) = self.cache.borrow().repeated.get(&key) {
             return r.shallow_clone();
         }
-        let r = repeated_in_pairs(&left.unsqueeze(0), &right.unsqueeze(0), self.disparity_band());
+        let r = repeated_in_pairs(&left.unsqueeze(0), &right.unsqueeze(0), band);
         let mut cache = self.cache.borrow_mut();
         if cache.room_for(&r) {
-            cache.repeated.insert(index, r.shallow_clone());
+            cache.repeated.insert(key, r.shallow_clone());
         }
         r
     }
