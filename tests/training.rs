@@ -541,3 +541,43 @@ fn the_matcher_teaches_each_training_pair_once() {
     assert_eq!(train(&opts, &mut trainer, train_set.as_ref(), None).unwrap().steps, 9);
     assert_eq!(trainer.matcher.as_ref().unwrap().pairs_taught(), 3);
 }
+
+#[test]
+fn the_learned_fill_learns_from_the_fills_alone_and_leaves_the_network_s_training_as_it_was() {
+    // `model.learned_fill` on a fresh hnet-plan: it is built last, so every other weight starts as
+    // without it; its input is detached, so one step moves every other weight exactly as without
+    // it, while its own weights learn; a fresh stage barely moves the network's own output (the
+    // post-processing's argmaxes would turn that into whole pixels).
+    let plain = tiny(Variant::HnetPlan);
+    let mut with_fill = plain.clone();
+    with_fill.model = with_fill.model.with_plan(|p| p.learned_fill = 8);
+    with_fill.validate().unwrap();
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let stepped = |cfg: &RunConfig| {
+        let (vs, net) = seeded(cfg);
+        let before = weights_of(&vs);
+        let alone = cfg.model.network_only();
+        let inferred = tch::no_grad(|| net.infer_with(&alone, &l, &r, 96).disps.swap_remove(0));
+        let step = train_step(&net, None, &mut Adam::new(&vs, 1e-4), &loss_config(cfg), &Batch::plain(&l, &r));
+        (before, weights_of(&vs), inferred, step.unwrap())
+    };
+    let (_, plain_after, plain_inferred, plain_step) = stepped(&plain);
+    let (fill_before, fill_after, fill_inferred, fill_step) = stepped(&with_fill);
+    assert_eq!(plain_step.learned_fill, None);
+    let error = fill_step.learned_fill.expect("the stage's distance to its label is logged");
+    assert!(error > 0.0, "a fresh network's fills move some pixels, so the stage is off its label");
+    for (name, w) in &plain_after {
+        assert!(w.equal(&fill_after[name]), "{name} trained differently beside the learned fill");
+    }
+    let stage: Vec<&String> = fill_after.keys().filter(|n| n.starts_with("learned_fill.")).collect();
+    assert_eq!(stage.len(), fill_after.len() - plain_after.len(), "the stage's weights are its own");
+    assert!(stage.iter().any(|n| !fill_after[*n].equal(&fill_before[*n])), "the stage did not learn");
+    let moved = disp_to_pixels(&(fill_inferred - plain_inferred).abs(), 96).max().double_value(&[]);
+    assert!(moved < 0.01, "a fresh stage moved the inference by {moved} px");
+}
+
+/// Every variable of `vs` by name, copied.
+fn weights_of(vs: &nn::VarStore) -> std::collections::HashMap<String, Tensor> {
+    vs.variables().into_iter().map(|(name, t)| (name, t.copy())).collect()
+}

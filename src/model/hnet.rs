@@ -16,6 +16,7 @@ pub use super::output::{AttentionRecord, HNetOutput};
 use super::plan::edge::EdgeRefinement;
 use super::plan::fine::{FineFeatures, WINDOW};
 use super::plan::iterative::{IterativeRefinement, FACTOR};
+use super::plan::learned_fill::{FillTraining, LearnedFill};
 use super::plan::padding::SidePadding;
 use super::plan::post::post_process;
 use super::plan::readout::plan_disparity;
@@ -47,6 +48,8 @@ pub struct HNet {
     edge: Option<EdgeRefinement>,
     /// `hnet-plan`'s iterative refinement on the 1/4 grid, when `model.gru_iterations` > 0.
     iterative: Option<IterativeRefinement>,
+    /// `hnet-plan`'s learned fill of the pixels one camera does not see, when `model.learned_fill` > 0.
+    learned_fill: Option<LearnedFill>,
 }
 
 /// Training or inference: BatchNorm's statistics, and whether post-processing runs.
@@ -145,6 +148,11 @@ impl HNet {
                 let (encoder_c, decoder_c) = (ENCODER_CHANNELS[ITERATIVE_SCALE - 1], DECODER_CHANNELS[ITERATIVE_SCALE]);
                 IterativeRefinement::new(vs / "iterative", encoder_c, decoder_c, p.gru_iterations)
             }),
+            learned_fill: cfg
+                .plan
+                .as_ref()
+                .filter(|p| p.learned_fill > 0)
+                .map(|p| LearnedFill::new(vs / "learned_fill", p.learned_fill)),
         }
     }
 
@@ -264,6 +272,23 @@ impl HNet {
             let refined = time("edge refinement", || edge.forward(&x, &(&disps[0] / unit))) * unit;
             disps[0] = refined.clamp_min(1.0 / stages.max_depth);
         }
+        let mut learned_fill = None;
+        if let Some(stage) = &self.learned_fill {
+            // On the image's columns, in pixels; the stage learns from its own label alone.
+            let unit = units.full_res();
+            let input = sides.crop(disps[0].detach()) / unit;
+            let filled = time("learned fill", || stage.forward(&sides.crop(x.shallow_clone()), &input));
+            match mode {
+                Mode::Infer => {
+                    let px = filled.disp.clamp_min(1.0 / (stages.max_depth * unit));
+                    disps[0] = sides.on_real_columns(&disps[0], |_| px * unit);
+                }
+                Mode::Train => {
+                    let label = sides.crop(self.fills_label(&x, &disps[0], stages, &sides, &units)) / unit;
+                    learned_fill = Some(FillTraining { filled, input, label });
+                }
+            }
+        }
         let post = plan.filter(|p| p.has_post_processing());
         if let (Some(Recording::Teacher { disp: t, fill }), Some(plan)) = (&mut record, post) {
             let teacher = PlanConfig { lr_check: if *fill { plan.lr_check } else { 0.0 }, ..plan.clone() };
@@ -282,7 +307,16 @@ impl HNet {
             fine_features,
             decoder_full,
             iterations: iterations.into_iter().map(|d| sides.crop(d)).collect(),
+            learned_fill,
         }
+    }
+
+    /// What the learned fill is taught: the occlusion fills of its input `disp` (network units,
+    /// padded grid), as `--fills-only` post-processes ([`ModelConfig::fills_only`]), without a graph.
+    fn fills_label(&self, x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
+        let fills = stages.fills_only();
+        let plan = fills.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+        tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))
     }
 
     /// The Siamese encoder with its attention blocks; `hnet-plan` also reads the disparity out of

@@ -2,6 +2,7 @@
 //! sees besides them) and what it can record on the way (attention matrices, a proxy teacher).
 use super::attention::MutualAttention;
 use super::layers::split_views;
+use super::plan::learned_fill::FillTraining;
 use super::plan::padding::SidePadding;
 use crate::profile::time;
 use tch::Tensor;
@@ -28,6 +29,10 @@ pub struct HNetOutput {
     pub decoder_full: Option<Tensor>,
     /// The iterative refinement's full-resolution outputs before its last (which is `disps[0]`).
     pub iterations: Vec<Tensor>,
+    /// In training, the learned fill's output, input and label, the occlusion fills of its input
+    /// (`model/plan/learned_fill.rs`; pixels, full resolution). At inference its output is
+    /// `disps[0]`; in training `disps[0]` stays its input, which view synthesis trains.
+    pub learned_fill: Option<FillTraining>,
 }
 
 impl HNetOutput {

@@ -226,6 +226,9 @@ impl RunLog {
         if let Some(term) = loss.census {
             line["census"] = json!(term);
         }
+        if let Some(term) = loss.learned_fill {
+            line["learned_fill"] = json!(term);
+        }
         self.append(&line)
     }
 

@@ -38,6 +38,8 @@ pub struct StepLoss {
     pub candidate_choice: Option<f64>,
     /// The census term (before its weight), when it is on.
     pub census: Option<f64>,
+    /// The learned fill's mean distance to its label in pixels, when the network has the stage.
+    pub learned_fill: Option<f64>,
 }
 
 /// One optimiser step of `net` on `batch` (training, adaptation and `bench` share it); refuses a
@@ -127,6 +129,11 @@ pub fn train_step(
         }
         _ => None,
     };
+    // The learned fill's input is detached: its term trains the stage alone (weight 1).
+    let learned_fill = out.learned_fill.as_ref().map(|fill| {
+        terms.total = &terms.total + time("loss", || fill.loss());
+        fill.error_px()
+    });
     let total = terms.total.double_value(&[]);
     if !total.is_finite() {
         bail!("non-finite loss ({total})");
@@ -141,6 +148,7 @@ pub fn train_step(
         lr_consistency: consistency,
         candidate_choice: candidates,
         census,
+        learned_fill,
     })
 }
 
@@ -170,7 +178,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
 }
 
 /// The learned refinement stages after the decoder, by their variables' prefixes.
-const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
+const REFINEMENT_STAGES: [&str; 4] = ["iterative.", "edge.", "fine.", "learned_fill."];
 
 /// The parts that carry the second view: the attention blocks and the per-scale fusion.
 const CROSS_VIEW_STAGES: [&str; 2] = ["attention.", "fusion."];

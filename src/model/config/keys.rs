@@ -109,6 +109,13 @@ pub(super) struct ModelKeys {
     /// full-resolution output, and the loss sees every iteration. 0 = off; 0..=8.
     #[serde(default)]
     gru_iterations: i64,
+    /// A learned stage for the pixels one camera does not see (`model/plan/learned_fill.rs`), this
+    /// many channels: it reads the left-right gap of the network's two views and moves a pixel's
+    /// disparity to a minimum or maximum of its row nearby, taught by the occlusion fills of its
+    /// own input (`border_fill`, `lr_check`, one of which it needs); in training as at inference.
+    /// 0 = off; 0..=64.
+    #[serde(default)]
+    learned_fill: i64,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -150,6 +157,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 edge_cost_radius: k.edge_cost_radius,
                 edge_cost_readout: k.edge_cost_readout,
                 gru_iterations: k.gru_iterations,
+                learned_fill: k.learned_fill,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -167,6 +175,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("edge_cost_radius", k.edge_cost_radius != 0),
                     ("edge_cost_readout", k.edge_cost_readout),
                     ("gru_iterations", k.gru_iterations != 0),
+                    ("learned_fill", k.learned_fill != 0),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("window_min_texture", k.window_min_texture != 0.0),
@@ -237,6 +246,7 @@ impl From<ModelConfig> for ModelKeys {
             edge_cost_radius: p.edge_cost_radius,
             edge_cost_readout: p.edge_cost_readout,
             gru_iterations: p.gru_iterations,
+            learned_fill: p.learned_fill,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,

@@ -17,6 +17,7 @@ pub struct PlanConfig {
     pub edge_cost_radius: i64,
     pub edge_cost_readout: bool,
     pub gru_iterations: i64,
+    pub learned_fill: i64,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -39,6 +40,7 @@ impl PlanConfig {
             edge_cost_radius: 0,
             edge_cost_readout: false,
             gru_iterations: 0,
+            learned_fill: 0,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
@@ -108,6 +110,12 @@ impl PlanConfig {
         }
         if !(0..=8).contains(&self.gru_iterations) {
             bail!("model.gru_iterations must be in 0..=8, got {}", self.gru_iterations);
+        }
+        if !(0..=64).contains(&self.learned_fill) {
+            bail!("model.learned_fill must be in 0..=64 channels, got {}", self.learned_fill);
+        }
+        if self.learned_fill > 0 && self.lr_check == 0.0 && !self.border_fill {
+            bail!("model.learned_fill is taught by the occlusion fills: set model.lr_check or model.border_fill");
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

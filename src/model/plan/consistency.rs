@@ -19,12 +19,21 @@ pub fn fill_inconsistent(disp_px: &Tensor, threshold: f64) -> Tensor {
 /// Which pixels of `disp_px [2B, 1, H, W]` (pixels, left views first) pass the check: their
 /// match lies inside the other view and reads a disparity within `threshold` of their own.
 pub fn consistent(disp_px: &Tensor, threshold: f64) -> Tensor {
+    left_right_gap(disp_px).abs().le(threshold).logical_and(&outside_other_view(disp_px).logical_not())
+}
+
+/// Each pixel's gap d − d_other(match) to the other view's disparity at its match (x − d in a
+/// left view, x + d in a right one), in pixels of `disp_px [2B, 1, H, W]` (left views first):
+/// near zero where the views agree, positive where a pixel reads nearer than what its match sees
+/// (a halo, or a pixel the other camera does not see behind a nearer surface).
+pub fn left_right_gap(disp_px: &Tensor) -> Tensor {
     let b = disp_px.size()[0] / 2;
     let (left, right) = (disp_px.narrow(0, 0, b), disp_px.narrow(0, b, b));
     // Mirrored, a right view is a left view of the mirrored scene (its pixels at x match x + d).
     let mirrored = |t: &Tensor| t.flip([3]);
-    let l = kept_left_view(&left, &right, threshold);
-    let r = mirrored(&kept_left_view(&mirrored(&right), &mirrored(&left), threshold));
+    let gap_of_left_view = |own: &Tensor, other: &Tensor| own - reconstruct(other, own, Target::Left);
+    let l = gap_of_left_view(&left, &right);
+    let r = mirrored(&gap_of_left_view(&mirrored(&right), &mirrored(&left)));
     Tensor::cat(&[l, r], 0)
 }
 
@@ -37,14 +46,6 @@ pub fn outside_other_view(disp_px: &Tensor) -> Tensor {
     let left = (&x - disp_px.narrow(0, 0, b)).lt(0.0);
     let right = (x + disp_px.narrow(0, b, b)).gt((w - 1) as f64);
     Tensor::cat(&[left, right], 0)
-}
-
-/// The check for left views `own` against the right views' disparities `other`.
-fn kept_left_view(own: &Tensor, other: &Tensor, threshold: f64) -> Tensor {
-    let w = own.size()[3];
-    let x = Tensor::arange(w, (Kind::Float, own.device())).view([1, 1, 1, w]);
-    let partner = reconstruct(other, own, Target::Left); // the right view's disparity at x − d
-    (own - partner).abs().le(threshold).logical_and(&(x - own).ge(0.0))
 }
 
 /// Each pixel not `kept` takes the smaller of the nearest kept values to its left and right on

@@ -68,7 +68,7 @@ impl CostReadout {
     }
 }
 
-fn conv3x3(vs: nn::Path, c_in: i64, c_out: i64, dilation: i64) -> Conv2d {
+pub(super) fn conv3x3(vs: nn::Path, c_in: i64, c_out: i64, dilation: i64) -> Conv2d {
     Conv2d::new(vs, c_in, c_out, 3, nn::ConvConfig { padding: dilation, dilation, ..Default::default() })
 }
 

@@ -11,6 +11,7 @@ pub mod correlation;
 pub mod edge;
 pub mod fine;
 pub mod iterative;
+pub mod learned_fill;
 pub mod median;
 pub mod occlusion;
 pub mod padding;

@@ -1,0 +1,220 @@
+//! Beyond the paper (`hnet-plan`, `model.learned_fill`): a learned stage for the pixels one camera
+//! does not see, so that the network's own output handles them without post-processing. Behind a
+//! near object's left outline the right camera sees a nearer surface, view synthesis has no right
+//! answer, and the network gives such pixels the near disparity (a halo); at the left side the match
+//! leaves the other image. The stage reads where its two views disagree (the left-right gap, as the
+//! check of `consistency.rs` computes it), where the match leaves the other view, the view's image,
+//! and the minima and maxima of its own disparity along the row over windows of 5 … 65 px; a
+//! learned gate and a learned choice among those minima and maxima move the disparity towards one.
+//! It is taught by the occlusion fills of its own input (the border fill and the left-right check's
+//! fill, `occlusion.rs`, `consistency.rs`), its input detached: it learns where the fills act and
+//! what they put there, and does at best what they do, as a network of its own.
+use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d};
+use super::consistency::{left_right_gap, outside_other_view};
+use super::edge::conv3x3;
+use tch::{nn, nn::Module, Kind, Tensor};
+
+/// Widths in pixels of the row windows whose minimum and maximum the stage may move to: the
+/// widest reaches past the widest halo of a near object at Middlebury's half size.
+pub const ROW_WINDOWS: [i64; 5] = [5, 9, 17, 33, 65];
+
+/// Dilations of the residual blocks: a receptive field of about 60 pixels, so a pixel in a halo
+/// sees the outline beside it.
+const DILATIONS: [i64; 5] = [1, 2, 4, 8, 16];
+
+/// Disparity in pixels → the network's input scale (as the edge refinement's).
+const DISPARITY_SCALE: f64 = 0.1;
+
+/// The gate's logit at a fresh stage: it moves a pixel by 0.03 % of the way to its choice.
+const GATE_OFFSET: f64 = -8.0;
+
+/// What the heads' outputs are multiplied by: Adam moves a weight by about its learning rate per
+/// step, and the gate's logit has to move by about ten to open.
+const LOGIT_GAIN: f64 = 10.0;
+
+/// Input planes: the image (3), the gap (1), whether the match leaves the other view (1), and the
+/// disparity's distance to each window's minimum and maximum.
+const INPUTS: i64 = 5 + 2 * ROW_WINDOWS.len() as i64;
+
+#[derive(Debug)]
+pub struct LearnedFill {
+    stem: Conv2d,
+    blocks: Vec<Conv2d>,
+    /// Where to move: the logit of a sigmoid, which starts at [`GATE_OFFSET`], so a fresh stage
+    /// barely moves anything.
+    gate: Conv2d,
+    /// Logits of the choice among the row windows' minima and maxima; start uniform.
+    choice: Conv2d,
+}
+
+/// Every window's minimum then maximum of `disp [N, 1, H, W]` along the row: `[N, 2K, H, W]`.
+pub fn row_extremes(disp: &Tensor) -> Tensor {
+    let max = |t: &Tensor, k: i64| t.max_pool2d([1, k], [1, 1], [0, k / 2], [1, 1], false);
+    let minima = ROW_WINDOWS.iter().map(|&k| -max(&-disp, k));
+    let maxima = ROW_WINDOWS.iter().map(|&k| max(disp, k));
+    Tensor::cat(&minima.chain(maxima).collect::<Vec<_>>(), 1)
+}
+
+impl LearnedFill {
+    /// `channels` wide throughout.
+    pub fn new(vs: nn::Path, channels: i64) -> Self {
+        let blocks =
+            DILATIONS.iter().enumerate().map(|(i, &d)| conv3x3(&vs / format!("block{i}"), channels, channels, d)).collect();
+        LearnedFill {
+            stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
+            blocks,
+            gate: zero_conv(&vs / "gate", channels, 1, 3),
+            choice: zero_conv(&vs / "choice", channels, 2 * ROW_WINDOWS.len() as i64, 3),
+        }
+    }
+
+    /// `images [2B, 3, H, W]` in [0, 1] and `disp_px [2B, 1, H, W]` in pixels (left views first,
+    /// detached by the caller). Right views run mirrored, so that the pixels their camera alone
+    /// sees lie on the same side of an outline as a left view's.
+    pub fn forward(&self, images: &Tensor, disp_px: &Tensor) -> Filled {
+        let gap = left_right_gap(disp_px);
+        let outside = outside_other_view(disp_px).to_kind(Kind::Float);
+        let (images, disp, gap, outside) =
+            (mirror_right(images), mirror_right(disp_px), mirror_right(&gap), mirror_right(&outside));
+        let extremes = row_extremes(&disp);
+        let distances = (&extremes - &disp).abs() * DISPARITY_SCALE;
+        let planes = [normalise_image(&images), (gap * DISPARITY_SCALE).clamp(-5.0, 5.0), outside, distances];
+        let mut y = self.stem.forward(&Tensor::cat(&planes, 1)).leaky_relu();
+        for conv in &self.blocks {
+            y = (&y + conv.forward(&y)).leaky_relu();
+        }
+        let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
+        let weights = (self.choice.forward(&y) * LOGIT_GAIN).softmax(1, Kind::Float);
+        let target = (weights * &extremes).sum_dim_intlist(1, true, Kind::Float);
+        let moved = &disp + gate_logit.sigmoid() * (&target - &disp);
+        Filled { disp: mirror_right(&moved), gate_logit: mirror_right(&gate_logit), target: mirror_right(&target) }
+    }
+}
+
+/// `t [2B, …, W]` with its right views (the second half) mirrored; its own inverse.
+fn mirror_right(t: &Tensor) -> Tensor {
+    let (l, r) = split_views(t);
+    Tensor::cat(&[l, r.flip([3])], 0)
+}
+
+/// The learned fill's output, `[2B, 1, H, W]` each, in pixels: the disparity, the gate's logit
+/// (whether to move) and the disparity it would move to.
+pub struct Filled {
+    pub disp: Tensor,
+    pub gate_logit: Tensor,
+    pub target: Tensor,
+}
+
+/// Pixels by which the fills must move a pixel for the gate to be taught to open there.
+pub const MOVED_PX: f64 = 0.5;
+
+/// What the learned fill is taught from: its output, its input and the occlusion fills of that
+/// input (the label), all in pixels.
+pub struct FillTraining {
+    pub filled: Filled,
+    pub input: Tensor,
+    pub label: Tensor,
+}
+
+impl FillTraining {
+    /// The gate learns, by a logistic loss, which pixels the fills move (by more than
+    /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what the fills put there.
+    /// A logistic loss keeps teaching a closed gate where it should open, which an L1 loss on the
+    /// blended output stops doing once the gate saturates.
+    pub fn loss(&self) -> Tensor {
+        let moved = (&self.label - &self.input).abs().gt(MOVED_PX).to_kind(Kind::Float);
+        let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
+            &moved,
+            None,
+            None,
+            tch::Reduction::Mean,
+        );
+        let pixels = moved.sum(Kind::Float).clamp_min(1.0);
+        let choice = ((&self.filled.target - &self.label).abs() * &moved).sum(Kind::Float) / pixels;
+        gate + choice
+    }
+
+    /// The mean distance in pixels of the output to the label.
+    pub fn error_px(&self) -> f64 {
+        (&self.filled.disp - &self.label).abs().mean(Kind::Float).double_value(&[])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::consistency::fill_inconsistent;
+    use super::*;
+    use tch::{nn::OptimizerConfig, Device};
+
+    /// One row of `w` pixels from `f`, as `[1, 1, 1, w]`.
+    fn row(w: i64, f: impl Fn(i64) -> f64) -> Tensor {
+        Tensor::from_slice(&(0..w).map(f).collect::<Vec<f64>>()).to_kind(Kind::Float).view([1, 1, 1, w])
+    }
+
+    #[test]
+    fn row_extremes_are_the_window_s_minimum_and_maximum() {
+        let w = 80;
+        let d = row(w, |x| ((x * 37) % 23) as f64);
+        let e = row_extremes(&d);
+        assert_eq!(e.size(), vec![1, 2 * ROW_WINDOWS.len() as i64, 1, w]);
+        let values: Vec<f64> = (0..w).map(|x| ((x * 37) % 23) as f64).collect();
+        for (i, &k) in ROW_WINDOWS.iter().enumerate() {
+            for x in [0, 3, 40, 79] {
+                let window = &values[(x - k / 2).max(0) as usize..=(x + k / 2).min(w - 1) as usize];
+                let (lo, hi) = window.iter().fold((f64::MAX, f64::MIN), |(a, b), &v| (a.min(v), b.max(v)));
+                let at = |plane: usize| e.double_value(&[0, plane as i64, 0, x]);
+                assert_eq!(at(i), lo, "minimum of {k} px at {x}");
+                assert_eq!(at(ROW_WINDOWS.len() + i), hi, "maximum of {k} px at {x}");
+            }
+        }
+    }
+
+    /// A scene of 8 rows: background at 2 px, a near box at 6 px over left x 20..30 (right x
+    /// 14..24). The network's left view spreads the box 4 px onto the background it hides (the
+    /// halo x 16..20), its right view is true; the left-right check fills the halo.
+    fn halo_scene() -> (Tensor, Tensor, Tensor) {
+        tch::manual_seed(3);
+        let w = 48;
+        let rows = |t: Tensor| t.expand([1, 1, 8, w], false).contiguous();
+        let left = rows(row(w, |x| if (16..30).contains(&x) { 6.0 } else { 2.0 }));
+        let right = rows(row(w, |x| if (14..24).contains(&x) { 6.0 } else { 2.0 }));
+        let disp = Tensor::cat(&[left, right], 0);
+        let images = Tensor::rand([2, 3, 8, w], (Kind::Float, Device::Cpu));
+        let label = fill_inconsistent(&disp, 1.0);
+        (images, disp, label)
+    }
+
+    #[test]
+    fn a_fresh_stage_barely_moves_and_its_heads_get_a_gradient() {
+        let (images, disp, label) = halo_scene();
+        let vs = nn::VarStore::new(Device::Cpu);
+        let stage = LearnedFill::new(vs.root(), 8);
+        let filled = stage.forward(&images, &disp);
+        let moved = (&filled.disp - &disp).abs().max().double_value(&[]);
+        assert!(moved < 0.01, "a fresh stage moved the disparity by {moved} px");
+        FillTraining { filled, input: disp, label }.loss().backward();
+        let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
+        assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
+        assert!(grad("choice.weight") > 0.0, "the label does not reach the choice");
+    }
+
+    #[test]
+    fn trained_on_the_check_s_fill_it_puts_the_background_in_the_halo() {
+        let (images, disp, label) = halo_scene();
+        let vs = nn::VarStore::new(Device::Cpu);
+        tch::manual_seed(1);
+        let stage = LearnedFill::new(vs.root(), 8);
+        let mut opt = nn::Adam::default().build(&vs, 3e-3).unwrap();
+        let halo = |t: &Tensor| t.get(0).narrow(2, 16, 4);
+        let error = |t: &Tensor| (halo(t) - halo(&label)).abs().mean(Kind::Float).double_value(&[]);
+        assert!(error(&disp) > 3.9, "the halo starts 4 px off");
+        for _ in 0..100 {
+            let (input, label) = (disp.shallow_clone(), label.shallow_clone());
+            opt.backward_step(&FillTraining { filled: stage.forward(&images, &disp), input, label }.loss());
+        }
+        let out = tch::no_grad(|| stage.forward(&images, &disp).disp);
+        assert!(error(&out) < 1.0, "the halo is still {} px off", error(&out));
+        let elsewhere = (&out - &label).abs().mean(Kind::Float).double_value(&[]);
+        assert!(elsewhere < 0.2, "the stage moved the rest by {elsewhere} px on average");
+    }
+}
