@@ -112,6 +112,10 @@ pub struct TrainConfig {
     /// train at this multiple of the learning rate, so they can move faster than the backbone
     /// (measured in docs/experiments.md, section 22).
     pub cross_view_lr_scale: f64,
+    /// `hnet-plan`'s learned fill (`model.learned_fill`) trains at this multiple of the learning
+    /// rate: it starts from nothing and learns from its own label alone, so a faster rate moves
+    /// nothing else.
+    pub learned_fill_lr_scale: f64,
 }
 
 impl Default for TrainConfig {
@@ -155,6 +159,7 @@ impl Default for TrainConfig {
             candidate_choice: 0.0,
             census_weight: 0.0,
             refinement_lr_scale: 1.0,
+            learned_fill_lr_scale: 1.0,
             cross_view_lr_scale: 1.0,
         }
     }
@@ -216,8 +221,11 @@ impl TrainConfig {
             }
         }
         for (key, scale) in
-            [("refinement_lr_scale", self.refinement_lr_scale), ("cross_view_lr_scale", self.cross_view_lr_scale)]
-        {
+        [
+            ("refinement_lr_scale", self.refinement_lr_scale),
+            ("cross_view_lr_scale", self.cross_view_lr_scale),
+            ("learned_fill_lr_scale", self.learned_fill_lr_scale),
+        ] {
             if !(scale > 0.0 && scale <= 100.0) {
                 bail!("train.{key} must be in (0, 100], got {scale}");
             }

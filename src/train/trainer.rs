@@ -178,18 +178,20 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
 }
 
 /// The learned refinement stages after the decoder, by their variables' prefixes.
-const REFINEMENT_STAGES: [&str; 4] = ["iterative.", "edge.", "fine.", "learned_fill."];
+const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
 
 /// The parts that carry the second view: the attention blocks and the per-scale fusion.
 const CROSS_VIEW_STAGES: [&str; 2] = ["attention.", "fusion."];
 
-/// Adam over `vs` at learning rate `lr`, the refinement stages at `train.refinement_lr_scale` × it
-/// and the cross-view stages at `train.cross_view_lr_scale` × it.
+/// Adam over `vs` at learning rate `lr`, the refinement stages at `train.refinement_lr_scale` × it,
+/// the cross-view stages at `train.cross_view_lr_scale` × it and the learned fill at
+/// `train.learned_fill_lr_scale` × it.
 pub(crate) fn optimiser(vs: &nn::VarStore, cfg: &RunConfig, lr: f64) -> Adam {
     let mut opt = Adam::new(vs, lr);
     let scaled = [
         ("refinement", &REFINEMENT_STAGES[..], cfg.train.refinement_lr_scale),
         ("cross-view", &CROSS_VIEW_STAGES[..], cfg.train.cross_view_lr_scale),
+        ("learned fill", &["learned_fill."][..], cfg.train.learned_fill_lr_scale),
     ];
     for (what, prefixes, scale) in scaled.into_iter().filter(|&(_, _, scale)| scale != 1.0) {
         let n = opt.scale_lr(prefixes, scale);

@@ -5,7 +5,7 @@
 //! leaves the other image. The stage reads where its two views disagree (the left-right gap, as the
 //! check of `consistency.rs` computes it), where the match leaves the other view, the view's image,
 //! and the minima and maxima of its own disparity along the row over windows of 5 … 65 px; a
-//! learned gate and a learned choice among those minima and maxima move the disparity towards one.
+//! learned gate says where to move and a learned choice to which of those minima and maxima.
 //! It is taught by the occlusion fills of its own input (the border fill and the left-right check's
 //! fill, `occlusion.rs`, `consistency.rs`), its input detached: it learns where the fills act and
 //! what they put there, and does at best what they do, as a network of its own.
@@ -25,7 +25,8 @@ const DILATIONS: [i64; 5] = [1, 2, 4, 8, 16];
 /// Disparity in pixels → the network's input scale (as the edge refinement's).
 const DISPARITY_SCALE: f64 = 0.1;
 
-/// The gate's logit at a fresh stage: it moves a pixel by 0.03 % of the way to its choice.
+/// The gate's logit at a fresh stage: closed everywhere (a probability of 0.03 % that the fills
+/// move a pixel), so a fresh stage changes nothing.
 const GATE_OFFSET: f64 = -8.0;
 
 /// What the heads' outputs are multiplied by: Adam moves a weight by about its learning rate per
@@ -40,8 +41,7 @@ const INPUTS: i64 = 5 + 2 * ROW_WINDOWS.len() as i64;
 pub struct LearnedFill {
     stem: Conv2d,
     blocks: Vec<Conv2d>,
-    /// Where to move: the logit of a sigmoid, which starts at [`GATE_OFFSET`], so a fresh stage
-    /// barely moves anything.
+    /// Whether the fills would move a pixel: a logit, which starts at [`GATE_OFFSET`].
     gate: Conv2d,
     /// Logits of the choice among the row windows' minima and maxima; start uniform.
     choice: Conv2d,
@@ -86,7 +86,9 @@ impl LearnedFill {
         let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
         let weights = (self.choice.forward(&y) * LOGIT_GAIN).softmax(1, Kind::Float);
         let target = (weights * &extremes).sum_dim_intlist(1, true, Kind::Float);
-        let moved = &disp + gate_logit.sigmoid() * (&target - &disp);
+        // Where the gate says the fills would move a pixel, it takes the choice; the loss trains
+        // the gate as a classifier and the choice as a value, never a blend of the two.
+        let moved = target.where_self(&gate_logit.gt(0.0), &disp);
         Filled { disp: mirror_right(&moved), gate_logit: mirror_right(&gate_logit), target: mirror_right(&target) }
     }
 }
@@ -119,8 +121,9 @@ pub struct FillTraining {
 impl FillTraining {
     /// The gate learns, by a logistic loss, which pixels the fills move (by more than
     /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what the fills put there.
-    /// A logistic loss keeps teaching a closed gate where it should open, which an L1 loss on the
-    /// blended output stops doing once the gate saturates.
+    /// A logistic loss keeps teaching a closed gate where it should open; an L1 loss on a gated
+    /// blend stopped doing so once the gate saturated (closed everywhere within ten steps on a box
+    /// scene).
     pub fn loss(&self) -> Tensor {
         let moved = (&self.label - &self.input).abs().gt(MOVED_PX).to_kind(Kind::Float);
         let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
@@ -185,13 +188,12 @@ mod tests {
     }
 
     #[test]
-    fn a_fresh_stage_barely_moves_and_its_heads_get_a_gradient() {
+    fn a_fresh_stage_changes_nothing_and_its_heads_get_a_gradient() {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
         let stage = LearnedFill::new(vs.root(), 8);
         let filled = stage.forward(&images, &disp);
-        let moved = (&filled.disp - &disp).abs().max().double_value(&[]);
-        assert!(moved < 0.01, "a fresh stage moved the disparity by {moved} px");
+        assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
         FillTraining { filled, input: disp, label }.loss().backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
