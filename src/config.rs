@@ -220,8 +220,7 @@ impl TrainConfig {
                 bail!("train.{key} must be a finite number ≥ 0, got {weight}");
             }
         }
-        for (key, scale) in
-        [
+        for (key, scale) in [
             ("refinement_lr_scale", self.refinement_lr_scale),
             ("cross_view_lr_scale", self.cross_view_lr_scale),
             ("learned_fill_lr_scale", self.learned_fill_lr_scale),

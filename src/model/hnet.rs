@@ -313,7 +313,14 @@ impl HNet {
 
     /// What the learned fill is taught: the occlusion fills of its input `disp` (network units,
     /// padded grid), as `--fills-only` post-processes ([`ModelConfig::fills_only`]), without a graph.
-    fn fills_label(&self, x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
+    fn fills_label(
+        &self,
+        x: &Tensor,
+        disp: &Tensor,
+        stages: &ModelConfig,
+        sides: &SidePadding,
+        units: &Units,
+    ) -> Tensor {
         let fills = stages.fills_only();
         let plan = fills.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
         tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))

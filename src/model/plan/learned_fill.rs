@@ -58,8 +58,11 @@ pub fn row_extremes(disp: &Tensor) -> Tensor {
 impl LearnedFill {
     /// `channels` wide throughout.
     pub fn new(vs: nn::Path, channels: i64) -> Self {
-        let blocks =
-            DILATIONS.iter().enumerate().map(|(i, &d)| conv3x3(&vs / format!("block{i}"), channels, channels, d)).collect();
+        let blocks = DILATIONS
+            .iter()
+            .enumerate()
+            .map(|(i, &d)| conv3x3(&vs / format!("block{i}"), channels, channels, d))
+            .collect();
         LearnedFill {
             stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
             blocks,
@@ -126,12 +129,8 @@ impl FillTraining {
     /// scene).
     pub fn loss(&self) -> Tensor {
         let moved = (&self.label - &self.input).abs().gt(MOVED_PX).to_kind(Kind::Float);
-        let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
-            &moved,
-            None,
-            None,
-            tch::Reduction::Mean,
-        );
+        let gate =
+            self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(&moved, None, None, tch::Reduction::Mean);
         let pixels = moved.sum(Kind::Float).clamp_min(1.0);
         let choice = ((&self.filled.target - &self.label).abs() * &moved).sum(Kind::Float) / pixels;
         gate + choice
