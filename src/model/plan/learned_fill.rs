@@ -15,11 +15,11 @@ use super::edge::conv3x3;
 use tch::{nn, nn::Module, Kind, Tensor};
 
 /// Widths in pixels of the row windows whose minimum and maximum the stage may move to: the
-/// widest reaches past the widest halo of a near object at Middlebury's half size.
+/// widest spans the band Motorcycle is adapted with (64 px).
 pub const ROW_WINDOWS: [i64; 5] = [5, 9, 17, 33, 65];
 
-/// Dilations of the residual blocks: a receptive field of about 60 pixels, so a pixel in a halo
-/// sees the outline beside it.
+/// Dilations of the residual blocks: with the stem, a receptive field of 65 pixels, so a pixel in
+/// a halo sees the outline beside it.
 const DILATIONS: [i64; 5] = [1, 2, 4, 8, 16];
 
 /// Disparity in pixels → the network's input scale (as the edge refinement's).
