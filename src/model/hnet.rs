@@ -284,7 +284,7 @@ impl HNet {
                     disps[0] = sides.on_real_columns(&disps[0], |_| px * unit);
                 }
                 Mode::Train => {
-                    let label = sides.crop(self.fills_label(&x, &disps[0], stages, &sides, &units)) / unit;
+                    let label = sides.crop(fills_label(&x, &disps[0], stages, &sides, &units)) / unit;
                     learned_fill = Some(FillTraining { filled, input, label });
                 }
             }
@@ -309,21 +309,6 @@ impl HNet {
             iterations: iterations.into_iter().map(|d| sides.crop(d)).collect(),
             learned_fill,
         }
-    }
-
-    /// What the learned fill is taught: the occlusion fills of its input `disp` (network units,
-    /// padded grid), as `--fills-only` post-processes ([`ModelConfig::fills_only`]), without a graph.
-    fn fills_label(
-        &self,
-        x: &Tensor,
-        disp: &Tensor,
-        stages: &ModelConfig,
-        sides: &SidePadding,
-        units: &Units,
-    ) -> Tensor {
-        let fills = stages.fills_only();
-        let plan = fills.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
-        tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))
     }
 
     /// The Siamese encoder with its attention blocks; `hnet-plan` also reads the disparity out of
@@ -423,6 +408,14 @@ impl HNet {
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
         time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
     }
+}
+
+/// What the learned fill is taught: the occlusion fills of its input `disp` (network units,
+/// padded grid), as `--fills-only` post-processes ([`ModelConfig::fills_only`]), without a graph.
+fn fills_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
+    let fills = stages.fills_only();
+    let plan = fills.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+    tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))
 }
 
 #[cfg(test)]

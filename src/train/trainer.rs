@@ -183,6 +183,9 @@ const REFINEMENT_STAGES: [&str; 3] = ["iterative.", "edge.", "fine."];
 /// The parts that carry the second view: the attention blocks and the per-scale fusion.
 const CROSS_VIEW_STAGES: [&str; 2] = ["attention.", "fusion."];
 
+/// The learned fill of the pixels one camera does not see.
+const LEARNED_FILL_STAGE: [&str; 1] = ["learned_fill."];
+
 /// Adam over `vs` at learning rate `lr`, the refinement stages at `train.refinement_lr_scale` × it,
 /// the cross-view stages at `train.cross_view_lr_scale` × it and the learned fill at
 /// `train.learned_fill_lr_scale` × it.
@@ -191,7 +194,7 @@ pub(crate) fn optimiser(vs: &nn::VarStore, cfg: &RunConfig, lr: f64) -> Adam {
     let scaled = [
         ("refinement", &REFINEMENT_STAGES[..], cfg.train.refinement_lr_scale),
         ("cross-view", &CROSS_VIEW_STAGES[..], cfg.train.cross_view_lr_scale),
-        ("learned fill", &["learned_fill."][..], cfg.train.learned_fill_lr_scale),
+        ("learned fill", &LEARNED_FILL_STAGE[..], cfg.train.learned_fill_lr_scale),
     ];
     for (what, prefixes, scale) in scaled.into_iter().filter(|&(_, _, scale)| scale != 1.0) {
         let n = opt.scale_lr(prefixes, scale);

@@ -5,17 +5,19 @@
 //! leaves the other image. The stage reads where its two views disagree (the left-right gap, as the
 //! check of `consistency.rs` computes it), where the match leaves the other view, the view's image,
 //! and the minima and maxima of its own disparity along the row over windows of 5 … 65 px; a
-//! learned gate says where to move and a learned choice to which of those minima and maxima.
+//! learned gate says where to move and a learned attention along the row (`row_attention.rs`)
+//! which of the disparities beside the pixel to move to.
 //! It is taught by the occlusion fills of its own input (the border fill and the left-right check's
 //! fill, `occlusion.rs`, `consistency.rs`), its input detached: it learns where the fills act and
 //! what they put there, and does at best what they do, as a network of its own.
 use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d};
 use super::consistency::{left_right_gap, outside_other_view};
 use super::edge::conv3x3;
+use super::row_attention::{RowAttention, RowInputs};
 use tch::{nn, nn::Module, Kind, Tensor};
 
-/// Widths in pixels of the row windows whose minimum and maximum the stage may move to: the
-/// widest spans the band Motorcycle is adapted with (64 px).
+/// Widths in pixels of the row windows whose minimum and maximum the trunk reads (how far the
+/// pixel's disparity is from them): the widest spans the band Motorcycle is adapted with (64 px).
 pub const ROW_WINDOWS: [i64; 5] = [5, 9, 17, 33, 65];
 
 /// Dilations of the residual blocks: with the stem, a receptive field of 65 pixels, so a pixel in
@@ -23,7 +25,7 @@ pub const ROW_WINDOWS: [i64; 5] = [5, 9, 17, 33, 65];
 const DILATIONS: [i64; 5] = [1, 2, 4, 8, 16];
 
 /// Disparity in pixels → the network's input scale (as the edge refinement's).
-const DISPARITY_SCALE: f64 = 0.1;
+pub(super) const DISPARITY_SCALE: f64 = 0.1;
 
 /// The gate's logit at a fresh stage: closed everywhere (a probability of 0.03 % that the fills
 /// move a pixel), so a fresh stage changes nothing.
@@ -31,7 +33,7 @@ const GATE_OFFSET: f64 = -8.0;
 
 /// What the heads' outputs are multiplied by: Adam moves a weight by about its learning rate per
 /// step, and the gate's logit has to move by about ten to open.
-const LOGIT_GAIN: f64 = 10.0;
+pub(super) const LOGIT_GAIN: f64 = 10.0;
 
 /// Input planes: the image (3), the gap (1), whether the match leaves the other view (1), and the
 /// disparity's distance to each window's minimum and maximum.
@@ -43,8 +45,8 @@ pub struct LearnedFill {
     blocks: Vec<Conv2d>,
     /// Whether the fills would move a pixel: a logit, which starts at [`GATE_OFFSET`].
     gate: Conv2d,
-    /// Logits of the choice among the row windows' minima and maxima; start uniform.
-    choice: Conv2d,
+    /// Which disparity beside the pixel on its row to move to.
+    choice: RowAttention,
 }
 
 /// Every window's minimum then maximum of `disp [N, 1, H, W]` along the row: `[N, 2K, H, W]`.
@@ -67,7 +69,7 @@ impl LearnedFill {
             stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
             blocks,
             gate: zero_conv(&vs / "gate", channels, 1, 3),
-            choice: zero_conv(&vs / "choice", channels, 2 * ROW_WINDOWS.len() as i64, 3),
+            choice: RowAttention::new(&vs / "choice", channels),
         }
     }
 
@@ -81,14 +83,15 @@ impl LearnedFill {
             (mirror_right(images), mirror_right(disp_px), mirror_right(&gap), mirror_right(&outside));
         let extremes = row_extremes(&disp);
         let distances = (&extremes - &disp).abs() * DISPARITY_SCALE;
-        let planes = [normalise_image(&images), (gap * DISPARITY_SCALE).clamp(-5.0, 5.0), outside, distances];
+        let gap = (gap * DISPARITY_SCALE).clamp(-5.0, 5.0);
+        let planes = [normalise_image(&images), gap.shallow_clone(), outside.shallow_clone(), distances];
         let mut y = self.stem.forward(&Tensor::cat(&planes, 1)).leaky_relu();
         for conv in &self.blocks {
             y = (&y + conv.forward(&y)).leaky_relu();
         }
         let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
-        let weights = (self.choice.forward(&y) * LOGIT_GAIN).softmax(1, Kind::Float);
-        let target = (weights * &extremes).sum_dim_intlist(1, true, Kind::Float);
+        let row = RowInputs { trunk: &y, images: &images, disp: &disp, gap: &gap, outside: &outside };
+        let target = self.choice.forward(&row);
         // Where the gate says the fills would move a pixel, it takes the choice; the loss trains
         // the gate as a classifier and the choice as a value, never a blend of the two.
         let moved = target.where_self(&gate_logit.gt(0.0), &disp);
@@ -196,7 +199,7 @@ mod tests {
         FillTraining { filled, input: disp, label }.loss().backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
-        assert!(grad("choice.weight") > 0.0, "the label does not reach the choice");
+        assert!(grad("choice.score.weight") > 0.0, "the label does not reach the choice");
     }
 
     #[test]

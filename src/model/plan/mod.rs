@@ -19,4 +19,5 @@ pub mod post;
 pub mod propagation;
 pub mod readout;
 pub mod refine;
+pub mod row_attention;
 pub mod window;

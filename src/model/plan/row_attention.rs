@@ -1,0 +1,151 @@
+//! Beyond the paper (`hnet-plan`, `model.learned_fill`): the learned fill's choice, a 1-D attention
+//! along the row (as STTR's along the epipolar line) over the disparities at fixed offsets to the
+//! left and right of a pixel. The check's fill copies the nearest consistent disparity beside a
+//! halo, which lies one halo's width away: an offset, not a window's extreme. Each candidate is
+//! scored by a small network shared by every offset, from what the candidate is (its left-right
+//! gap, whether its match leaves the other view, its distance to the pixel's disparity, its colour
+//! difference, its offset) and what the pixel asks (query features of the fill's trunk), plus a
+//! learned bias per offset; the choice is the softmax-weighted mean of the candidates.
+use super::super::layers::{conv1x1, zero_conv, Conv2d};
+use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
+use tch::{nn, nn::Module, Kind, Tensor};
+
+/// Offsets in pixels on each side of a pixel: dense near it, sparser out to about the widest halo
+/// of the band Motorcycle is adapted with (64 px).
+pub const OFFSETS: [i64; 16] = [1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 19, 24, 30, 38, 48, 60];
+
+/// Query features per pixel, from the trunk.
+const QUERY: i64 = 8;
+
+/// Width of the shared scoring network.
+const HIDDEN: i64 = 16;
+
+/// Per candidate: its gap, whether its match leaves the other view, its distance to the pixel's
+/// disparity, its colour difference (3) and its offset.
+const CANDIDATE_FEATURES: i64 = 7;
+
+/// Colour differences in [0, 1] → the scoring network's input scale.
+const COLOUR_SCALE: f64 = 4.0;
+
+/// The signed offsets, leftwards then rightwards.
+fn signed_offsets() -> Vec<i64> {
+    OFFSETS.iter().map(|&o| -o).chain(OFFSETS).collect()
+}
+
+/// `t [N, C, H, W]` at each signed offset along the row, the row's end pixels repeated beyond it:
+/// `[N, C, K, H·W]`, slot k holding `t[.., x + offset_k]`.
+pub fn at_offsets(t: &Tensor) -> Tensor {
+    let (n, c, h, w) = t.size4().expect("an [N, C, H, W] map");
+    let x = Tensor::arange(w, (Kind::Int64, t.device()));
+    let offsets = signed_offsets();
+    let index = Tensor::cat(&offsets.iter().map(|&o| (&x + o).clamp(0, w - 1)).collect::<Vec<_>>(), 0);
+    let k = offsets.len() as i64;
+    t.index_select(3, &index).view([n, c, h, k, w]).permute([0, 1, 3, 2, 4]).reshape([n, c, k, h * w])
+}
+
+#[derive(Debug)]
+pub struct RowAttention {
+    query: Conv2d,
+    hidden: Conv2d,
+    /// The candidate's score; starts at zero, so a fresh choice is the candidates' mean.
+    score: Conv2d,
+    /// A learned preference per offset (nearer or farther), added to every score.
+    offset_bias: Tensor,
+}
+
+/// What the attention reads of one view, mirrored as the fill runs it: `[N, C, H, W]` each.
+pub struct RowInputs<'a> {
+    /// The fill's trunk features.
+    pub trunk: &'a Tensor,
+    /// Images in [0, 1].
+    pub images: &'a Tensor,
+    /// Disparity in pixels.
+    pub disp: &'a Tensor,
+    /// The left-right gap at the network's input scale.
+    pub gap: &'a Tensor,
+    /// 1 where the match leaves the other view, else 0.
+    pub outside: &'a Tensor,
+}
+
+impl RowAttention {
+    /// Reads a trunk `trunk_channels` wide.
+    pub fn new(vs: nn::Path, trunk_channels: i64) -> Self {
+        RowAttention {
+            query: conv1x1(&vs / "query", trunk_channels, QUERY),
+            hidden: conv1x1(&vs / "hidden", CANDIDATE_FEATURES + QUERY, HIDDEN),
+            score: zero_conv(&vs / "score", HIDDEN, 1, 1),
+            offset_bias: vs.zeros("offset_bias", &[2 * OFFSETS.len() as i64]),
+        }
+    }
+
+    /// The chosen disparity `[N, 1, H, W]` in pixels: the softmax over the offsets' scores,
+    /// weighting the disparities there.
+    pub fn forward(&self, row: &RowInputs) -> Tensor {
+        let (n, _, h, w) = row.disp.size4().expect("an [N, 1, H, W] disparity");
+        let offsets = signed_offsets();
+        let (k, hw) = (offsets.len() as i64, h * w);
+        // A pixel's own value, the same for each of its candidates.
+        let here = |t: &Tensor| {
+            let c = t.size()[1];
+            t.reshape([n, c, 1, hw]).expand([n, c, k, hw], false)
+        };
+        let candidates = at_offsets(row.disp);
+        let farthest = *OFFSETS.last().expect("offsets") as f64;
+        let offset = Tensor::from_slice(&offsets.iter().map(|&o| o as f32 / farthest as f32).collect::<Vec<_>>())
+            .to_device(row.disp.device())
+            .view([1, 1, k, 1])
+            .expand([n, 1, k, hw], false);
+        let features = [
+            at_offsets(row.gap),
+            at_offsets(row.outside),
+            (&candidates - here(row.disp)) * DISPARITY_SCALE,
+            (at_offsets(row.images) - here(row.images)).abs() * COLOUR_SCALE,
+            offset,
+            here(&self.query.forward(row.trunk)),
+        ];
+        let hidden = self.hidden.forward(&Tensor::cat(&features, 1)).leaky_relu();
+        let logits = (self.score.forward(&hidden) + self.offset_bias.view([1, 1, k, 1])) * LOGIT_GAIN;
+        let weights = logits.softmax(2, Kind::Float);
+        (weights * candidates).sum_dim_intlist(2, true, Kind::Float).view([n, 1, h, w])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn each_slot_holds_the_row_at_its_offset_with_the_ends_repeated() {
+        let (h, w) = (2, 70);
+        let value = |y: i64, x: i64| (100 * y + x) as f32;
+        let t = Tensor::from_slice(&(0..h).flat_map(|y| (0..w).map(move |x| value(y, x))).collect::<Vec<_>>())
+            .view([1, 1, h, w]);
+        let slots = at_offsets(&t);
+        let offsets = signed_offsets();
+        assert_eq!(slots.size(), vec![1, 1, offsets.len() as i64, h * w]);
+        for (k, &o) in offsets.iter().enumerate() {
+            for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
+                let expected = value(y, (x + o).clamp(0, w - 1));
+                let got = slots.double_value(&[0, 0, k as i64, y * w + x]) as f32;
+                assert_eq!(got, expected, "offset {o} at ({y}, {x})");
+            }
+        }
+    }
+
+    #[test]
+    fn a_fresh_choice_is_the_mean_of_the_candidates() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let attention = RowAttention::new(vs.root(), 4);
+        let (h, w) = (3, 90);
+        let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
+        let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
+        let images = Tensor::rand([1, 3, h, w], (Kind::Float, Device::Cpu));
+        let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
+        let row = RowInputs { trunk: &trunk, images: &images, disp: &disp, gap: &zeros, outside: &zeros };
+        let chosen = attention.forward(&row);
+        let mean = at_offsets(&disp).mean_dim(2, true, Kind::Float).view([1, 1, h, w]);
+        assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
+    }
+}
