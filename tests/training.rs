@@ -12,6 +12,7 @@ use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
 use hnet::loss::repeated::repeated_in_pairs;
 use hnet::loss::{stereo_loss_by, PhotometricPath};
+use hnet::model::config::FillTeacher;
 use hnet::model::depth::disp_to_pixels;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
@@ -543,7 +544,7 @@ fn the_matcher_teaches_each_training_pair_once() {
 }
 
 #[test]
-fn the_learned_fill_learns_from_the_fills_alone_and_leaves_the_network_s_training_as_it_was() {
+fn the_learned_fill_learns_from_its_teacher_alone_and_leaves_the_network_s_training_as_it_was() {
     // `model.learned_fill` on a fresh hnet-plan: it is built last, so every other weight starts as
     // without it; its input is detached, so one step moves every other weight exactly as without
     // it, while its own weights learn; a fresh stage barely moves the network's own output (the
@@ -575,6 +576,12 @@ fn the_learned_fill_learns_from_the_fills_alone_and_leaves_the_network_s_trainin
     assert!(stage.iter().any(|n| !fill_after[*n].equal(&fill_before[*n])), "the stage did not learn");
     let moved = disp_to_pixels(&(fill_inferred - plain_inferred).abs(), 96).max().double_value(&[]);
     assert!(moved < 0.01, "a fresh stage moved the inference by {moved} px");
+    // Taught by the full post-processing, the same fresh stage is as far from a different label:
+    // propagation and the image-window refinement move pixels the fills leave alone.
+    let mut taught_by_all = with_fill.clone();
+    taught_by_all.model = taught_by_all.model.with_plan(|p| p.learned_fill_teacher = FillTeacher::Full);
+    let full_error = stepped(&taught_by_all).3.learned_fill.expect("logged");
+    assert!(full_error > error, "the full post-processing's label is {full_error} px away, the fills' {error} px");
 }
 
 /// Every variable of `vs` by name, copied.

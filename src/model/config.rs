@@ -100,6 +100,21 @@ pub enum Fusion {
     Gated,
 }
 
+/// What teaches `hnet-plan`'s learned fill (`model.learned_fill_teacher`): the post-processing of
+/// its own input, either the occlusion fills alone or every post-processing stage.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FillTeacher {
+    /// The border fill and the left-right check's fill, as `--fills-only` runs them: the stage
+    /// learns the pixels one camera does not see.
+    #[default]
+    Fills,
+    /// Every post-processing stage the config enables, as the full inference runs them (also the
+    /// image-window propagation and refinement, the medians): the stage learns their answer
+    /// wherever they move a pixel.
+    Full,
+}
+
 /// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

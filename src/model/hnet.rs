@@ -5,7 +5,7 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
-use super::config::{ModelConfig, PlanConfig};
+use super::config::{FillTeacher, ModelConfig, PlanConfig};
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
@@ -284,7 +284,7 @@ impl HNet {
                     disps[0] = sides.on_real_columns(&disps[0], |_| px * unit);
                 }
                 Mode::Train => {
-                    let label = sides.crop(fills_label(&x, &disps[0], stages, &sides, &units)) / unit;
+                    let label = sides.crop(fill_label(&x, &disps[0], stages, &sides, &units)) / unit;
                     learned_fill = Some(FillTraining { filled, input, label });
                 }
             }
@@ -410,11 +410,15 @@ impl HNet {
     }
 }
 
-/// What the learned fill is taught: the occlusion fills of its input `disp` (network units,
-/// padded grid), as `--fills-only` post-processes ([`ModelConfig::fills_only`]), without a graph.
-fn fills_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
-    let fills = stages.fills_only();
-    let plan = fills.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+/// What the learned fill is taught: the post-processing its teacher names
+/// ([`FillTeacher`]) of its input `disp` (network units, padded grid), without a graph.
+fn fill_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
+    let plan = stages.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+    let teacher = match plan.learned_fill_teacher {
+        FillTeacher::Fills => stages.fills_only(),
+        FillTeacher::Full => stages.clone(),
+    };
+    let plan = teacher.plan.as_ref().expect("hnet-plan's plan");
     tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))
 }
 

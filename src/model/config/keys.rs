@@ -1,7 +1,7 @@
 //! The `model` section as configs and checkpoints write it (one flat object, each key documented
 //! here) and its conversion to and from [`ModelConfig`], which gathers `hnet-plan`'s keys into a
 //! [`PlanConfig`].
-use super::{Fusion, Matching, ModelConfig, PlanConfig, Scope};
+use super::{FillTeacher, Fusion, Matching, ModelConfig, PlanConfig, Scope};
 use serde::{Deserialize, Serialize};
 
 /// The `model` section as configs and checkpoints write it: one flat object, each key documented
@@ -111,11 +111,15 @@ pub(super) struct ModelKeys {
     gru_iterations: i64,
     /// A learned stage for the pixels one camera does not see (`model/plan/learned_fill.rs`), this
     /// many channels: it reads the left-right gap of the network's two views and moves a pixel's
-    /// disparity to a minimum or maximum of its row nearby, taught by the occlusion fills of its
-    /// own input (`border_fill`, `lr_check`, one of which it needs); in training as at inference.
-    /// 0 = off; 0..=64.
+    /// disparity to one beside it on its row (a learned attention over offsets of 1 … 60 px),
+    /// taught by the post-processing of its own input (`learned_fill_teacher`); in training as at
+    /// inference. Needs `border_fill` or `lr_check`. 0 = off; 0..=64.
     #[serde(default)]
     learned_fill: i64,
+    /// What teaches the learned fill: `fills` (the occlusion fills of its input, as `--fills-only`
+    /// runs them) or `full` (every post-processing stage, as the full inference runs them).
+    #[serde(default)]
+    learned_fill_teacher: FillTeacher,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -158,6 +162,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 edge_cost_readout: k.edge_cost_readout,
                 gru_iterations: k.gru_iterations,
                 learned_fill: k.learned_fill,
+                learned_fill_teacher: k.learned_fill_teacher,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -176,6 +181,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("edge_cost_readout", k.edge_cost_readout),
                     ("gru_iterations", k.gru_iterations != 0),
                     ("learned_fill", k.learned_fill != 0),
+                    ("learned_fill_teacher", k.learned_fill_teacher != FillTeacher::Fills),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("window_min_texture", k.window_min_texture != 0.0),
@@ -247,6 +253,7 @@ impl From<ModelConfig> for ModelKeys {
             edge_cost_readout: p.edge_cost_readout,
             gru_iterations: p.gru_iterations,
             learned_fill: p.learned_fill,
+            learned_fill_teacher: p.learned_fill_teacher,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,

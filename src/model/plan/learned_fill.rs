@@ -90,7 +90,7 @@ impl LearnedFill {
             y = (&y + conv.forward(&y)).leaky_relu();
         }
         let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
-        let row = RowInputs { trunk: &y, images: &images, disp: &disp, gap: &gap, outside: &outside };
+        let row = RowInputs { trunk: &y, disp: &disp, gap: &gap, outside: &outside };
         let target = self.choice.forward(&row);
         // Where the gate says the fills would move a pixel, it takes the choice; the loss trains
         // the gate as a classifier and the choice as a value, never a blend of the two.
@@ -199,7 +199,7 @@ mod tests {
         FillTraining { filled, input: disp, label }.loss().backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
-        assert!(grad("choice.score.weight") > 0.0, "the label does not reach the choice");
+        assert!(grad("choice.query.weight") > 0.0, "the label does not reach the choice");
     }
 
     #[test]

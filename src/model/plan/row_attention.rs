@@ -1,12 +1,12 @@
 //! Beyond the paper (`hnet-plan`, `model.learned_fill`): the learned fill's choice, a 1-D attention
 //! along the row (as STTR's along the epipolar line) over the disparities at fixed offsets to the
 //! left and right of a pixel. The check's fill copies the nearest consistent disparity beside a
-//! halo, which lies one halo's width away: an offset, not a window's extreme. Each candidate is
-//! scored by a small network shared by every offset, from what the candidate is (its left-right
-//! gap, whether its match leaves the other view, its distance to the pixel's disparity, its colour
-//! difference, its offset) and what the pixel asks (query features of the fill's trunk), plus a
-//! learned bias per offset; the choice is the softmax-weighted mean of the candidates.
-use super::super::layers::{conv1x1, zero_conv, Conv2d};
+//! halo, which lies one halo's width away: an offset, not a window's extreme. A candidate's score
+//! is the dot product of the pixel's query with the key at the candidate's position (both from the
+//! fill's trunk; the key also reads the candidate's left-right gap, whether its match leaves the
+//! other view and its disparity) plus a learned bias per offset; the choice is the
+//! softmax-weighted mean of the candidates' disparities.
+use super::super::layers::{conv1x1, conv1x1_const, Conv2d};
 use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
 use tch::{nn, nn::Module, Kind, Tensor};
 
@@ -14,18 +14,12 @@ use tch::{nn, nn::Module, Kind, Tensor};
 /// of the band Motorcycle is adapted with (64 px).
 pub const OFFSETS: [i64; 16] = [1, 2, 3, 4, 5, 6, 8, 10, 12, 15, 19, 24, 30, 38, 48, 60];
 
-/// Query features per pixel, from the trunk.
-const QUERY: i64 = 8;
+/// Channels of the queries and keys.
+const KEY: i64 = 8;
 
-/// Width of the shared scoring network.
-const HIDDEN: i64 = 16;
-
-/// Per candidate: its gap, whether its match leaves the other view, its distance to the pixel's
-/// disparity, its colour difference (3) and its offset.
-const CANDIDATE_FEATURES: i64 = 7;
-
-/// Colour differences in [0, 1] → the scoring network's input scale.
-const COLOUR_SCALE: f64 = 4.0;
+/// What a key reads besides the trunk: the candidate's |gap|, whether its match leaves the other
+/// view, and its disparity.
+const KEY_PLANES: i64 = 3;
 
 /// The signed offsets, leftwards then rightwards.
 fn signed_offsets() -> Vec<i64> {
@@ -45,10 +39,9 @@ pub fn at_offsets(t: &Tensor) -> Tensor {
 
 #[derive(Debug)]
 pub struct RowAttention {
+    /// The pixel's query; starts at zero, so a fresh choice is the candidates' mean.
     query: Conv2d,
-    hidden: Conv2d,
-    /// The candidate's score; starts at zero, so a fresh choice is the candidates' mean.
-    score: Conv2d,
+    key: Conv2d,
     /// A learned preference per offset (nearer or farther), added to every score.
     offset_bias: Tensor,
 }
@@ -57,8 +50,6 @@ pub struct RowAttention {
 pub struct RowInputs<'a> {
     /// The fill's trunk features.
     pub trunk: &'a Tensor,
-    /// Images in [0, 1].
-    pub images: &'a Tensor,
     /// Disparity in pixels.
     pub disp: &'a Tensor,
     /// The left-right gap at the network's input scale.
@@ -71,9 +62,8 @@ impl RowAttention {
     /// Reads a trunk `trunk_channels` wide.
     pub fn new(vs: nn::Path, trunk_channels: i64) -> Self {
         RowAttention {
-            query: conv1x1(&vs / "query", trunk_channels, QUERY),
-            hidden: conv1x1(&vs / "hidden", CANDIDATE_FEATURES + QUERY, HIDDEN),
-            score: zero_conv(&vs / "score", HIDDEN, 1, 1),
+            query: conv1x1_const(&vs / "query", trunk_channels, KEY, 0.0),
+            key: conv1x1(&vs / "key", trunk_channels + KEY_PLANES, KEY),
             offset_bias: vs.zeros("offset_bias", &[2 * OFFSETS.len() as i64]),
         }
     }
@@ -82,31 +72,14 @@ impl RowAttention {
     /// weighting the disparities there.
     pub fn forward(&self, row: &RowInputs) -> Tensor {
         let (n, _, h, w) = row.disp.size4().expect("an [N, 1, H, W] disparity");
-        let offsets = signed_offsets();
-        let (k, hw) = (offsets.len() as i64, h * w);
-        // A pixel's own value, the same for each of its candidates.
-        let here = |t: &Tensor| {
-            let c = t.size()[1];
-            t.reshape([n, c, 1, hw]).expand([n, c, k, hw], false)
-        };
-        let candidates = at_offsets(row.disp);
-        let farthest = *OFFSETS.last().expect("offsets") as f64;
-        let offset = Tensor::from_slice(&offsets.iter().map(|&o| o as f32 / farthest as f32).collect::<Vec<_>>())
-            .to_device(row.disp.device())
-            .view([1, 1, k, 1])
-            .expand([n, 1, k, hw], false);
-        let features = [
-            at_offsets(row.gap),
-            at_offsets(row.outside),
-            (&candidates - here(row.disp)) * DISPARITY_SCALE,
-            (at_offsets(row.images) - here(row.images)).abs() * COLOUR_SCALE,
-            offset,
-            here(&self.query.forward(row.trunk)),
-        ];
-        let hidden = self.hidden.forward(&Tensor::cat(&features, 1)).leaky_relu();
-        let logits = (self.score.forward(&hidden) + self.offset_bias.view([1, 1, k, 1])) * LOGIT_GAIN;
-        let weights = logits.softmax(2, Kind::Float);
-        (weights * candidates).sum_dim_intlist(2, true, Kind::Float).view([n, 1, h, w])
+        let k = 2 * OFFSETS.len() as i64;
+        let planes =
+            [row.trunk.shallow_clone(), row.gap.abs(), row.outside.shallow_clone(), row.disp * DISPARITY_SCALE];
+        let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)));
+        let query = self.query.forward(row.trunk).reshape([n, KEY, 1, h * w]);
+        let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, k, 1]);
+        let weights = (scores * LOGIT_GAIN).softmax(2, Kind::Float);
+        (weights * at_offsets(row.disp)).sum_dim_intlist(2, true, Kind::Float).view([n, 1, h, w])
     }
 }
 
@@ -141,9 +114,8 @@ mod tests {
         let (h, w) = (3, 90);
         let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
-        let images = Tensor::rand([1, 3, h, w], (Kind::Float, Device::Cpu));
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
-        let row = RowInputs { trunk: &trunk, images: &images, disp: &disp, gap: &zeros, outside: &zeros };
+        let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
         let chosen = attention.forward(&row);
         let mean = at_offsets(&disp).mean_dim(2, true, Kind::Float).view([1, 1, h, w]);
         assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
