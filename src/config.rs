@@ -348,8 +348,9 @@ impl RunConfig {
 }
 
 /// The files of `configs/`, built into the binary: (name, JSON).
-pub const BUILTIN_CONFIGS: [(&str, &str); 11] = [
+pub const BUILTIN_CONFIGS: [(&str, &str); 12] = [
     ("adapt-edge", include_str!("../configs/adapt-edge.json")),
+    ("adapt-fill", include_str!("../configs/adapt-fill.json")),
     ("adapt-fine", include_str!("../configs/adapt-fine.json")),
     ("backbone", include_str!("../configs/backbone.json")),
     ("cpu-small", include_str!("../configs/cpu-small.json")),

@@ -5,7 +5,7 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
-use super::config::{FillTeacher, ModelConfig, PlanConfig};
+use super::config::{ModelConfig, PlanConfig};
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
@@ -16,7 +16,7 @@ pub use super::output::{AttentionRecord, HNetOutput};
 use super::plan::edge::EdgeRefinement;
 use super::plan::fine::{FineFeatures, WINDOW};
 use super::plan::iterative::{IterativeRefinement, FACTOR};
-use super::plan::learned_fill::{FillTraining, LearnedFill};
+use super::plan::learned_fill::{teacher_label, FillTraining, LearnedFill};
 use super::plan::padding::SidePadding;
 use super::plan::post::post_process;
 use super::plan::readout::plan_disparity;
@@ -284,7 +284,7 @@ impl HNet {
                     disps[0] = sides.on_real_columns(&disps[0], |_| px * unit);
                 }
                 Mode::Train => {
-                    let label = sides.crop(fill_label(&x, &disps[0], stages, &sides, &units)) / unit;
+                    let label = sides.crop(teacher_label(&x, &disps[0], stages, &sides, unit)) / unit;
                     learned_fill = Some(FillTraining { filled, input, label });
                 }
             }
@@ -408,18 +408,6 @@ impl HNet {
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
         time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
     }
-}
-
-/// What the learned fill is taught: the post-processing its teacher names
-/// ([`FillTeacher`]) of its input `disp` (network units, padded grid), without a graph.
-fn fill_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, units: &Units) -> Tensor {
-    let plan = stages.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
-    let teacher = match plan.learned_fill_teacher {
-        FillTeacher::Fills => stages.fills_only(),
-        FillTeacher::Full => stages.clone(),
-    };
-    let plan = teacher.plan.as_ref().expect("hnet-plan's plan");
-    tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, units.full_res()))
 }
 
 #[cfg(test)]

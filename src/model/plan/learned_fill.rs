@@ -7,12 +7,17 @@
 //! and the minima and maxima of its own disparity along the row over windows of 5 … 65 px; a
 //! learned gate says where to move and a learned attention along the row (`row_attention.rs`)
 //! which of the disparities beside the pixel to move to.
-//! It is taught by the occlusion fills of its own input (the border fill and the left-right check's
-//! fill, `occlusion.rs`, `consistency.rs`), its input detached: it learns where the fills act and
-//! what they put there, and does at best what they do, as a network of its own.
+//! It is taught by the post-processing of its own input (by default the occlusion fills, the border
+//! fill and the left-right check's fill of `occlusion.rs` and `consistency.rs`; with
+//! `model.learned_fill_teacher` = `full`, every post-processing stage), its input detached: it
+//! learns where its teacher acts and what it puts there, and does at best what it does, as a
+//! network of its own.
+use super::super::config::{FillTeacher, ModelConfig};
 use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d};
 use super::consistency::{left_right_gap, outside_other_view};
 use super::edge::conv3x3;
+use super::padding::SidePadding;
+use super::post::post_process;
 use super::row_attention::{RowAttention, RowInputs};
 use tch::{nn, nn::Module, Kind, Tensor};
 
@@ -111,6 +116,19 @@ pub struct Filled {
     pub disp: Tensor,
     pub gate_logit: Tensor,
     pub target: Tensor,
+}
+
+/// What the learned fill is taught: the post-processing that `model.learned_fill_teacher` names
+/// ([`FillTeacher`]) of its input `disp` (network units, padded grid; `unit` per pixel), without a
+/// graph.
+pub fn teacher_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, unit: f64) -> Tensor {
+    let plan = stages.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+    let teacher = match plan.learned_fill_teacher {
+        FillTeacher::Fills => stages.fills_only(),
+        FillTeacher::Full => stages.clone(),
+    };
+    let plan = teacher.plan.as_ref().expect("hnet-plan's plan");
+    tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, unit))
 }
 
 /// Pixels by which the fills must move a pixel for the gate to be taught to open there.
