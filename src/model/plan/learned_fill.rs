@@ -32,7 +32,7 @@ const DILATIONS: [i64; 5] = [1, 2, 4, 8, 16];
 /// Disparity in pixels → the network's input scale (as the edge refinement's).
 pub(super) const DISPARITY_SCALE: f64 = 0.1;
 
-/// The gate's logit at a fresh stage: closed everywhere (a probability of 0.03 % that the fills
+/// The gate's logit at a fresh stage: closed everywhere (a probability of 0.03 % that the teacher
 /// move a pixel), so a fresh stage changes nothing.
 const GATE_OFFSET: f64 = -8.0;
 
@@ -48,7 +48,7 @@ const INPUTS: i64 = 5 + 2 * ROW_WINDOWS.len() as i64;
 pub struct LearnedFill {
     stem: Conv2d,
     blocks: Vec<Conv2d>,
-    /// Whether the fills would move a pixel: a logit, which starts at [`GATE_OFFSET`].
+    /// Whether the teacher would move a pixel: a logit, which starts at [`GATE_OFFSET`].
     gate: Conv2d,
     /// Which disparity beside the pixel on its row to move to.
     choice: RowAttention,
@@ -97,7 +97,7 @@ impl LearnedFill {
         let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
         let row = RowInputs { trunk: &y, disp: &disp, gap: &gap, outside: &outside };
         let target = self.choice.forward(&row);
-        // Where the gate says the fills would move a pixel, it takes the choice; the loss trains
+        // Where the gate says the teacher would move a pixel, it takes the choice; the loss trains
         // the gate as a classifier and the choice as a value, never a blend of the two.
         let moved = target.where_self(&gate_logit.gt(0.0), &disp);
         Filled { disp: mirror_right(&moved), gate_logit: mirror_right(&gate_logit), target: mirror_right(&target) }
@@ -131,11 +131,11 @@ pub fn teacher_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &Si
     tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, unit))
 }
 
-/// Pixels by which the fills must move a pixel for the gate to be taught to open there.
+/// Pixels by which the teacher must move a pixel for the gate to be taught to open there.
 pub const MOVED_PX: f64 = 0.5;
 
-/// What the learned fill is taught from: its output, its input and the occlusion fills of that
-/// input (the label), all in pixels.
+/// What the learned fill is taught from: its output, its input and its teacher's post-processing
+/// of that input (the label), all in pixels.
 pub struct FillTraining {
     pub filled: Filled,
     pub input: Tensor,
@@ -143,8 +143,8 @@ pub struct FillTraining {
 }
 
 impl FillTraining {
-    /// The gate learns, by a logistic loss, which pixels the fills move (by more than
-    /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what the fills put there.
+    /// The gate learns, by a logistic loss, which pixels the teacher moves (by more than
+    /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what it puts there.
     /// A logistic loss keeps teaching a closed gate where it should open; an L1 loss on a gated
     /// blend stopped doing so once the gate saturated (closed everywhere within ten steps on a box
     /// scene).
