@@ -576,7 +576,7 @@ fn the_learned_fill_learns_from_its_teacher_alone_and_leaves_the_network_s_train
     assert!(stage.iter().any(|n| !fill_after[*n].equal(&fill_before[*n])), "the stage did not learn");
     let moved = disp_to_pixels(&(fill_inferred - plain_inferred).abs(), 96).max().double_value(&[]);
     assert!(moved < 0.01, "a fresh stage moved the inference by {moved} px");
-    // Taught by the full post-processing, the same fresh stage is as far from a different label:
+    // Taught by the full post-processing, the same fresh stage is farther from its label:
     // propagation and the image-window refinement move pixels the fills leave alone.
     let mut taught_by_all = with_fill.clone();
     taught_by_all.model = taught_by_all.model.with_plan(|p| p.learned_fill_teacher = FillTeacher::Full);
