@@ -101,7 +101,7 @@ pub enum Fusion {
 }
 
 /// What teaches `hnet-plan`'s learned fill (`model.learned_fill_teacher`): the post-processing of
-/// its own input, either the occlusion fills alone or every post-processing stage.
+/// its own input, the occlusion fills alone, every post-processing stage, or the two mixed.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FillTeacher {
@@ -113,6 +113,9 @@ pub enum FillTeacher {
     /// image-window propagation and refinement, the medians): the stage learns their answer
     /// wherever they move a pixel.
     Full,
+    /// The fills' answer where the fills move a pixel, every stage's elsewhere: on Motorcycle the
+    /// fills taught the pixels one camera does not see better, the full post-processing the edges.
+    Mixed,
 }
 
 /// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).

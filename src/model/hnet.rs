@@ -21,6 +21,7 @@ use super::plan::padding::SidePadding;
 use super::plan::post::post_process;
 use super::plan::readout::plan_disparity;
 use super::plan::refine::{propagate_on_features, refine};
+use super::plan::row_attention::Pick;
 use crate::profile::{time, Section};
 use tch::{nn, nn::Module, Tensor};
 
@@ -277,7 +278,11 @@ impl HNet {
             // On the image's columns, in pixels; the stage learns from its own label alone.
             let unit = units.full_res();
             let input = sides.crop(disps[0].detach()) / unit;
-            let filled = time("learned fill", || stage.forward(&sides.crop(x.shallow_clone()), &input));
+            let pick = match mode {
+                Mode::Train => Pick::Mean,
+                Mode::Infer => Pick::Top,
+            };
+            let filled = time("learned fill", || stage.forward(&sides.crop(x.shallow_clone()), &input, pick));
             match mode {
                 Mode::Infer => {
                     let px = filled.disp.clamp_min(1.0 / (stages.max_depth * unit));

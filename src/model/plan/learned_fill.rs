@@ -18,7 +18,7 @@ use super::consistency::{left_right_gap, outside_other_view};
 use super::edge::conv3x3;
 use super::padding::SidePadding;
 use super::post::post_process;
-use super::row_attention::{RowAttention, RowInputs};
+use super::row_attention::{Pick, RowAttention, RowInputs};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 /// Widths in pixels of the row windows whose minimum and maximum the trunk reads (how far the
@@ -35,6 +35,11 @@ pub(super) const DISPARITY_SCALE: f64 = 0.1;
 /// The gate's logit at a fresh stage: closed everywhere (a probability of 0.03 % that the teacher
 /// move a pixel), so a fresh stage changes nothing.
 const GATE_OFFSET: f64 = -8.0;
+
+/// The gate's logit above which the stage moves a pixel (a 2 % probability that the teacher moves
+/// it). The teacher moves about a tenth of the pixels, and a gate trained by the logistic loss
+/// stays below 0 on many of the moves it has learned; a fresh gate (at [`GATE_OFFSET`]) stays shut.
+const GATE_OPEN: f64 = -4.0;
 
 /// What the heads' outputs are multiplied by: Adam moves a weight by about its learning rate per
 /// step, and the gate's logit has to move by about ten to open.
@@ -80,8 +85,9 @@ impl LearnedFill {
 
     /// `images [2B, 3, H, W]` in [0, 1] and `disp_px [2B, 1, H, W]` in pixels (left views first,
     /// detached by the caller). Right views run mirrored, so that the pixels their camera alone
-    /// sees lie on the same side of an outline as a left view's.
-    pub fn forward(&self, images: &Tensor, disp_px: &Tensor) -> Filled {
+    /// sees lie on the same side of an outline as a left view's. `pick` is how the choice reads
+    /// its scores: [`Pick::Mean`] in training, [`Pick::Top`] at inference.
+    pub fn forward(&self, images: &Tensor, disp_px: &Tensor, pick: Pick) -> Filled {
         let gap = left_right_gap(disp_px);
         let outside = outside_other_view(disp_px).to_kind(Kind::Float);
         let (images, disp, gap, outside) =
@@ -96,10 +102,10 @@ impl LearnedFill {
         }
         let gate_logit = self.gate.forward(&y) * LOGIT_GAIN + GATE_OFFSET;
         let row = RowInputs { trunk: &y, disp: &disp, gap: &gap, outside: &outside };
-        let target = self.choice.forward(&row);
+        let target = self.choice.forward(&row, pick);
         // Where the gate says the teacher would move a pixel, it takes the choice; the loss trains
         // the gate as a classifier and the choice as a value, never a blend of the two.
-        let moved = target.where_self(&gate_logit.gt(0.0), &disp);
+        let moved = target.where_self(&gate_logit.gt(GATE_OPEN), &disp);
         Filled { disp: mirror_right(&moved), gate_logit: mirror_right(&gate_logit), target: mirror_right(&target) }
     }
 }
@@ -122,13 +128,22 @@ pub struct Filled {
 /// ([`FillTeacher`]) of its input `disp` (network units, padded grid; `unit` per pixel), without a
 /// graph.
 pub fn teacher_label(x: &Tensor, disp: &Tensor, stages: &ModelConfig, sides: &SidePadding, unit: f64) -> Tensor {
-    let plan = stages.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
-    let teacher = match plan.learned_fill_teacher {
-        FillTeacher::Fills => stages.fills_only(),
-        FillTeacher::Full => stages.clone(),
+    let disp = disp.detach();
+    let run = |teacher: &ModelConfig| {
+        let plan = teacher.plan.as_ref().expect("the learned fill is a stage of hnet-plan's plan");
+        tch::no_grad(|| post_process(x, &disp, plan, stages.disparity_band, sides, unit))
     };
-    let plan = teacher.plan.as_ref().expect("hnet-plan's plan");
-    tch::no_grad(|| post_process(x, &disp.detach(), plan, stages.disparity_band, sides, unit))
+    match stages.plan.as_ref().expect("hnet-plan's plan").learned_fill_teacher {
+        FillTeacher::Fills => run(&stages.fills_only()),
+        FillTeacher::Full => run(stages),
+        FillTeacher::Mixed => mixed_label(&disp, &run(&stages.fills_only()), &run(stages), unit),
+    }
+}
+
+/// The fills' label where they move `input` by more than [`MOVED_PX`], the full post-processing's
+/// elsewhere (all three `unit` per pixel).
+fn mixed_label(input: &Tensor, fills: &Tensor, full: &Tensor, unit: f64) -> Tensor {
+    fills.where_self(&(fills - input).abs().gt(MOVED_PX * unit), full)
 }
 
 /// Pixels by which the teacher must move a pixel for the gate to be taught to open there.
@@ -192,6 +207,16 @@ mod tests {
         }
     }
 
+    #[test]
+    fn the_mixed_label_is_the_fills_where_they_move_a_pixel_and_the_full_one_elsewhere() {
+        // In units of 0.5 per pixel: the fills move x 1 by 4 px and x 2 by 0.4 px (under MOVED_PX).
+        let input = row(4, |_| 3.0);
+        let fills = row(4, |x| [3.0, 5.0, 3.2, 3.0][x as usize]);
+        let full = row(4, |x| [4.0, 6.0, 2.0, 3.0][x as usize]);
+        let mixed = mixed_label(&input, &fills, &full, 0.5);
+        assert!(mixed.equal(&row(4, |x| [4.0, 5.0, 2.0, 3.0][x as usize])), "{mixed}");
+    }
+
     /// A scene of 8 rows: background at 2 px, a near box at 6 px over left x 20..30 (right x
     /// 14..24). The network's left view spreads the box 4 px onto the background it hides (the
     /// halo x 16..20), its right view is true; the left-right check fills the halo.
@@ -212,7 +237,7 @@ mod tests {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
         let stage = LearnedFill::new(vs.root(), 8);
-        let filled = stage.forward(&images, &disp);
+        let filled = stage.forward(&images, &disp, Pick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
         FillTraining { filled, input: disp, label }.loss().backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
@@ -232,9 +257,9 @@ mod tests {
         assert!(error(&disp) > 3.9, "the halo starts 4 px off");
         for _ in 0..100 {
             let (input, label) = (disp.shallow_clone(), label.shallow_clone());
-            opt.backward_step(&FillTraining { filled: stage.forward(&images, &disp), input, label }.loss());
+            opt.backward_step(&FillTraining { filled: stage.forward(&images, &disp, Pick::Mean), input, label }.loss());
         }
-        let out = tch::no_grad(|| stage.forward(&images, &disp).disp);
+        let out = tch::no_grad(|| stage.forward(&images, &disp, Pick::Top).disp);
         assert!(error(&out) < 1.0, "the halo is still {} px off", error(&out));
         let elsewhere = (&out - &label).abs().mean(Kind::Float).double_value(&[]);
         assert!(elsewhere < 0.2, "the stage moved the rest by {elsewhere} px on average");

@@ -4,8 +4,10 @@
 //! halo, which lies one halo's width away: an offset, not a window's extreme. A candidate's score
 //! is the dot product of the pixel's query with the key at the candidate's position (both from the
 //! fill's trunk; the key also reads the candidate's left-right gap, whether its match leaves the
-//! other view and its disparity) plus a learned bias per offset; the choice is the
-//! softmax-weighted mean of the candidates' disparities.
+//! other view and its disparity) plus a learned bias per offset. Training reads the
+//! softmax-weighted mean of the candidates' disparities, which has a gradient; inference takes the
+//! candidate of the largest score, since where the scores hesitate between two surfaces their mean
+//! lies on neither.
 use super::super::layers::{conv1x1, conv1x1_const, Conv2d};
 use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -35,6 +37,15 @@ pub fn at_offsets(t: &Tensor) -> Tensor {
     let index = Tensor::cat(&offsets.iter().map(|&o| (&x + o).clamp(0, w - 1)).collect::<Vec<_>>(), 0);
     let k = offsets.len() as i64;
     t.index_select(3, &index).view([n, c, h, k, w]).permute([0, 1, 3, 2, 4]).reshape([n, c, k, h * w])
+}
+
+/// How the choice reads the candidates' scores.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pick {
+    /// The softmax-weighted mean of the candidates (training).
+    Mean,
+    /// The candidate of the largest score (inference).
+    Top,
 }
 
 #[derive(Debug)]
@@ -68,9 +79,8 @@ impl RowAttention {
         }
     }
 
-    /// The chosen disparity `[N, 1, H, W]` in pixels: the softmax over the offsets' scores,
-    /// weighting the disparities there.
-    pub fn forward(&self, row: &RowInputs) -> Tensor {
+    /// The chosen disparity `[N, 1, H, W]` in pixels, from the offsets' scores as `pick` says.
+    pub fn forward(&self, row: &RowInputs, pick: Pick) -> Tensor {
         let (n, _, h, w) = row.disp.size4().expect("an [N, 1, H, W] disparity");
         let k = 2 * OFFSETS.len() as i64;
         let planes =
@@ -78,8 +88,15 @@ impl RowAttention {
         let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)));
         let query = self.query.forward(row.trunk).reshape([n, KEY, 1, h * w]);
         let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, k, 1]);
-        let weights = (scores * LOGIT_GAIN).softmax(2, Kind::Float);
-        (weights * at_offsets(row.disp)).sum_dim_intlist(2, true, Kind::Float).view([n, 1, h, w])
+        let candidates = at_offsets(row.disp);
+        let chosen = match pick {
+            Pick::Mean => {
+                let weights = (scores * LOGIT_GAIN).softmax(2, Kind::Float);
+                (weights * &candidates).sum_dim_intlist(2, true, Kind::Float)
+            }
+            Pick::Top => candidates.gather(2, &scores.argmax(2, true), false),
+        };
+        chosen.view([n, 1, h, w])
     }
 }
 
@@ -116,8 +133,29 @@ mod tests {
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
         let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
-        let chosen = attention.forward(&row);
+        let chosen = attention.forward(&row, Pick::Mean);
         let mean = at_offsets(&disp).mean_dim(2, true, Kind::Float).view([1, 1, h, w]);
         assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
+    }
+
+    #[test]
+    fn the_top_pick_is_the_disparity_at_the_offset_of_the_largest_score() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let attention = RowAttention::new(vs.root(), 4);
+        // A fresh query scores every candidate by its offset's bias alone: favour 8 px to the right.
+        let favoured = signed_offsets().iter().position(|&o| o == 8).unwrap();
+        let _ = tch::no_grad(|| attention.offset_bias.get(favoured as i64).fill_(0.1));
+        let (h, w) = (2, 40);
+        let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
+        let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
+        let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
+        let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
+        let (top, mean) = (attention.forward(&row, Pick::Top), attention.forward(&row, Pick::Mean));
+        for (y, x) in [(0, 0), (1, 20), (0, 35), (1, 39)] {
+            let expected = disp.double_value(&[0, 0, y, (x + 8).min(w - 1)]);
+            assert_eq!(top.double_value(&[0, 0, y, x]), expected, "top pick at ({y}, {x})");
+        }
+        assert!(!mean.allclose(&top, 1e-3, 1e-3, false), "the mean is a blend, not the top candidate");
     }
 }
