@@ -29,14 +29,14 @@ fn signed_offsets() -> Vec<i64> {
 }
 
 /// `t [N, C, H, W]` at each signed offset along the row, the row's end pixels repeated beyond it:
-/// `[N, C, K, H·W]`, slot k holding `t[.., x + offset_k]`.
+/// `[N, C, H, K, W]`, slot k holding `t[.., x + offset_k]`. Slices of one padded copy: a gather
+/// along the row (`index_select` and a reorder) made the whole learned fill twice as slow.
 pub fn at_offsets(t: &Tensor) -> Tensor {
-    let (n, c, h, w) = t.size4().expect("an [N, C, H, W] map");
-    let x = Tensor::arange(w, (Kind::Int64, t.device()));
-    let offsets = signed_offsets();
-    let index = Tensor::cat(&offsets.iter().map(|&o| (&x + o).clamp(0, w - 1)).collect::<Vec<_>>(), 0);
-    let k = offsets.len() as i64;
-    t.index_select(3, &index).view([n, c, h, k, w]).permute([0, 1, 3, 2, 4]).reshape([n, c, k, h * w])
+    let w = t.size()[3];
+    let reach = OFFSETS[OFFSETS.len() - 1];
+    let padded = t.replication_pad2d([reach, reach, 0, 0]);
+    let slots: Vec<Tensor> = signed_offsets().iter().map(|&o| padded.narrow(3, reach + o, w)).collect();
+    Tensor::stack(&slots, 3)
 }
 
 /// How the choice reads the candidates' scores.
@@ -81,22 +81,20 @@ impl RowAttention {
 
     /// The chosen disparity `[N, 1, H, W]` in pixels, from the offsets' scores as `pick` says.
     pub fn forward(&self, row: &RowInputs, pick: Pick) -> Tensor {
-        let (n, _, h, w) = row.disp.size4().expect("an [N, 1, H, W] disparity");
         let k = 2 * OFFSETS.len() as i64;
         let planes =
             [row.trunk.shallow_clone(), row.gap.abs(), row.outside.shallow_clone(), row.disp * DISPARITY_SCALE];
         let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)));
-        let query = self.query.forward(row.trunk).reshape([n, KEY, 1, h * w]);
-        let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, k, 1]);
+        let query = self.query.forward(row.trunk).unsqueeze(3);
+        let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, 1, k, 1]);
         let candidates = at_offsets(row.disp);
-        let chosen = match pick {
+        match pick {
             Pick::Mean => {
-                let weights = (scores * LOGIT_GAIN).softmax(2, Kind::Float);
-                (weights * &candidates).sum_dim_intlist(2, true, Kind::Float)
+                let weights = (scores * LOGIT_GAIN).softmax(3, Kind::Float);
+                (weights * &candidates).sum_dim_intlist(3, false, Kind::Float)
             }
-            Pick::Top => candidates.gather(2, &scores.argmax(2, true), false),
-        };
-        chosen.view([n, 1, h, w])
+            Pick::Top => candidates.gather(3, &scores.argmax(3, true), false).squeeze_dim(3),
+        }
     }
 }
 
@@ -113,11 +111,11 @@ mod tests {
             .view([1, 1, h, w]);
         let slots = at_offsets(&t);
         let offsets = signed_offsets();
-        assert_eq!(slots.size(), vec![1, 1, offsets.len() as i64, h * w]);
+        assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
         for (k, &o) in offsets.iter().enumerate() {
             for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
                 let expected = value(y, (x + o).clamp(0, w - 1));
-                let got = slots.double_value(&[0, 0, k as i64, y * w + x]) as f32;
+                let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
                 assert_eq!(got, expected, "offset {o} at ({y}, {x})");
             }
         }
@@ -134,7 +132,7 @@ mod tests {
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
         let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
         let chosen = attention.forward(&row, Pick::Mean);
-        let mean = at_offsets(&disp).mean_dim(2, true, Kind::Float).view([1, 1, h, w]);
+        let mean = at_offsets(&disp).mean_dim(3, false, Kind::Float);
         assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
     }
 
