@@ -12,8 +12,9 @@ use hnet::loss::consistency::lr_consistency;
 use hnet::loss::proxy::{Proxy, ProxyTeacher};
 use hnet::loss::repeated::repeated_in_pairs;
 use hnet::loss::{stereo_loss_by, PhotometricPath};
-use hnet::model::config::FillTeacher;
+use hnet::model::config::{FillPick, FillTeacher};
 use hnet::model::depth::disp_to_pixels;
+use hnet::model::plan::row_attention::OFFSETS;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
@@ -582,6 +583,38 @@ fn the_learned_fill_learns_from_its_teacher_alone_and_leaves_the_network_s_train
     taught_by_all.model = taught_by_all.model.with_plan(|p| p.learned_fill_teacher = FillTeacher::Full);
     let full_error = stepped(&taught_by_all).3.learned_fill.expect("logged");
     assert!(full_error > error, "the full post-processing's label is {full_error} px away, the fills' {error} px");
+}
+
+#[test]
+fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() {
+    // A fresh stage with its gate opened everywhere (bias 1: a logit of 10 − 8 = 2) and a fresh
+    // query, so every candidate's score is its offset's bias: one favoured offset, 8 px to the
+    // right. The top pick copies the disparity 8 px to the right; the mean blends all of them.
+    let mut cfg = tiny(Variant::HnetPlan);
+    cfg.model = cfg.model.with_plan(|p| p.learned_fill = 8);
+    let (vs, net) = seeded(&cfg);
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let infer = |pick: FillPick| {
+        let stages = cfg.model.network_only().with_plan(|p| p.learned_fill_pick = pick);
+        let disp = tch::no_grad(|| net.infer_with(&stages, &l, &r, 96).disps.swap_remove(0));
+        disp_to_pixels(&disp.get(0), 96)
+    };
+    let closed = infer(FillPick::Top);
+    let mut variables = vs.variables();
+    tch::no_grad(|| {
+        let _ = variables.get_mut("learned_fill.gate.bias").expect("the gate's bias").fill_(1.0);
+        // The signed offsets run leftwards, then rightwards.
+        let favoured = (OFFSETS.len() + OFFSETS.iter().position(|&o| o == 8).expect("an offset of 8 px")) as i64;
+        let _ = variables["learned_fill.choice.offset_bias"].get(favoured).fill_(0.1);
+    });
+    let (top, mean) = (infer(FillPick::Top), infer(FillPick::Mean));
+    let w = closed.size()[2];
+    let shifted = closed.narrow(2, 8, w - 8);
+    let gap = (top.narrow(2, 0, w - 8) - &shifted).abs().max().double_value(&[]);
+    assert!(gap < 1e-4, "the top pick is {gap} px off the disparity 8 px to the right");
+    let blend = (mean.narrow(2, 0, w - 8) - &shifted).abs().max().double_value(&[]);
+    assert!(blend > 0.1, "the mean is the favoured candidate too ({blend} px off it)");
 }
 
 /// Every variable of `vs` by name, copied.

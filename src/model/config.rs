@@ -118,6 +118,20 @@ pub enum FillTeacher {
     Mixed,
 }
 
+/// How `hnet-plan`'s learned fill reads its choice's scores at inference
+/// (`model.learned_fill_pick`); training always reads the mean, which has a gradient.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FillPick {
+    /// The softmax-weighted mean of the candidates' disparities, as in training.
+    #[default]
+    Mean,
+    /// The candidate of the largest score: where the scores hesitate between two surfaces the mean
+    /// lies on neither. Better on Middlebury Motorcycle's bad-3, worse on the synthetic world's
+    /// abs_rel (`docs/experiments.md` §44, §45).
+    Top,
+}
+
 /// Which pixels may match: the same row of a rectified pair (MEA) or the whole image (MNL).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]

@@ -5,7 +5,7 @@
 //! `hnet-plan` (beyond the paper) reads a disparity out of one block's band-limited plan and has
 //! the decoder, which sees that read-out, predict a bounded residual around it.
 use super::attention::{AttentionConfig, MutualAttention};
-use super::config::{ModelConfig, PlanConfig};
+use super::config::{FillPick, ModelConfig, PlanConfig};
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
 use super::depth::{pixels_to_disp, sigmoid_to_disp};
@@ -21,7 +21,6 @@ use super::plan::padding::SidePadding;
 use super::plan::post::post_process;
 use super::plan::readout::plan_disparity;
 use super::plan::refine::{propagate_on_features, refine};
-use super::plan::row_attention::Pick;
 use crate::profile::{time, Section};
 use tch::{nn, nn::Module, Tensor};
 
@@ -279,8 +278,8 @@ impl HNet {
             let unit = units.full_res();
             let input = sides.crop(disps[0].detach()) / unit;
             let pick = match mode {
-                Mode::Train => Pick::Mean,
-                Mode::Infer => Pick::Top,
+                Mode::Train => FillPick::Mean,
+                Mode::Infer => plan.map_or(FillPick::Mean, |p| p.learned_fill_pick),
             };
             let filled = time("learned fill", || stage.forward(&sides.crop(x.shallow_clone()), &input, pick));
             match mode {

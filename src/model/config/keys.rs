@@ -1,7 +1,7 @@
 //! The `model` section as configs and checkpoints write it (one flat object, each key documented
 //! here) and its conversion to and from [`ModelConfig`], which gathers `hnet-plan`'s keys into a
 //! [`PlanConfig`].
-use super::{FillTeacher, Fusion, Matching, ModelConfig, PlanConfig, Scope};
+use super::{FillPick, FillTeacher, Fusion, Matching, ModelConfig, PlanConfig, Scope};
 use serde::{Deserialize, Serialize};
 
 /// The `model` section as configs and checkpoints write it: one flat object, each key documented
@@ -120,6 +120,10 @@ pub(super) struct ModelKeys {
     /// runs them) or `full` (every post-processing stage, as the full inference runs them).
     #[serde(default)]
     learned_fill_teacher: FillTeacher,
+    /// How the learned fill's choice reads its scores at inference: `mean` (their softmax-weighted
+    /// mean, as in training) or `top` (the candidate of the largest score).
+    #[serde(default)]
+    learned_fill_pick: FillPick,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -163,6 +167,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 gru_iterations: k.gru_iterations,
                 learned_fill: k.learned_fill,
                 learned_fill_teacher: k.learned_fill_teacher,
+                learned_fill_pick: k.learned_fill_pick,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -182,6 +187,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("gru_iterations", k.gru_iterations != 0),
                     ("learned_fill", k.learned_fill != 0),
                     ("learned_fill_teacher", k.learned_fill_teacher != FillTeacher::Fills),
+                    ("learned_fill_pick", k.learned_fill_pick != FillPick::Mean),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("window_min_texture", k.window_min_texture != 0.0),
@@ -254,6 +260,7 @@ impl From<ModelConfig> for ModelKeys {
             gru_iterations: p.gru_iterations,
             learned_fill: p.learned_fill,
             learned_fill_teacher: p.learned_fill_teacher,
+            learned_fill_pick: p.learned_fill_pick,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,

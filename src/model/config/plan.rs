@@ -1,7 +1,7 @@
 //! `hnet-plan`'s part of the model configuration: the read-out level, the stages that refine it
 //! and those that post-process it, with their range checks.
 use super::keys::{default_propagation_jumps, default_residual_range};
-use super::FillTeacher;
+use super::{FillPick, FillTeacher};
 use anyhow::{bail, Result};
 
 /// `hnet-plan`: the disparity read out of one encoder block's plan, the stages that refine it and
@@ -20,6 +20,7 @@ pub struct PlanConfig {
     pub gru_iterations: i64,
     pub learned_fill: i64,
     pub learned_fill_teacher: FillTeacher,
+    pub learned_fill_pick: FillPick,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -44,6 +45,7 @@ impl PlanConfig {
             gru_iterations: 0,
             learned_fill: 0,
             learned_fill_teacher: FillTeacher::Fills,
+            learned_fill_pick: FillPick::Mean,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),

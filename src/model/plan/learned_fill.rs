@@ -12,13 +12,13 @@
 //! `model.learned_fill_teacher` = `full`, every post-processing stage), its input detached: it
 //! learns where its teacher acts and what it puts there, and does at best what it does, as a
 //! network of its own.
-use super::super::config::{FillTeacher, ModelConfig};
+use super::super::config::{FillPick, FillTeacher, ModelConfig};
 use super::super::layers::{normalise_image, split_views, zero_conv, Conv2d};
 use super::consistency::{left_right_gap, outside_other_view};
 use super::edge::conv3x3;
 use super::padding::SidePadding;
 use super::post::post_process;
-use super::row_attention::{Pick, RowAttention, RowInputs};
+use super::row_attention::{RowAttention, RowInputs};
 use tch::{nn, nn::Module, Kind, Tensor};
 
 /// Widths in pixels of the row windows whose minimum and maximum the trunk reads (how far the
@@ -86,8 +86,8 @@ impl LearnedFill {
     /// `images [2B, 3, H, W]` in [0, 1] and `disp_px [2B, 1, H, W]` in pixels (left views first,
     /// detached by the caller). Right views run mirrored, so that the pixels their camera alone
     /// sees lie on the same side of an outline as a left view's. `pick` is how the choice reads
-    /// its scores: [`Pick::Mean`] in training, [`Pick::Top`] at inference.
-    pub fn forward(&self, images: &Tensor, disp_px: &Tensor, pick: Pick) -> Filled {
+    /// its scores: [`FillPick::Mean`] in training, `model.learned_fill_pick` at inference.
+    pub fn forward(&self, images: &Tensor, disp_px: &Tensor, pick: FillPick) -> Filled {
         let gap = left_right_gap(disp_px);
         let outside = outside_other_view(disp_px).to_kind(Kind::Float);
         let (images, disp, gap, outside) =
@@ -237,7 +237,7 @@ mod tests {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
         let stage = LearnedFill::new(vs.root(), 8);
-        let filled = stage.forward(&images, &disp, Pick::Mean);
+        let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
         FillTraining { filled, input: disp, label }.loss().backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
@@ -257,9 +257,11 @@ mod tests {
         assert!(error(&disp) > 3.9, "the halo starts 4 px off");
         for _ in 0..100 {
             let (input, label) = (disp.shallow_clone(), label.shallow_clone());
-            opt.backward_step(&FillTraining { filled: stage.forward(&images, &disp, Pick::Mean), input, label }.loss());
+            opt.backward_step(
+                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }.loss(),
+            );
         }
-        let out = tch::no_grad(|| stage.forward(&images, &disp, Pick::Top).disp);
+        let out = tch::no_grad(|| stage.forward(&images, &disp, FillPick::Top).disp);
         assert!(error(&out) < 1.0, "the halo is still {} px off", error(&out));
         let elsewhere = (&out - &label).abs().mean(Kind::Float).double_value(&[]);
         assert!(elsewhere < 0.2, "the stage moved the rest by {elsewhere} px on average");

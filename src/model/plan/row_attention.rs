@@ -5,9 +5,10 @@
 //! is the dot product of the pixel's query with the key at the candidate's position (both from the
 //! fill's trunk; the key also reads the candidate's left-right gap, whether its match leaves the
 //! other view and its disparity) plus a learned bias per offset. Training reads the
-//! softmax-weighted mean of the candidates' disparities, which has a gradient; inference takes the
-//! candidate of the largest score, since where the scores hesitate between two surfaces their mean
-//! lies on neither.
+//! softmax-weighted mean of the candidates' disparities, which has a gradient; inference reads the
+//! mean too, or the candidate of the largest score (`model.learned_fill_pick`), since where the
+//! scores hesitate between two surfaces their mean lies on neither.
+use super::super::config::FillPick;
 use super::super::layers::{conv1x1, conv1x1_const, Conv2d};
 use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
 use tch::{nn, nn::Module, Kind, Tensor};
@@ -37,15 +38,6 @@ pub fn at_offsets(t: &Tensor) -> Tensor {
     let padded = t.replication_pad2d([reach, reach, 0, 0]);
     let slots: Vec<Tensor> = signed_offsets().iter().map(|&o| padded.narrow(3, reach + o, w)).collect();
     Tensor::stack(&slots, 3)
-}
-
-/// How the choice reads the candidates' scores.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Pick {
-    /// The softmax-weighted mean of the candidates (training).
-    Mean,
-    /// The candidate of the largest score (inference).
-    Top,
 }
 
 #[derive(Debug)]
@@ -80,7 +72,7 @@ impl RowAttention {
     }
 
     /// The chosen disparity `[N, 1, H, W]` in pixels, from the offsets' scores as `pick` says.
-    pub fn forward(&self, row: &RowInputs, pick: Pick) -> Tensor {
+    pub fn forward(&self, row: &RowInputs, pick: FillPick) -> Tensor {
         let k = 2 * OFFSETS.len() as i64;
         let planes =
             [row.trunk.shallow_clone(), row.gap.abs(), row.outside.shallow_clone(), row.disp * DISPARITY_SCALE];
@@ -89,11 +81,11 @@ impl RowAttention {
         let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, 1, k, 1]);
         let candidates = at_offsets(row.disp);
         match pick {
-            Pick::Mean => {
+            FillPick::Mean => {
                 let weights = (scores * LOGIT_GAIN).softmax(3, Kind::Float);
                 (weights * &candidates).sum_dim_intlist(3, false, Kind::Float)
             }
-            Pick::Top => candidates.gather(3, &scores.argmax(3, true), false).squeeze_dim(3),
+            FillPick::Top => candidates.gather(3, &scores.argmax(3, true), false).squeeze_dim(3),
         }
     }
 }
@@ -131,7 +123,7 @@ mod tests {
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
         let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
-        let chosen = attention.forward(&row, Pick::Mean);
+        let chosen = attention.forward(&row, FillPick::Mean);
         let mean = at_offsets(&disp).mean_dim(3, false, Kind::Float);
         assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
     }
@@ -149,7 +141,7 @@ mod tests {
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
         let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
-        let (top, mean) = (attention.forward(&row, Pick::Top), attention.forward(&row, Pick::Mean));
+        let (top, mean) = (attention.forward(&row, FillPick::Top), attention.forward(&row, FillPick::Mean));
         for (y, x) in [(0, 0), (1, 20), (0, 35), (1, 39)] {
             let expected = disp.double_value(&[0, 0, y, (x + 8).min(w - 1)]);
             assert_eq!(top.double_value(&[0, 0, y, x]), expected, "top pick at ({y}, {x})");
