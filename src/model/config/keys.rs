@@ -117,7 +117,8 @@ pub(super) struct ModelKeys {
     #[serde(default)]
     learned_fill: i64,
     /// What teaches the learned fill: `fills` (the occlusion fills of its input, as `--fills-only`
-    /// runs them) or `full` (every post-processing stage, as the full inference runs them).
+    /// runs them), `full` (every post-processing stage, as the full inference runs them) or
+    /// `mixed` (the fills' answer where they move a pixel, every stage's elsewhere).
     #[serde(default)]
     learned_fill_teacher: FillTeacher,
     /// How the learned fill's choice reads its scores at inference: `mean` (their softmax-weighted

@@ -31,7 +31,7 @@ fn signed_offsets() -> Vec<i64> {
 
 /// `t [N, C, H, W]` at each signed offset along the row, the row's end pixels repeated beyond it:
 /// `[N, C, H, K, W]`, slot k holding `t[.., x + offset_k]`. Slices of one padded copy: a gather
-/// along the row (`index_select` and a reorder) made the whole learned fill twice as slow.
+/// along the row (`index_select` and a reorder) made the stage's forward pass twice as slow.
 pub fn at_offsets(t: &Tensor) -> Tensor {
     let w = t.size()[3];
     let reach = OFFSETS[OFFSETS.len() - 1];
