@@ -14,7 +14,7 @@ use hnet::loss::repeated::repeated_in_pairs;
 use hnet::loss::{stereo_loss_by, PhotometricPath};
 use hnet::model::config::{FillPick, FillTeacher};
 use hnet::model::depth::disp_to_pixels;
-use hnet::model::plan::row_attention::OFFSETS;
+use hnet::model::plan::row_attention::signed_offsets;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
@@ -604,8 +604,7 @@ fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() 
     let mut variables = vs.variables();
     tch::no_grad(|| {
         let _ = variables.get_mut("learned_fill.gate.bias").expect("the gate's bias").fill_(1.0);
-        // The signed offsets run leftwards, then rightwards.
-        let favoured = (OFFSETS.len() + OFFSETS.iter().position(|&o| o == 8).expect("an offset of 8 px")) as i64;
+        let favoured = signed_offsets().iter().position(|&o| o == 8).expect("an offset of 8 px") as i64;
         let _ = variables["learned_fill.choice.offset_bias"].get(favoured).fill_(0.1);
     });
     let (top, mean) = (infer(FillPick::Top), infer(FillPick::Mean));

@@ -25,7 +25,7 @@ const KEY: i64 = 8;
 const KEY_PLANES: i64 = 3;
 
 /// The signed offsets, leftwards then rightwards.
-fn signed_offsets() -> Vec<i64> {
+pub fn signed_offsets() -> Vec<i64> {
     OFFSETS.iter().map(|&o| -o).chain(OFFSETS).collect()
 }
 
