@@ -20,8 +20,10 @@ use tch::{nn, Tensor};
 pub struct AdaptArgs {
     #[command(flatten)]
     pub start: super::start::ModelStart,
+    /// Left image of the rectified pair (PNG or JPEG).
     #[arg(long)]
     pub left: PathBuf,
+    /// Right image, the same size as the left.
     #[arg(long)]
     pub right: PathBuf,
     /// Fine-tuning steps.
@@ -30,16 +32,19 @@ pub struct AdaptArgs {
     /// Output run folder: the adapted checkpoint, its depth maps and adapt_metrics.json.
     #[arg(long)]
     pub out: PathBuf,
+    /// Adam's learning rate (a config's per-stage scales multiply it).
     #[arg(long, default_value_t = 1e-4)]
     pub lr: f64,
-    /// Random crop size (clipped to the image); the adapted model predicts the full image.
+    /// Random crop height (clipped to the image); the adapted model predicts the full image.
     #[arg(long, default_value_t = 256)]
     pub crop_height: i64,
+    /// Random crop width (clipped to the image).
     #[arg(long, default_value_t = 320)]
     pub crop_width: i64,
     /// Crops per step.
     #[arg(long, default_value_t = 2)]
     pub batch: i64,
+    /// Seed of the crops drawn and of a fresh network's weights.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Ground-truth disparity of the left image (PFM, PNG, .npy, .npz) to score before and after.

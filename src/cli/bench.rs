@@ -16,10 +16,13 @@ pub struct BenchArgs {
     /// Variant to time.
     #[arg(long, value_enum, default_value_t = Variant::Hnet)]
     pub variant: Variant,
+    /// Image height of the timed steps.
     #[arg(long, default_value_t = 192)]
     pub height: i64,
+    /// Image width of the timed steps.
     #[arg(long, default_value_t = 640)]
     pub width: i64,
+    /// Pairs per timed step.
     #[arg(long, default_value_t = 2)]
     pub batch: i64,
     /// Timed repetitions (the median is reported).

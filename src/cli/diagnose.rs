@@ -21,8 +21,10 @@ use tch::nn;
 pub struct DiagnoseArgs {
     #[command(flatten)]
     pub start: super::start::ModelStart,
+    /// Image width of a fresh network (`--from-scratch`); a checkpoint is probed at the size it was trained at.
     #[arg(long, default_value_t = 320)]
     pub width: i64,
+    /// Image height of a fresh network (`--from-scratch`); a checkpoint is probed at the size it was trained at.
     #[arg(long, default_value_t = 96)]
     pub height: i64,
     /// Held-out synthetic pairs, rendered at the model's size.
