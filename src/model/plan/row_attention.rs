@@ -132,18 +132,24 @@ mod tests {
     use super::*;
     use tch::Device;
 
-    #[test]
-    fn each_slot_holds_the_row_at_its_offset_with_the_ends_repeated() {
-        let (h, w) = (2, 70);
+    /// Checks that `slots_of` on an `h × w` grid numbered 100 y + x holds, in slot k at each of
+    /// `points` (y, x), the grid at `moved(y, x, offsets[k])`, clamped to the grid.
+    fn check_slots(
+        (h, w): (i64, i64),
+        slots_of: fn(&Tensor) -> Tensor,
+        offsets: &[i64],
+        moved: fn(i64, i64, i64) -> (i64, i64),
+        points: &[(i64, i64)],
+    ) {
         let value = |y: i64, x: i64| (100 * y + x) as f32;
         let t = Tensor::from_slice(&(0..h).flat_map(|y| (0..w).map(move |x| value(y, x))).collect::<Vec<_>>())
             .view([1, 1, h, w]);
-        let slots = at_offsets(&t);
-        let offsets = signed_offsets();
+        let slots = slots_of(&t);
         assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
         for (k, &o) in offsets.iter().enumerate() {
-            for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
-                let expected = value(y, (x + o).clamp(0, w - 1));
+            for &(y, x) in points {
+                let (my, mx) = moved(y, x, o);
+                let expected = value(my.clamp(0, h - 1), mx.clamp(0, w - 1));
                 let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
                 assert_eq!(got, expected, "offset {o} at ({y}, {x})");
             }
@@ -151,21 +157,15 @@ mod tests {
     }
 
     #[test]
+    fn each_slot_holds_the_row_at_its_offset_with_the_ends_repeated() {
+        let points = [(0, 0), (1, 5), (0, 35), (1, 69)];
+        check_slots((2, 70), at_offsets, &signed_offsets(), |y, x, o| (y, x + o), &points);
+    }
+
+    #[test]
     fn each_vertical_slot_holds_the_column_at_its_offset_with_the_ends_repeated() {
-        let (h, w) = (40, 3);
-        let value = |y: i64, x: i64| (100 * y + x) as f32;
-        let t = Tensor::from_slice(&(0..h).flat_map(|y| (0..w).map(move |x| value(y, x))).collect::<Vec<_>>())
-            .view([1, 1, h, w]);
-        let slots = at_vertical_offsets(&t);
-        let offsets = signed(&VERTICAL_OFFSETS);
-        assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
-        for (k, &o) in offsets.iter().enumerate() {
-            for (y, x) in [(0, 0), (5, 1), (20, 2), (39, 0)] {
-                let expected = value((y + o).clamp(0, h - 1), x);
-                let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
-                assert_eq!(got, expected, "offset {o} at ({y}, {x})");
-            }
-        }
+        let points = [(0, 0), (5, 1), (20, 2), (39, 0)];
+        check_slots((40, 3), at_vertical_offsets, &signed(&VERTICAL_OFFSETS), |y, x, o| (y + o, x), &points);
     }
 
     #[test]
