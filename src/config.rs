@@ -116,6 +116,10 @@ pub struct TrainConfig {
     /// rate: it starts from nothing and learns from its own label alone, so a faster rate moves
     /// nothing else.
     pub learned_fill_lr_scale: f64,
+    /// The learned fill's choice is taught also where its gate opens and the teacher does not move
+    /// the pixel (the label there is the pixel's own disparity), so that a gate opened in error
+    /// picks a candidate on the pixel's own surface; by default only the teacher's moves teach it.
+    pub learned_fill_choice_where_open: bool,
 }
 
 impl Default for TrainConfig {
@@ -160,6 +164,7 @@ impl Default for TrainConfig {
             census_weight: 0.0,
             refinement_lr_scale: 1.0,
             learned_fill_lr_scale: 1.0,
+            learned_fill_choice_where_open: false,
             cross_view_lr_scale: 1.0,
         }
     }
@@ -319,6 +324,10 @@ impl RunConfig {
         let fine_features = self.model.plan.as_ref().is_some_and(|p| p.fine_features > 0);
         if fine_features && self.train.proxy_weight == 0.0 && self.train.candidate_choice == 0.0 {
             bail!("model.fine_features learn from the proxy's confident matches or from train.candidate_choice: set train.proxy_weight or train.candidate_choice");
+        }
+        let learned_fill = self.model.plan.as_ref().is_some_and(|p| p.learned_fill > 0);
+        if self.train.learned_fill_choice_where_open && !learned_fill {
+            bail!("train.learned_fill_choice_where_open teaches the learned fill's choice: set model.learned_fill");
         }
         if self.train.candidate_choice > 0.0 && !fine_features {
             bail!("train.candidate_choice teaches the learned full-resolution features: set model.fine_features");

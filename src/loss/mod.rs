@@ -44,6 +44,8 @@ pub struct LossConfig {
     pub candidate_choice: f64,
     /// Weight of the census loss on the full-resolution output (`census.rs`); 0 = off.
     pub census: f64,
+    /// The learned fill's choice is taught also where its gate opens (`FillTraining::loss`).
+    pub learned_fill_choice_where_open: bool,
 }
 
 /// Network disparities `disp` of any size as pixel shifts of the `h`×`w` images the loss compares,
@@ -182,6 +184,7 @@ mod tests {
             lr_consistency: 0.0,
             candidate_choice: 0.0,
             census: 0.0,
+            learned_fill_choice_where_open: false,
         }
     }
 

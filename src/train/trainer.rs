@@ -131,7 +131,7 @@ pub fn train_step(
     };
     // The learned fill's input is detached: its term trains the stage alone (weight 1).
     let learned_fill = out.learned_fill.as_ref().map(|fill| {
-        terms.total = &terms.total + time("loss", || fill.loss());
+        terms.total = &terms.total + time("loss", || fill.loss(loss_cfg.learned_fill_choice_where_open));
         fill.error_px()
     });
     let total = terms.total.double_value(&[]);
@@ -174,6 +174,7 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         lr_consistency: cfg.train.lr_consistency,
         candidate_choice: cfg.train.candidate_choice,
         census: cfg.train.census_weight,
+        learned_fill_choice_where_open: cfg.train.learned_fill_choice_where_open,
     }
 }
 

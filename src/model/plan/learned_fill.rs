@@ -160,16 +160,27 @@ pub struct FillTraining {
 
 impl FillTraining {
     /// The gate learns, by a logistic loss, which pixels the teacher moves (by more than
-    /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what it puts there.
+    /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what it puts there, and
+    /// with `where_open` (`train.learned_fill_choice_where_open`) also on the pixels where the
+    /// gate opens at inference, whose label is then their own disparity.
     /// A logistic loss keeps teaching a closed gate where it should open; an L1 loss on a gated
     /// blend stopped doing so once the gate saturated (closed everywhere within ten steps on a box
     /// scene).
-    pub fn loss(&self) -> Tensor {
-        let moved = (&self.label - &self.input).abs().gt(MOVED_PX).to_kind(Kind::Float);
-        let gate =
-            self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(&moved, None, None, tch::Reduction::Mean);
-        let pixels = moved.sum(Kind::Float).clamp_min(1.0);
-        let choice = ((&self.filled.target - &self.label).abs() * &moved).sum(Kind::Float) / pixels;
+    pub fn loss(&self, where_open: bool) -> Tensor {
+        let moved = (&self.label - &self.input).abs().gt(MOVED_PX);
+        let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
+            &moved.to_kind(Kind::Float),
+            None,
+            None,
+            tch::Reduction::Mean,
+        );
+        let taught = match where_open {
+            true => moved.logical_or(&self.filled.gate_logit.detach().gt(GATE_OPEN)),
+            false => moved,
+        }
+        .to_kind(Kind::Float);
+        let pixels = taught.sum(Kind::Float).clamp_min(1.0);
+        let choice = ((&self.filled.target - &self.label).abs() * &taught).sum(Kind::Float) / pixels;
         gate + choice
     }
 
@@ -218,6 +229,26 @@ mod tests {
         assert!(mixed.equal(&row(4, |x| [4.0, 5.0, 2.0, 3.0][x as usize])), "{mixed}");
     }
 
+    #[test]
+    fn where_open_the_choice_is_also_taught_where_the_gate_opens_and_the_teacher_stays() {
+        // x 1: the teacher moves 3 → 7 px, gate open; x 2: the teacher stays, gate open (a logit
+        // over GATE_OPEN); x 0 and 3: the teacher stays, gate shut. The choice says 5 px everywhere.
+        let input = row(4, |_| 3.0);
+        let label = row(4, |x| if x == 1 { 7.0 } else { 3.0 });
+        let gate_logit = row(4, |x| if x == 1 || x == 2 { GATE_OPEN + 1.0 } else { GATE_OFFSET });
+        let choice_grad = |where_open: bool| {
+            let target = row(4, |_| 5.0).set_requires_grad(true);
+            let filled = Filled { disp: input.shallow_clone(), gate_logit: gate_logit.shallow_clone(), target };
+            let training = FillTraining { filled, input: input.shallow_clone(), label: label.shallow_clone() };
+            training.loss(where_open).backward();
+            let grad = training.filled.target.grad();
+            (0..4).map(|x| grad.double_value(&[0, 0, 0, x])).collect::<Vec<f64>>()
+        };
+        // L1 over the taught pixels: −1 at x 1 (5 < 7) and, where open, +1 at x 2 (5 > 3).
+        assert_eq!(choice_grad(false), vec![0.0, -1.0, 0.0, 0.0]);
+        assert_eq!(choice_grad(true), vec![0.0, -0.5, 0.5, 0.0]);
+    }
+
     /// A scene of 8 rows: background at 2 px, a near box at 6 px over left x 20..30 (right x
     /// 14..24). The network's left view spreads the box 4 px onto the background it hides (the
     /// halo x 16..20), its right view is true; the left-right check fills the halo.
@@ -240,7 +271,7 @@ mod tests {
         let stage = LearnedFill::new(vs.root(), 8, false);
         let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
-        FillTraining { filled, input: disp, label }.loss().backward();
+        FillTraining { filled, input: disp, label }.loss(false).backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
         assert!(grad("choice.query.weight") > 0.0, "the label does not reach the choice");
@@ -259,7 +290,7 @@ mod tests {
         for _ in 0..100 {
             let (input, label) = (disp.shallow_clone(), label.shallow_clone());
             opt.backward_step(
-                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }.loss(),
+                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }.loss(false),
             );
         }
         let out = tch::no_grad(|| stage.forward(&images, &disp, FillPick::Top).disp);
