@@ -14,7 +14,7 @@ use hnet::loss::repeated::repeated_in_pairs;
 use hnet::loss::{stereo_loss_by, PhotometricPath};
 use hnet::model::config::{FillPick, FillTeacher};
 use hnet::model::depth::disp_to_pixels;
-use hnet::model::plan::row_attention::{signed_offsets, OFFSETS, VERTICAL_OFFSETS};
+use hnet::model::plan::row_attention::signed_offsets;
 use hnet::model::precision::{self, Precision};
 use hnet::model::HNet;
 use hnet::train::adam::Adam;
@@ -585,17 +585,13 @@ fn the_learned_fill_learns_from_its_teacher_alone_and_leaves_the_network_s_train
     assert!(full_error > error, "the full post-processing's label is {full_error} px away, the fills' {error} px");
 }
 
-/// A fresh `hnet-plan` with an 8-channel learned fill (`model.learned_fill_vertical` as given) on
-/// a synthetic pair, the network alone in pixels `[1, H, W]`: with the stage's gate shut, then
-/// with it opened everywhere (bias 1: a logit of 10 − 8 = 2) and the candidate of slot `favoured`
-/// preferred (a fresh query scores every candidate by its offset's bias alone), read with the top
-/// pick and with the mean.
-fn fill_favouring(vertical: bool, favoured: i64) -> (Tensor, Tensor, Tensor) {
+#[test]
+fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() {
+    // A fresh stage with its gate opened everywhere (bias 1: a logit of 10 − 8 = 2) and a fresh
+    // query, so every candidate's score is its offset's bias: one favoured offset, 8 px to the
+    // right. The top pick copies the disparity 8 px to the right; the mean blends all of them.
     let mut cfg = tiny(Variant::HnetPlan);
-    cfg.model = cfg.model.with_plan(|p| {
-        p.learned_fill = 8;
-        p.learned_fill_vertical = vertical;
-    });
+    cfg.model = cfg.model.with_plan(|p| p.learned_fill = 8);
     let (vs, net) = seeded(&cfg);
     let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
     let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
@@ -608,34 +604,16 @@ fn fill_favouring(vertical: bool, favoured: i64) -> (Tensor, Tensor, Tensor) {
     let mut variables = vs.variables();
     tch::no_grad(|| {
         let _ = variables.get_mut("learned_fill.gate.bias").expect("the gate's bias").fill_(1.0);
+        let favoured = signed_offsets().iter().position(|&o| o == 8).expect("an offset of 8 px") as i64;
         let _ = variables["learned_fill.choice.offset_bias"].get(favoured).fill_(0.1);
     });
-    (closed, infer(FillPick::Top), infer(FillPick::Mean))
-}
-
-#[test]
-fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() {
-    // Favoured: 8 px to the right. The top pick copies the disparity there; the mean blends.
-    let favoured = signed_offsets().iter().position(|&o| o == 8).expect("an offset of 8 px") as i64;
-    let (closed, top, mean) = fill_favouring(false, favoured);
+    let (top, mean) = (infer(FillPick::Top), infer(FillPick::Mean));
     let w = closed.size()[2];
     let shifted = closed.narrow(2, 8, w - 8);
     let gap = (top.narrow(2, 0, w - 8) - &shifted).abs().max().double_value(&[]);
     assert!(gap < 1e-4, "the top pick is {gap} px off the disparity 8 px to the right");
     let blend = (mean.narrow(2, 0, w - 8) - &shifted).abs().max().double_value(&[]);
     assert!(blend > 0.1, "the mean is the favoured candidate too ({blend} px off it)");
-}
-
-#[test]
-fn model_learned_fill_vertical_lets_the_choice_take_the_disparity_above_or_below() {
-    // Favoured: 4 rows down, whose slot follows the row's 32. The top pick copies the disparity
-    // there.
-    let down = VERTICAL_OFFSETS.iter().position(|&o| o == 4).expect("an offset of 4 rows");
-    let favoured = (2 * OFFSETS.len() + VERTICAL_OFFSETS.len() + down) as i64;
-    let (closed, top, _) = fill_favouring(true, favoured);
-    let h = closed.size()[1];
-    let gap = (top.narrow(1, 0, h - 4) - closed.narrow(1, 4, h - 4)).abs().max().double_value(&[]);
-    assert!(gap < 1e-4, "the top pick is {gap} px off the disparity 4 rows below");
 }
 
 /// Every variable of `vs` by name, copied.

@@ -68,9 +68,8 @@ pub fn row_extremes(disp: &Tensor) -> Tensor {
 }
 
 impl LearnedFill {
-    /// `channels` wide throughout; `vertical`: the choice also reads the disparities above and
-    /// below (`model.learned_fill_vertical`).
-    pub fn new(vs: nn::Path, channels: i64, vertical: bool) -> Self {
+    /// `channels` wide throughout.
+    pub fn new(vs: nn::Path, channels: i64) -> Self {
         let blocks = DILATIONS
             .iter()
             .enumerate()
@@ -80,7 +79,7 @@ impl LearnedFill {
             stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
             blocks,
             gate: zero_conv(&vs / "gate", channels, 1, 3),
-            choice: RowAttention::new(&vs / "choice", channels, vertical),
+            choice: RowAttention::new(&vs / "choice", channels),
         }
     }
 
@@ -268,7 +267,7 @@ mod tests {
     fn a_fresh_stage_changes_nothing_and_its_heads_get_a_gradient() {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
-        let stage = LearnedFill::new(vs.root(), 8, false);
+        let stage = LearnedFill::new(vs.root(), 8);
         let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
         FillTraining { filled, input: disp, label }.loss(false).backward();
@@ -282,7 +281,7 @@ mod tests {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
         tch::manual_seed(1);
-        let stage = LearnedFill::new(vs.root(), 8, false);
+        let stage = LearnedFill::new(vs.root(), 8);
         let mut opt = nn::Adam::default().build(&vs, 3e-3).unwrap();
         let halo = |t: &Tensor| t.get(0).narrow(2, 16, 4);
         let error = |t: &Tensor| (halo(t) - halo(&label)).abs().mean(Kind::Float).double_value(&[]);

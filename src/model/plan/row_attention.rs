@@ -7,10 +7,7 @@
 //! other view and its disparity) plus a learned bias per offset. Training reads the
 //! softmax-weighted mean of the candidates' disparities, which has a gradient; inference reads the
 //! mean too, or the candidate of the largest score (`model.learned_fill_pick`), since where the
-//! scores hesitate between two surfaces their mean lies on neither. With
-//! `model.learned_fill_vertical` the candidates also include the disparities at fixed offsets
-//! above and below the pixel: along an outline that runs with the rows, every candidate of the row
-//! lies on the same side of it.
+//! scores hesitate between two surfaces their mean lies on neither.
 use super::super::config::FillPick;
 use super::super::layers::{conv1x1, conv1x1_const, Conv2d};
 use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
@@ -27,41 +24,19 @@ const KEY: i64 = 8;
 /// view, and its disparity.
 const KEY_PLANES: i64 = 3;
 
-/// Offsets in rows above and below a pixel (`model.learned_fill_vertical`), out to about the
-/// blur of the network's output across an outline.
-pub const VERTICAL_OFFSETS: [i64; 8] = [1, 2, 3, 4, 6, 8, 12, 16];
-
 /// The signed offsets, leftwards then rightwards.
 pub fn signed_offsets() -> Vec<i64> {
-    signed(&OFFSETS)
-}
-
-/// `offsets` negated, then as they are.
-fn signed(offsets: &[i64]) -> Vec<i64> {
-    offsets.iter().map(|&o| -o).chain(offsets.iter().copied()).collect()
+    OFFSETS.iter().map(|&o| -o).chain(OFFSETS).collect()
 }
 
 /// `t [N, C, H, W]` at each signed offset along the row, the row's end pixels repeated beyond it:
 /// `[N, C, H, K, W]`, slot k holding `t[.., x + offset_k]`. Slices of one padded copy: a gather
 /// along the row (`index_select` and a reorder) made the stage's forward pass twice as slow.
 pub fn at_offsets(t: &Tensor) -> Tensor {
-    shifted(t, 3, &OFFSETS)
-}
-
-/// `t [N, C, H, W]` at each signed offset along the column (upwards, then downwards), the column's
-/// end pixels repeated beyond it: `[N, C, H, K, W]`, slot k holding `t[.., y + offset_k, x]`.
-pub fn at_vertical_offsets(t: &Tensor) -> Tensor {
-    shifted(t, 2, &VERTICAL_OFFSETS)
-}
-
-/// `t` at each signed offset along `dim` (2: rows, 3: columns), as slices of one copy padded by
-/// its edge values: `[N, C, H, K, W]`.
-fn shifted(t: &Tensor, dim: i64, offsets: &[i64]) -> Tensor {
-    let n = t.size()[dim as usize];
-    let reach = offsets[offsets.len() - 1];
-    let pad = if dim == 3 { [reach, reach, 0, 0] } else { [0, 0, reach, reach] };
-    let padded = t.replication_pad2d(pad);
-    let slots: Vec<Tensor> = signed(offsets).iter().map(|&o| padded.narrow(dim, reach + o, n)).collect();
+    let w = t.size()[3];
+    let reach = OFFSETS[OFFSETS.len() - 1];
+    let padded = t.replication_pad2d([reach, reach, 0, 0]);
+    let slots: Vec<Tensor> = signed_offsets().iter().map(|&o| padded.narrow(3, reach + o, w)).collect();
     Tensor::stack(&slots, 3)
 }
 
@@ -72,8 +47,6 @@ pub struct RowAttention {
     key: Conv2d,
     /// A learned preference per offset (nearer or farther), added to every score.
     offset_bias: Tensor,
-    /// Whether the candidates include those above and below ([`VERTICAL_OFFSETS`]).
-    vertical: bool,
 }
 
 /// What the attention reads of one view, mirrored as the fill runs it: `[N, C, H, W]` each.
@@ -89,34 +62,24 @@ pub struct RowInputs<'a> {
 }
 
 impl RowAttention {
-    /// Reads a trunk `trunk_channels` wide; `vertical` adds the candidates above and below.
-    pub fn new(vs: nn::Path, trunk_channels: i64, vertical: bool) -> Self {
-        let k = 2 * (OFFSETS.len() + if vertical { VERTICAL_OFFSETS.len() } else { 0 }) as i64;
+    /// Reads a trunk `trunk_channels` wide.
+    pub fn new(vs: nn::Path, trunk_channels: i64) -> Self {
         RowAttention {
             query: conv1x1_const(&vs / "query", trunk_channels, KEY, 0.0),
             key: conv1x1(&vs / "key", trunk_channels + KEY_PLANES, KEY),
-            offset_bias: vs.zeros("offset_bias", &[k]),
-            vertical,
-        }
-    }
-
-    /// `t` at every candidate's position: the row's offsets, then (if vertical) the column's.
-    fn candidates(&self, t: &Tensor) -> Tensor {
-        match self.vertical {
-            true => Tensor::cat(&[at_offsets(t), at_vertical_offsets(t)], 3),
-            false => at_offsets(t),
+            offset_bias: vs.zeros("offset_bias", &[2 * OFFSETS.len() as i64]),
         }
     }
 
     /// The chosen disparity `[N, 1, H, W]` in pixels, from the offsets' scores as `pick` says.
     pub fn forward(&self, row: &RowInputs, pick: FillPick) -> Tensor {
-        let k = self.offset_bias.size()[0];
+        let k = 2 * OFFSETS.len() as i64;
         let planes =
             [row.trunk.shallow_clone(), row.gap.abs(), row.outside.shallow_clone(), row.disp * DISPARITY_SCALE];
-        let keys = self.candidates(&self.key.forward(&Tensor::cat(&planes, 1)));
+        let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)));
         let query = self.query.forward(row.trunk).unsqueeze(3);
         let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, 1, k, 1]);
-        let candidates = self.candidates(row.disp);
+        let candidates = at_offsets(row.disp);
         match pick {
             FillPick::Mean => {
                 let weights = (scores * LOGIT_GAIN).softmax(3, Kind::Float);
@@ -132,24 +95,18 @@ mod tests {
     use super::*;
     use tch::Device;
 
-    /// Checks that `slots_of` on an `h × w` grid numbered 100 y + x holds, in slot k at each of
-    /// `points` (y, x), the grid at `moved(y, x, offsets[k])`, clamped to the grid.
-    fn check_slots(
-        (h, w): (i64, i64),
-        slots_of: fn(&Tensor) -> Tensor,
-        offsets: &[i64],
-        moved: fn(i64, i64, i64) -> (i64, i64),
-        points: &[(i64, i64)],
-    ) {
+    #[test]
+    fn each_slot_holds_the_row_at_its_offset_with_the_ends_repeated() {
+        let (h, w) = (2, 70);
         let value = |y: i64, x: i64| (100 * y + x) as f32;
         let t = Tensor::from_slice(&(0..h).flat_map(|y| (0..w).map(move |x| value(y, x))).collect::<Vec<_>>())
             .view([1, 1, h, w]);
-        let slots = slots_of(&t);
+        let slots = at_offsets(&t);
+        let offsets = signed_offsets();
         assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
         for (k, &o) in offsets.iter().enumerate() {
-            for &(y, x) in points {
-                let (my, mx) = moved(y, x, o);
-                let expected = value(my.clamp(0, h - 1), mx.clamp(0, w - 1));
+            for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
+                let expected = value(y, (x + o).clamp(0, w - 1));
                 let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
                 assert_eq!(got, expected, "offset {o} at ({y}, {x})");
             }
@@ -157,44 +114,10 @@ mod tests {
     }
 
     #[test]
-    fn each_slot_holds_the_row_at_its_offset_with_the_ends_repeated() {
-        let points = [(0, 0), (1, 5), (0, 35), (1, 69)];
-        check_slots((2, 70), at_offsets, &signed_offsets(), |y, x, o| (y, x + o), &points);
-    }
-
-    #[test]
-    fn each_vertical_slot_holds_the_column_at_its_offset_with_the_ends_repeated() {
-        let points = [(0, 0), (5, 1), (20, 2), (39, 0)];
-        check_slots((40, 3), at_vertical_offsets, &signed(&VERTICAL_OFFSETS), |y, x, o| (y + o, x), &points);
-    }
-
-    #[test]
-    fn a_vertical_choice_can_take_the_disparity_below_a_pixel() {
-        tch::manual_seed(0);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let attention = RowAttention::new(vs.root(), 4, true);
-        let rows = 2 * OFFSETS.len();
-        assert_eq!(attention.offset_bias.size(), vec![(rows + 2 * VERTICAL_OFFSETS.len()) as i64]);
-        // Favour 4 rows down: its slot follows the row's candidates.
-        let favoured = rows + signed(&VERTICAL_OFFSETS).iter().position(|&o| o == 4).unwrap();
-        let _ = tch::no_grad(|| attention.offset_bias.get(favoured as i64).fill_(0.1));
-        let (h, w) = (12, 30);
-        let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
-        let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
-        let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
-        let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
-        let top = attention.forward(&row, FillPick::Top);
-        for (y, x) in [(0, 0), (3, 20), (8, 29), (11, 7)] {
-            let expected = disp.double_value(&[0, 0, (y + 4).min(h - 1), x]);
-            assert_eq!(top.double_value(&[0, 0, y, x]), expected, "top pick at ({y}, {x})");
-        }
-    }
-
-    #[test]
     fn a_fresh_choice_is_the_mean_of_the_candidates() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
-        let attention = RowAttention::new(vs.root(), 4, false);
+        let attention = RowAttention::new(vs.root(), 4);
         let (h, w) = (3, 90);
         let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
@@ -209,7 +132,7 @@ mod tests {
     fn the_top_pick_is_the_disparity_at_the_offset_of_the_largest_score() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
-        let attention = RowAttention::new(vs.root(), 4, false);
+        let attention = RowAttention::new(vs.root(), 4);
         // A fresh query scores every candidate by its offset's bias alone: favour 8 px to the right.
         let favoured = signed_offsets().iter().position(|&o| o == 8).unwrap();
         let _ = tch::no_grad(|| attention.offset_bias.get(favoured as i64).fill_(0.1));
