@@ -243,7 +243,8 @@ mod tests {
             let grad = training.filled.target.grad();
             (0..4).map(|x| grad.double_value(&[0, 0, 0, x])).collect::<Vec<f64>>()
         };
-        // L1 over the taught pixels: −1 at x 1 (5 < 7) and, where open, +1 at x 2 (5 > 3).
+        // The L1 mean over the taught pixels: −1 at x 1 (5 < 7) alone; where open, x 1 and x 2
+        // share it, −½ and +½ (5 > 3).
         assert_eq!(choice_grad(false), vec![0.0, -1.0, 0.0, 0.0]);
         assert_eq!(choice_grad(true), vec![0.0, -0.5, 0.5, 0.0]);
     }
