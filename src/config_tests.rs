@@ -92,6 +92,8 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet","model":{"learned_fill_teacher":"full"}}"#, "model.learned_fill_teacher"),
         (r#"{"variant":"hnet-plan","model":{"learned_fill":8,"learned_fill_pick":"argmax"}}"#, "learned_fill_pick"),
         (r#"{"variant":"hnet","model":{"learned_fill_pick":"top"}}"#, "model.learned_fill_pick"),
+        (r#"{"variant":"hnet","model":{"learned_fill_stay":true}}"#, "model.learned_fill_stay"),
+        (r#"{"variant":"hnet-plan","model":{"learned_fill_stay":true}}"#, "model.learned_fill"),
         (r#"{"variant":"hnet-plan","model":{"edge_refinement":65}}"#, "model.edge_refinement"),
         (r#"{"variant":"hnet-plan","model":{"fine_features":16}}"#, "train.proxy_weight"),
         (r#"{"variant":"hnet-plan","train":{"proxy_fill":true}}"#, "train.proxy_weight"),

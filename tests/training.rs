@@ -604,7 +604,7 @@ fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() 
     let mut variables = vs.variables();
     tch::no_grad(|| {
         let _ = variables.get_mut("learned_fill.gate.bias").expect("the gate's bias").fill_(1.0);
-        let favoured = signed_offsets().iter().position(|&o| o == 8).expect("an offset of 8 px") as i64;
+        let favoured = signed_offsets(false).iter().position(|&o| o == 8).expect("an offset of 8 px") as i64;
         let _ = variables["learned_fill.choice.offset_bias"].get(favoured).fill_(0.1);
     });
     let (top, mean) = (infer(FillPick::Top), infer(FillPick::Mean));
@@ -614,6 +614,38 @@ fn model_learned_fill_pick_decides_how_the_inference_reads_the_stage_s_choice() 
     assert!(gap < 1e-4, "the top pick is {gap} px off the disparity 8 px to the right");
     let blend = (mean.narrow(2, 0, w - 8) - &shifted).abs().max().double_value(&[]);
     assert!(blend > 0.1, "the mean is the favoured candidate too ({blend} px off it)");
+}
+
+#[test]
+fn model_learned_fill_stay_lets_the_choice_keep_a_pixel_its_gate_opens_on() {
+    // The gate opened everywhere as above; the stay candidate (offset 0) favoured: the output is
+    // the stage's input, as with the gate shut. Without the key there is no such candidate.
+    let mut cfg = tiny(Variant::HnetPlan);
+    cfg.model = cfg.model.with_plan(|p| (p.learned_fill, p.learned_fill_stay) = (8, true));
+    let (vs, net) = seeded(&cfg);
+    assert!(!signed_offsets(false).contains(&0), "offset 0 is a candidate without the key");
+    let pair = render_pair(&SyntheticConfig { width: 96, height: 64, seed: 3, count: 1 }, 0);
+    let (l, r) = (pair.left.unsqueeze(0), pair.right.unsqueeze(0));
+    let stages = cfg.model.network_only().with_plan(|p| p.learned_fill_pick = FillPick::Top);
+    let infer = || tch::no_grad(|| net.infer_with(&stages, &l, &r, 96).disps.swap_remove(0));
+    let closed = infer();
+    let mut variables = vs.variables();
+    let offsets = signed_offsets(true);
+    let favour = |variables: &mut std::collections::HashMap<String, Tensor>, offset: i64| {
+        let slot = offsets.iter().position(|&o| o == offset).expect("the offset") as i64;
+        tch::no_grad(|| {
+            let bias = variables.get_mut("learned_fill.choice.offset_bias").expect("the offsets' biases");
+            let _ = bias.zero_();
+            let _ = bias.get(slot).fill_(0.1);
+        });
+    };
+    tch::no_grad(|| {
+        let _ = variables.get_mut("learned_fill.gate.bias").expect("the gate's bias").fill_(1.0);
+    });
+    favour(&mut variables, 8);
+    assert!(!infer().equal(&closed), "the open gate with the choice 8 px to the right changed nothing");
+    favour(&mut variables, 0);
+    assert!(infer().equal(&closed), "the open gate with the stay candidate favoured moved the disparity");
 }
 
 /// Every variable of `vs` by name, copied.

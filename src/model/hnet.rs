@@ -152,7 +152,7 @@ impl HNet {
                 .plan
                 .as_ref()
                 .filter(|p| p.learned_fill > 0)
-                .map(|p| LearnedFill::new(vs / "learned_fill", p.learned_fill)),
+                .map(|p| LearnedFill::new(vs / "learned_fill", p.learned_fill, p.learned_fill_stay)),
         }
     }
 

@@ -125,6 +125,10 @@ pub(super) struct ModelKeys {
     /// mean, as in training) or `top` (the candidate of the largest score).
     #[serde(default)]
     learned_fill_pick: FillPick,
+    /// The learned fill's choice also scores the pixel's own disparity (an offset of 0), so that
+    /// where its gate opens on a pixel that should stay, the choice can keep it.
+    #[serde(default)]
+    learned_fill_stay: bool,
     /// Give the read-out's edge pixels whose match lies outside the other image their inner
     /// neighbour's disparity (`model/plan/occlusion.rs`); needs `plan_readout`.
     #[serde(default)]
@@ -169,6 +173,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 learned_fill: k.learned_fill,
                 learned_fill_teacher: k.learned_fill_teacher,
                 learned_fill_pick: k.learned_fill_pick,
+                learned_fill_stay: k.learned_fill_stay,
                 refine_image_patch: k.refine_image_patch,
                 propagation_rounds: k.propagation_rounds,
                 propagation_jumps: k.propagation_jumps,
@@ -189,6 +194,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("learned_fill", k.learned_fill != 0),
                     ("learned_fill_teacher", k.learned_fill_teacher != FillTeacher::Fills),
                     ("learned_fill_pick", k.learned_fill_pick != FillPick::Mean),
+                    ("learned_fill_stay", k.learned_fill_stay),
                     ("refine_image_patch", k.refine_image_patch != 0),
                     ("propagation_rounds", k.propagation_rounds != 0),
                     ("window_min_texture", k.window_min_texture != 0.0),
@@ -262,6 +268,7 @@ impl From<ModelConfig> for ModelKeys {
             learned_fill: p.learned_fill,
             learned_fill_teacher: p.learned_fill_teacher,
             learned_fill_pick: p.learned_fill_pick,
+            learned_fill_stay: p.learned_fill_stay,
             border_fill: p.border_fill,
             occlusion_bin: c.occlusion_bin,
             side_padding: c.side_padding,

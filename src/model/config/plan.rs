@@ -21,6 +21,7 @@ pub struct PlanConfig {
     pub learned_fill: i64,
     pub learned_fill_teacher: FillTeacher,
     pub learned_fill_pick: FillPick,
+    pub learned_fill_stay: bool,
     pub refine_image_patch: i64,
     pub propagation_rounds: i64,
     pub propagation_jumps: Vec<i64>,
@@ -46,6 +47,7 @@ impl PlanConfig {
             learned_fill: 0,
             learned_fill_teacher: FillTeacher::Fills,
             learned_fill_pick: FillPick::Mean,
+            learned_fill_stay: false,
             refine_image_patch: 0,
             propagation_rounds: 0,
             propagation_jumps: default_propagation_jumps(),
@@ -121,6 +123,9 @@ impl PlanConfig {
         }
         if self.learned_fill > 0 && self.lr_check == 0.0 && !self.border_fill {
             bail!("model.learned_fill is taught by the occlusion fills: set model.lr_check or model.border_fill");
+        }
+        if self.learned_fill_stay && self.learned_fill == 0 {
+            bail!("model.learned_fill_stay is a candidate of the learned fill's choice: set model.learned_fill");
         }
         let k = self.median_filter;
         if !(k == 0 || (3..=9).contains(&k) && k % 2 == 1) {

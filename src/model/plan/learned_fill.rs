@@ -68,8 +68,9 @@ pub fn row_extremes(disp: &Tensor) -> Tensor {
 }
 
 impl LearnedFill {
-    /// `channels` wide throughout.
-    pub fn new(vs: nn::Path, channels: i64) -> Self {
+    /// `channels` wide throughout; `stay`: the choice also scores the pixel's own disparity
+    /// (`model.learned_fill_stay`).
+    pub fn new(vs: nn::Path, channels: i64, stay: bool) -> Self {
         let blocks = DILATIONS
             .iter()
             .enumerate()
@@ -79,7 +80,7 @@ impl LearnedFill {
             stem: conv3x3(&vs / "stem", INPUTS, channels, 1),
             blocks,
             gate: zero_conv(&vs / "gate", channels, 1, 3),
-            choice: RowAttention::new(&vs / "choice", channels),
+            choice: RowAttention::new(&vs / "choice", channels, stay),
         }
     }
 
@@ -268,7 +269,7 @@ mod tests {
     fn a_fresh_stage_changes_nothing_and_its_heads_get_a_gradient() {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
-        let stage = LearnedFill::new(vs.root(), 8);
+        let stage = LearnedFill::new(vs.root(), 8, false);
         let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
         FillTraining { filled, input: disp, label }.loss(false).backward();
@@ -282,7 +283,7 @@ mod tests {
         let (images, disp, label) = halo_scene();
         let vs = nn::VarStore::new(Device::Cpu);
         tch::manual_seed(1);
-        let stage = LearnedFill::new(vs.root(), 8);
+        let stage = LearnedFill::new(vs.root(), 8, false);
         let mut opt = nn::Adam::default().build(&vs, 3e-3).unwrap();
         let halo = |t: &Tensor| t.get(0).narrow(2, 16, 4);
         let error = |t: &Tensor| (halo(t) - halo(&label)).abs().mean(Kind::Float).double_value(&[]);

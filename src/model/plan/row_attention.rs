@@ -24,24 +24,28 @@ const KEY: i64 = 8;
 /// view, and its disparity.
 const KEY_PLANES: i64 = 3;
 
-/// The signed offsets, leftwards then rightwards.
-pub fn signed_offsets() -> Vec<i64> {
-    OFFSETS.iter().map(|&o| -o).chain(OFFSETS).collect()
+/// The signed offsets, leftwards then rightwards (-1 … -60, 1 … 60); with `stay`, 0 (the pixel
+/// itself) between them (`model.learned_fill_stay`).
+pub fn signed_offsets(stay: bool) -> Vec<i64> {
+    let own = stay.then_some(0);
+    OFFSETS.iter().map(|&o| -o).chain(own).chain(OFFSETS).collect()
 }
 
-/// `t [N, C, H, W]` at each signed offset along the row, the row's end pixels repeated beyond it:
-/// `[N, C, H, K, W]`, slot k holding `t[.., x + offset_k]`. Slices of one padded copy: a gather
+/// `t [N, C, H, W]` at each of `offsets` along the row, the row's end pixels repeated beyond it:
+/// `[N, C, H, K, W]`, slot k holding `t[.., x + offsets[k]]`. Slices of one padded copy: a gather
 /// along the row (`index_select` and a reorder) made the stage's forward pass twice as slow.
-pub fn at_offsets(t: &Tensor) -> Tensor {
+pub fn at_offsets(t: &Tensor, offsets: &[i64]) -> Tensor {
     let w = t.size()[3];
     let reach = OFFSETS[OFFSETS.len() - 1];
     let padded = t.replication_pad2d([reach, reach, 0, 0]);
-    let slots: Vec<Tensor> = signed_offsets().iter().map(|&o| padded.narrow(3, reach + o, w)).collect();
+    let slots: Vec<Tensor> = offsets.iter().map(|&o| padded.narrow(3, reach + o, w)).collect();
     Tensor::stack(&slots, 3)
 }
 
 #[derive(Debug)]
 pub struct RowAttention {
+    /// The candidates' signed offsets ([`signed_offsets`]).
+    offsets: Vec<i64>,
     /// The pixel's query; starts at zero, so a fresh choice is the candidates' mean.
     query: Conv2d,
     key: Conv2d,
@@ -62,24 +66,26 @@ pub struct RowInputs<'a> {
 }
 
 impl RowAttention {
-    /// Reads a trunk `trunk_channels` wide.
-    pub fn new(vs: nn::Path, trunk_channels: i64) -> Self {
+    /// Reads a trunk `trunk_channels` wide; `stay`: the pixel's own disparity is a candidate too.
+    pub fn new(vs: nn::Path, trunk_channels: i64, stay: bool) -> Self {
+        let offsets = signed_offsets(stay);
         RowAttention {
             query: conv1x1_const(&vs / "query", trunk_channels, KEY, 0.0),
             key: conv1x1(&vs / "key", trunk_channels + KEY_PLANES, KEY),
-            offset_bias: vs.zeros("offset_bias", &[2 * OFFSETS.len() as i64]),
+            offset_bias: vs.zeros("offset_bias", &[offsets.len() as i64]),
+            offsets,
         }
     }
 
     /// The chosen disparity `[N, 1, H, W]` in pixels, from the offsets' scores as `pick` says.
     pub fn forward(&self, row: &RowInputs, pick: FillPick) -> Tensor {
-        let k = 2 * OFFSETS.len() as i64;
+        let k = self.offsets.len() as i64;
         let planes =
             [row.trunk.shallow_clone(), row.gap.abs(), row.outside.shallow_clone(), row.disp * DISPARITY_SCALE];
-        let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)));
+        let keys = at_offsets(&self.key.forward(&Tensor::cat(&planes, 1)), &self.offsets);
         let query = self.query.forward(row.trunk).unsqueeze(3);
         let scores = (keys * query).sum_dim_intlist(1, true, Kind::Float) + self.offset_bias.view([1, 1, 1, k, 1]);
-        let candidates = at_offsets(row.disp);
+        let candidates = at_offsets(row.disp, &self.offsets);
         match pick {
             FillPick::Mean => {
                 let weights = (scores * LOGIT_GAIN).softmax(3, Kind::Float);
@@ -101,14 +107,17 @@ mod tests {
         let value = |y: i64, x: i64| (100 * y + x) as f32;
         let t = Tensor::from_slice(&(0..h).flat_map(|y| (0..w).map(move |x| value(y, x))).collect::<Vec<_>>())
             .view([1, 1, h, w]);
-        let slots = at_offsets(&t);
-        let offsets = signed_offsets();
-        assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
-        for (k, &o) in offsets.iter().enumerate() {
-            for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
-                let expected = value(y, (x + o).clamp(0, w - 1));
-                let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
-                assert_eq!(got, expected, "offset {o} at ({y}, {x})");
+        for stay in [false, true] {
+            let offsets = signed_offsets(stay);
+            assert_eq!(offsets.len(), 2 * OFFSETS.len() + usize::from(stay));
+            let slots = at_offsets(&t, &offsets);
+            assert_eq!(slots.size(), vec![1, 1, h, offsets.len() as i64, w]);
+            for (k, &o) in offsets.iter().enumerate() {
+                for (y, x) in [(0, 0), (1, 5), (0, 35), (1, 69)] {
+                    let expected = value(y, (x + o).clamp(0, w - 1));
+                    let got = slots.double_value(&[0, 0, y, k as i64, x]) as f32;
+                    assert_eq!(got, expected, "offset {o} at ({y}, {x}), stay {stay}");
+                }
             }
         }
     }
@@ -117,14 +126,14 @@ mod tests {
     fn a_fresh_choice_is_the_mean_of_the_candidates() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
-        let attention = RowAttention::new(vs.root(), 4);
+        let attention = RowAttention::new(vs.root(), 4, false);
         let (h, w) = (3, 90);
         let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
         let zeros = Tensor::zeros([1, 1, h, w], (Kind::Float, Device::Cpu));
         let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
         let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
         let chosen = attention.forward(&row, FillPick::Mean);
-        let mean = at_offsets(&disp).mean_dim(3, false, Kind::Float);
+        let mean = at_offsets(&disp, &signed_offsets(false)).mean_dim(3, false, Kind::Float);
         assert!(chosen.allclose(&mean, 1e-5, 1e-4, false), "a fresh choice is not the candidates' mean");
     }
 
@@ -132,9 +141,9 @@ mod tests {
     fn the_top_pick_is_the_disparity_at_the_offset_of_the_largest_score() {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
-        let attention = RowAttention::new(vs.root(), 4);
+        let attention = RowAttention::new(vs.root(), 4, false);
         // A fresh query scores every candidate by its offset's bias alone: favour 8 px to the right.
-        let favoured = signed_offsets().iter().position(|&o| o == 8).unwrap();
+        let favoured = signed_offsets(false).iter().position(|&o| o == 8).unwrap();
         let _ = tch::no_grad(|| attention.offset_bias.get(favoured as i64).fill_(0.1));
         let (h, w) = (2, 40);
         let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
@@ -147,5 +156,44 @@ mod tests {
             assert_eq!(top.double_value(&[0, 0, y, x]), expected, "top pick at ({y}, {x})");
         }
         assert!(!mean.allclose(&top, 1e-3, 1e-3, false), "the mean is a blend, not the top candidate");
+    }
+
+    /// A fresh choice with the stay candidate, the query at zero, on random rows.
+    fn fresh_stay_choice(vs: &nn::VarStore) -> (RowAttention, Tensor, Tensor) {
+        tch::manual_seed(0);
+        let attention = RowAttention::new(vs.root(), 4, true);
+        let (h, w) = (2, 40);
+        let disp = Tensor::rand([1, 1, h, w], (Kind::Float, Device::Cpu)) * 20.0;
+        let trunk = Tensor::rand([1, 4, h, w], (Kind::Float, Device::Cpu));
+        (attention, disp, trunk)
+    }
+
+    #[test]
+    fn with_the_stay_candidate_the_top_pick_can_keep_the_pixel() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let (attention, disp, trunk) = fresh_stay_choice(&vs);
+        let stay = attention.offsets.iter().position(|&o| o == 0).expect("a stay candidate");
+        let _ = tch::no_grad(|| attention.offset_bias.get(stay as i64).fill_(0.1));
+        let zeros = disp.zeros_like();
+        let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
+        assert!(attention.forward(&row, FillPick::Top).equal(&disp), "favouring offset 0 did not keep the pixel");
+    }
+
+    #[test]
+    fn taught_to_keep_its_pixels_the_stay_candidate_s_bias_gets_the_hand_computed_gradient() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let (attention, disp, trunk) = fresh_stay_choice(&vs);
+        let zeros = disp.zeros_like();
+        let row = RowInputs { trunk: &trunk, disp: &disp, gap: &zeros, outside: &zeros };
+        let chosen = attention.forward(&row, FillPick::Mean);
+        (&chosen - &disp).abs().mean(Kind::Float).backward();
+        // A fresh choice weighs its K candidates alike, so d chosen / d bias_0 = GAIN (d - chosen) / K
+        // and the L1 mean's gradient is -GAIN / K times the mean |chosen - d|.
+        let k = attention.offsets.len() as f64;
+        let expected = -LOGIT_GAIN / k * (&chosen - &disp).abs().mean(Kind::Float).double_value(&[]);
+        let stay = attention.offsets.iter().position(|&o| o == 0).unwrap() as i64;
+        let got = attention.offset_bias.grad().double_value(&[stay]);
+        assert!(expected < -0.1, "the rows are too flat for the test: {expected}");
+        assert!((got - expected).abs() < 1e-4 * expected.abs(), "stay bias gradient {got}, by hand {expected}");
     }
 }
