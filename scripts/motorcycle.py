@@ -4,7 +4,8 @@
 with known disparity). --breakdown also predicts the adapted network alone and splits each
 method's bad-3 by where the pixels are: seen by the left camera only (their match is hidden in the
 right view or outside it, from the true disparity), within 3 px of a disparity edge (a jump over
-1 px in a 7×7 window), and the rest; and draws those pixels (DIR/bad3_regions.png).
+1 px in a 7×7 window), and the rest, and each region's bad-3 into pixels read too near and too
+far; and draws those pixels (DIR/bad3_regions.png).
 
     scripts/motorcycle.sh [--steps 200] [--variant hnet-plan | --config CFG | --checkpoint RUN] [--out DIR] [--sgbm-only] [--breakdown]
 """
@@ -53,6 +54,12 @@ def print_breakdown(gt, masks, preds):
             bad = (np.abs(d - gt) > 3) & m
             cells.append(f"{100 * bad.sum() / max(m.sum(), 1):6.1f} % ({100 * bad.sum() / n:5.2f} pts)")
         print(f"  {region:<18} {100 * m.sum() / n:5.1f} %   " + "  ".join(f"{c:>22}" for c in cells))
+    # A disparity read too large puts the pixel nearer than it is (a halo of the near surface),
+    # one read too small farther (the background copied onto the near surface).
+    print("bad-3 points read too near / too far " + "  ".join(f"{name:>22}" for name, _ in preds))
+    for region, m in masks:
+        cells = [f"{100 * ((d - gt > 3) & m).sum() / n:5.2f} / {100 * ((gt - d > 3) & m).sum() / n:5.2f}" for _, d in preds]
+        print(f"  {region:<35}" + "  ".join(f"{c:>22}" for c in cells))
 
 
 # Bad-3 pixels in the picture, by region (BGR): magenta, orange, red.
