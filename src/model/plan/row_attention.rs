@@ -1,7 +1,8 @@
 //! Beyond the paper (`hnet-plan`, `model.learned_fill`): the learned fill's choice, a 1-D attention
 //! along the row (as STTR's along the epipolar line) over the disparities at fixed offsets to the
-//! left and right of a pixel. The check's fill copies the nearest consistent disparity beside a
-//! halo, which lies one halo's width away: an offset, not a window's extreme. A candidate's score
+//! left and right of a pixel, and with `model.learned_fill_stay` its own. The check's fill copies
+//! the nearest consistent disparity beside a halo, which lies one halo's width away: an offset, not
+//! a window's extreme. A candidate's score
 //! is the dot product of the pixel's query with the key at the candidate's position (both from the
 //! fill's trunk; the key also reads the candidate's left-right gap, whether its match leaves the
 //! other view and its disparity) plus a learned bias per offset. Training reads the
