@@ -2,13 +2,13 @@
 //! along the row (as STTR's along the epipolar line) over the disparities at fixed offsets to the
 //! left and right of a pixel, and with `model.learned_fill_stay` its own. The check's fill copies
 //! the nearest consistent disparity beside a halo, which lies one halo's width away: an offset, not
-//! a window's extreme. A candidate's score
-//! is the dot product of the pixel's query with the key at the candidate's position (both from the
-//! fill's trunk; the key also reads the candidate's left-right gap, whether its match leaves the
-//! other view and its disparity) plus a learned bias per offset. Training reads the
-//! softmax-weighted mean of the candidates' disparities, which has a gradient; inference reads the
-//! mean too, or the candidate of the largest score (`model.learned_fill_pick`), since where the
-//! scores hesitate between two surfaces their mean lies on neither.
+//! a window's extreme. A candidate's score is the dot product of the pixel's query with the key at
+//! the candidate's position (both from the fill's trunk; the key also reads the candidate's
+//! left-right gap, whether its match leaves the other view and its disparity) plus a learned bias
+//! per offset. Training reads the softmax-weighted mean of the candidates' disparities, which has
+//! a gradient; inference reads the mean too, or the candidate of the largest score
+//! (`model.learned_fill_pick`), since where the scores hesitate between two surfaces their mean
+//! lies on neither.
 use super::super::config::FillPick;
 use super::super::layers::{conv1x1, conv1x1_const, Conv2d};
 use super::learned_fill::{DISPARITY_SCALE, LOGIT_GAIN};
