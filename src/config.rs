@@ -120,11 +120,6 @@ pub struct TrainConfig {
     /// the pixel (the label there is the pixel's own disparity), so that a gate opened in error
     /// picks a candidate on the pixel's own surface; by default only the teacher's moves teach it.
     pub learned_fill_choice_where_open: bool,
-    /// With `learned_fill_choice_where_open`, only the open pixels whose two views agree within
-    /// this many pixels (the left-right gap of the stage's input) are taught to stay: where they
-    /// disagree the pixel may be one the teacher missed, and the choice is left to generalise
-    /// from the teacher's moves. 0 = every pixel the gate opens on.
-    pub learned_fill_choice_open_max_gap: f64,
 }
 
 impl Default for TrainConfig {
@@ -170,7 +165,6 @@ impl Default for TrainConfig {
             refinement_lr_scale: 1.0,
             learned_fill_lr_scale: 1.0,
             learned_fill_choice_where_open: false,
-            learned_fill_choice_open_max_gap: 0.0,
             cross_view_lr_scale: 1.0,
         }
     }
@@ -245,13 +239,6 @@ impl TrainConfig {
         }
         if !(self.synthetic_baseline_min > 0.0 && self.synthetic_baseline_min <= 1.0) {
             bail!("train.synthetic_baseline_min must be in (0, 1], got {}", self.synthetic_baseline_min);
-        }
-        let gap = self.learned_fill_choice_open_max_gap;
-        if !(gap >= 0.0 && gap.is_finite()) {
-            bail!("train.learned_fill_choice_open_max_gap must be a finite number of pixels ≥ 0, got {gap}");
-        }
-        if gap > 0.0 && !self.learned_fill_choice_where_open {
-            bail!("train.learned_fill_choice_open_max_gap limits train.learned_fill_choice_where_open: set it too");
         }
         if self.synthetic_train < 1 {
             bail!("train.synthetic_train must be at least 1, got {}", self.synthetic_train);

@@ -158,27 +158,15 @@ pub struct FillTraining {
     pub label: Tensor,
 }
 
-/// Where the learned fill's choice is taught beside the pixels its teacher moves
-/// (`train.learned_fill_choice_where_open`, `train.learned_fill_choice_open_max_gap`).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub enum ChoiceTaught {
-    /// Only where the teacher moves a pixel.
-    Moved,
-    /// Also where the gate opens at inference, the label there the pixel's own disparity.
-    Open,
-    /// Also where the gate opens and the input's two views agree within this many pixels.
-    OpenWhereViewsAgree(f64),
-}
-
 impl FillTraining {
     /// The gate learns, by a logistic loss, which pixels the teacher moves (by more than
     /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what it puts there, and
-    /// with [`ChoiceTaught::Open`] also on the pixels where the gate opens at inference, whose label
-    /// is then their own disparity.
+    /// with `where_open` (`train.learned_fill_choice_where_open`) also on the pixels where the
+    /// gate opens at inference, whose label is then their own disparity.
     /// A logistic loss keeps teaching a closed gate where it should open; an L1 loss on a gated
     /// blend stopped doing so once the gate saturated (closed everywhere within ten steps on a box
     /// scene).
-    pub fn loss(&self, taught: ChoiceTaught) -> Tensor {
+    pub fn loss(&self, where_open: bool) -> Tensor {
         let moved = (&self.label - &self.input).abs().gt(MOVED_PX);
         let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
             &moved.to_kind(Kind::Float),
@@ -186,14 +174,9 @@ impl FillTraining {
             None,
             tch::Reduction::Mean,
         );
-        let open = || self.filled.gate_logit.detach().gt(GATE_OPEN);
-        let taught = match taught {
-            ChoiceTaught::Moved => moved,
-            ChoiceTaught::Open => moved.logical_or(&open()),
-            ChoiceTaught::OpenWhereViewsAgree(gap) => {
-                let agree = left_right_gap(&self.input).abs().le(gap);
-                moved.logical_or(&open().logical_and(&agree))
-            }
+        let taught = match where_open {
+            true => moved.logical_or(&self.filled.gate_logit.detach().gt(GATE_OPEN)),
+            false => moved,
         }
         .to_kind(Kind::Float);
         let pixels = taught.sum(Kind::Float).clamp_min(1.0);
@@ -253,41 +236,18 @@ mod tests {
         let input = row(4, |_| 3.0);
         let label = row(4, |x| if x == 1 { 7.0 } else { 3.0 });
         let gate_logit = row(4, |x| if x == 1 || x == 2 { GATE_OPEN + 1.0 } else { GATE_OFFSET });
-        let choice_grad = |taught: ChoiceTaught| {
+        let choice_grad = |where_open: bool| {
             let target = row(4, |_| 5.0).set_requires_grad(true);
             let filled = Filled { disp: input.shallow_clone(), gate_logit: gate_logit.shallow_clone(), target };
             let training = FillTraining { filled, input: input.shallow_clone(), label: label.shallow_clone() };
-            training.loss(taught).backward();
+            training.loss(where_open).backward();
             let grad = training.filled.target.grad();
             (0..4).map(|x| grad.double_value(&[0, 0, 0, x])).collect::<Vec<f64>>()
         };
         // The L1 mean over the taught pixels: −1 at x 1 (5 < 7) alone; where open, x 1 and x 2
         // share it, −½ and +½ (5 > 3).
-        assert_eq!(choice_grad(ChoiceTaught::Moved), vec![0.0, -1.0, 0.0, 0.0]);
-        assert_eq!(choice_grad(ChoiceTaught::Open), vec![0.0, -0.5, 0.5, 0.0]);
-    }
-
-    #[test]
-    fn where_the_views_disagree_an_open_pixel_is_not_taught_to_stay() {
-        // Two views of 12 px at 2 px, but left x 8 at 6 px: its match (right x 2) says 2 px, a gap
-        // of 4 px, and right x 6, whose match is left x 8, has a gap of −4 px. The gate opens at left
-        // x 4 and 8 and right x 3 and 6; the teacher moves nothing; the choice says 5 px everywhere.
-        let view = |f: &dyn Fn(i64) -> f64| row(12, f);
-        let input = Tensor::cat(&[view(&|x| if x == 8 { 6.0 } else { 2.0 }), view(&|_| 2.0)], 0);
-        let open = |x: i64, opened: [i64; 2]| if opened.contains(&x) { GATE_OPEN + 1.0 } else { GATE_OFFSET };
-        let gate_logit = Tensor::cat(&[view(&|x| open(x, [4, 8])), view(&|x| open(x, [3, 6]))], 0);
-        let choice_grad = |taught: ChoiceTaught| {
-            let target = input.full_like(5.0).set_requires_grad(true);
-            let filled = Filled { disp: input.shallow_clone(), gate_logit: gate_logit.shallow_clone(), target };
-            let training = FillTraining { filled, input: input.shallow_clone(), label: input.shallow_clone() };
-            training.loss(taught).backward();
-            let grad = training.filled.target.grad();
-            [(0, 4), (0, 8), (1, 3), (1, 6)].map(|(view, x)| grad.double_value(&[view, 0, 0, x]))
-        };
-        // The L1 mean over the taught pixels: towards each pixel's own disparity (6 px at left x 8).
-        assert_eq!(choice_grad(ChoiceTaught::Open), [0.25, -0.25, 0.25, 0.25]);
-        assert_eq!(choice_grad(ChoiceTaught::OpenWhereViewsAgree(1.0)), [0.5, 0.0, 0.5, 0.0]);
-        assert_eq!(choice_grad(ChoiceTaught::OpenWhereViewsAgree(5.0)), [0.25, -0.25, 0.25, 0.25]);
+        assert_eq!(choice_grad(false), vec![0.0, -1.0, 0.0, 0.0]);
+        assert_eq!(choice_grad(true), vec![0.0, -0.5, 0.5, 0.0]);
     }
 
     /// A scene of 8 rows: background at 2 px, a near box at 6 px over left x 20..30 (right x
@@ -312,7 +272,7 @@ mod tests {
         let stage = LearnedFill::new(vs.root(), 8, false);
         let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
-        FillTraining { filled, input: disp, label }.loss(ChoiceTaught::Moved).backward();
+        FillTraining { filled, input: disp, label }.loss(false).backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
         assert!(grad("choice.query.weight") > 0.0, "the label does not reach the choice");
@@ -331,8 +291,7 @@ mod tests {
         for _ in 0..100 {
             let (input, label) = (disp.shallow_clone(), label.shallow_clone());
             opt.backward_step(
-                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }
-                    .loss(ChoiceTaught::Moved),
+                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }.loss(false),
             );
         }
         let out = tch::no_grad(|| stage.forward(&images, &disp, FillPick::Top).disp);
