@@ -120,6 +120,10 @@ pub struct TrainConfig {
     /// the pixel (the label there is the pixel's own disparity), so that a gate opened in error
     /// picks a candidate on the pixel's own surface; by default only the teacher's moves teach it.
     pub learned_fill_choice_where_open: bool,
+    /// With `learned_fill_choice_where_open`, the choice's L1 is the mean over the teacher's moves
+    /// plus the mean over the open pixels it leaves, not one mean over both: the moves keep their
+    /// weight however many pixels the gate opens on.
+    pub learned_fill_choice_open_apart: bool,
 }
 
 impl Default for TrainConfig {
@@ -165,6 +169,7 @@ impl Default for TrainConfig {
             refinement_lr_scale: 1.0,
             learned_fill_lr_scale: 1.0,
             learned_fill_choice_where_open: false,
+            learned_fill_choice_open_apart: false,
             cross_view_lr_scale: 1.0,
         }
     }
@@ -328,6 +333,11 @@ impl RunConfig {
         let learned_fill = self.model.plan.as_ref().is_some_and(|p| p.learned_fill > 0);
         if self.train.learned_fill_choice_where_open && !learned_fill {
             bail!("train.learned_fill_choice_where_open teaches the learned fill's choice: set model.learned_fill");
+        }
+        if self.train.learned_fill_choice_open_apart && !self.train.learned_fill_choice_where_open {
+            bail!(
+                "train.learned_fill_choice_open_apart weighs train.learned_fill_choice_where_open's pixels: set it too"
+            );
         }
         if self.train.candidate_choice > 0.0 && !fine_features {
             bail!("train.candidate_choice teaches the learned full-resolution features: set model.fine_features");

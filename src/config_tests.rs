@@ -125,6 +125,10 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
         (r#"{"variant":"hnet","train":{"cross_view_lr_scale":101}}"#, "train.cross_view_lr_scale"),
         (r#"{"variant":"hnet-plan","train":{"learned_fill_lr_scale":0}}"#, "train.learned_fill_lr_scale"),
         (r#"{"variant":"hnet-plan","train":{"learned_fill_choice_where_open":true}}"#, "model.learned_fill"),
+        (
+            r#"{"variant":"hnet-plan","model":{"learned_fill":8},"train":{"learned_fill_choice_open_apart":true}}"#,
+            "train.learned_fill_choice_where_open",
+        ),
         (r#"{"variant":"hnet","train":{"right_shift_px":-1}}"#, "train.right_shift_px"),
         (r#"{"variant":"hnet","train":{"width":320,"right_shift_px":160}}"#, "train.right_shift_px"),
         (r#"{"variant":"hnet","train":{"synthetic_baseline_min":0}}"#, "train.synthetic_baseline_min"),

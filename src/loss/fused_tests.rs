@@ -43,7 +43,7 @@ fn fused_value_and_gradient_match_autograd() {
                 lr_consistency: 0.0,
                 candidate_choice: 0.0,
                 census: 0.0,
-                learned_fill_choice_where_open: false,
+                learned_fill_choice: crate::model::plan::learned_fill::ChoiceTaught::Moved,
             };
             // Network disparities whose pixels span −0.3 w … 1.3 w: some samples fall off each side.
             let unit = crate::model::depth::disp_to_pixels(&Tensor::from(1.0f32), w).double_value(&[]);

@@ -14,6 +14,7 @@ pub mod smoothness;
 
 use crate::image_io::resize_bilinear;
 use crate::model::depth::disp_to_pixels;
+use crate::model::plan::learned_fill::ChoiceTaught;
 use crate::warp::{reconstruct, Target};
 use fused::{photometric_term, FusedView};
 use photometric::{photometric_error, SsimTarget};
@@ -44,8 +45,8 @@ pub struct LossConfig {
     pub candidate_choice: f64,
     /// Weight of the census loss on the full-resolution output (`census.rs`); 0 = off.
     pub census: f64,
-    /// The learned fill's choice is taught also where its gate opens (`FillTraining::loss`).
-    pub learned_fill_choice_where_open: bool,
+    /// Where the learned fill's choice is taught beside the teacher's moves (`FillTraining::loss`).
+    pub learned_fill_choice: ChoiceTaught,
 }
 
 /// Network disparities `disp` of any size as pixel shifts of the `h`×`w` images the loss compares,
@@ -184,7 +185,7 @@ mod tests {
             lr_consistency: 0.0,
             candidate_choice: 0.0,
             census: 0.0,
-            learned_fill_choice_where_open: false,
+            learned_fill_choice: ChoiceTaught::Moved,
         }
     }
 

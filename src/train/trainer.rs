@@ -15,6 +15,7 @@ use crate::loss::repeated::repeated_in_pairs;
 use crate::loss::{stereo_loss_by, LossConfig, PhotometricPath};
 use crate::model::depth::disp_to_pixels;
 use crate::model::memory::{available_bytes, check_fits};
+use crate::model::plan::learned_fill::ChoiceTaught;
 use crate::model::{HNet, Mode};
 use crate::profile::time;
 use anyhow::{bail, Context, Result};
@@ -131,7 +132,7 @@ pub fn train_step(
     };
     // The learned fill's input is detached: its term trains the stage alone (weight 1).
     let learned_fill = out.learned_fill.as_ref().map(|fill| {
-        terms.total = &terms.total + time("loss", || fill.loss(loss_cfg.learned_fill_choice_where_open));
+        terms.total = &terms.total + time("loss", || fill.loss(loss_cfg.learned_fill_choice));
         fill.error_px()
     });
     let total = terms.total.double_value(&[]);
@@ -174,7 +175,12 @@ pub fn loss_config(cfg: &RunConfig) -> LossConfig {
         lr_consistency: cfg.train.lr_consistency,
         candidate_choice: cfg.train.candidate_choice,
         census: cfg.train.census_weight,
-        learned_fill_choice_where_open: cfg.train.learned_fill_choice_where_open,
+        learned_fill_choice: match (cfg.train.learned_fill_choice_where_open, cfg.train.learned_fill_choice_open_apart)
+        {
+            (false, _) => ChoiceTaught::Moved,
+            (true, false) => ChoiceTaught::Open,
+            (true, true) => ChoiceTaught::OpenApart,
+        },
     }
 }
 
@@ -351,5 +357,17 @@ mod tests {
         let scaled = opt.scale_lr(&CROSS_VIEW_STAGES, 10.0);
         assert!(carrying > 0 && carrying < names.len(), "{carrying} of {}", names.len());
         assert_eq!(scaled, carrying, "variables named for attention or fusion: {carrying}");
+    }
+
+    #[test]
+    fn the_two_choice_keys_name_where_the_learned_fill_s_choice_is_taught() {
+        let taught = |train: &str| {
+            let text = format!(r#"{{"variant":"hnet-plan","model":{{"learned_fill":8}},"train":{{{train}}}}}"#);
+            loss_config(&RunConfig::from_json(&text, "test").unwrap()).learned_fill_choice
+        };
+        assert_eq!(taught(""), ChoiceTaught::Moved);
+        assert_eq!(taught(r#""learned_fill_choice_where_open":true"#), ChoiceTaught::Open);
+        let both = r#""learned_fill_choice_where_open":true,"learned_fill_choice_open_apart":true"#;
+        assert_eq!(taught(both), ChoiceTaught::OpenApart);
     }
 }

@@ -158,15 +158,29 @@ pub struct FillTraining {
     pub label: Tensor,
 }
 
+/// Where the learned fill's choice is taught beside the pixels its teacher moves
+/// (`train.learned_fill_choice_where_open`, `train.learned_fill_choice_open_apart`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum ChoiceTaught {
+    /// Only where the teacher moves a pixel.
+    Moved,
+    /// Also where the gate opens at inference, the label there the pixel's own disparity; one
+    /// mean over both.
+    Open,
+    /// As `Open`, but the mean over the moves plus the mean over the open pixels the teacher
+    /// leaves, so that the moves weigh as much however many pixels the gate opens on.
+    OpenApart,
+}
+
 impl FillTraining {
     /// The gate learns, by a logistic loss, which pixels the teacher moves (by more than
     /// [`MOVED_PX`]); the choice learns, by L1 in pixels on those pixels, what it puts there, and
-    /// with `where_open` (`train.learned_fill_choice_where_open`) also on the pixels where the
+    /// with [`ChoiceTaught::Open`] or [`ChoiceTaught::OpenApart`] also on the pixels where the
     /// gate opens at inference, whose label is then their own disparity.
     /// A logistic loss keeps teaching a closed gate where it should open; an L1 loss on a gated
     /// blend stopped doing so once the gate saturated (closed everywhere within ten steps on a box
     /// scene).
-    pub fn loss(&self, where_open: bool) -> Tensor {
+    pub fn loss(&self, taught: ChoiceTaught) -> Tensor {
         let moved = (&self.label - &self.input).abs().gt(MOVED_PX);
         let gate = self.filled.gate_logit.binary_cross_entropy_with_logits::<Tensor>(
             &moved.to_kind(Kind::Float),
@@ -174,13 +188,17 @@ impl FillTraining {
             None,
             tch::Reduction::Mean,
         );
-        let taught = match where_open {
-            true => moved.logical_or(&self.filled.gate_logit.detach().gt(GATE_OPEN)),
-            false => moved,
-        }
-        .to_kind(Kind::Float);
-        let pixels = taught.sum(Kind::Float).clamp_min(1.0);
-        let choice = ((&self.filled.target - &self.label).abs() * &taught).sum(Kind::Float) / pixels;
+        let error = (&self.filled.target - &self.label).abs();
+        let mean_over = |pixels: &Tensor| {
+            let pixels = pixels.to_kind(Kind::Float);
+            (&error * &pixels).sum(Kind::Float) / pixels.sum(Kind::Float).clamp_min(1.0)
+        };
+        let open = || self.filled.gate_logit.detach().gt(GATE_OPEN);
+        let choice = match taught {
+            ChoiceTaught::Moved => mean_over(&moved),
+            ChoiceTaught::Open => mean_over(&moved.logical_or(&open())),
+            ChoiceTaught::OpenApart => mean_over(&moved) + mean_over(&open().logical_and(&moved.logical_not())),
+        };
         gate + choice
     }
 
@@ -231,23 +249,30 @@ mod tests {
 
     #[test]
     fn where_open_the_choice_is_also_taught_where_the_gate_opens_and_the_teacher_stays() {
-        // x 1: the teacher moves 3 → 7 px, gate open; x 2: the teacher stays, gate open (a logit
-        // over GATE_OPEN); x 0 and 3: the teacher stays, gate shut. The choice says 5 px everywhere.
-        let input = row(4, |_| 3.0);
-        let label = row(4, |x| if x == 1 { 7.0 } else { 3.0 });
-        let gate_logit = row(4, |x| if x == 1 || x == 2 { GATE_OPEN + 1.0 } else { GATE_OFFSET });
-        let choice_grad = |where_open: bool| {
-            let target = row(4, |_| 5.0).set_requires_grad(true);
+        // x 1: the teacher moves 3 → 7 px, gate open; x 2, 3 and 4: the teacher stays, gate open (a logit
+        // over GATE_OPEN); x 0 and 5: the teacher stays, gate shut. The choice says 5 px everywhere.
+        let input = row(6, |_| 3.0);
+        let label = row(6, |x| if x == 1 { 7.0 } else { 3.0 });
+        let gate_logit = row(6, |x| if (1..5).contains(&x) { GATE_OPEN + 1.0 } else { GATE_OFFSET });
+        let choice_grad = |taught: ChoiceTaught| {
+            let target = row(6, |_| 5.0).set_requires_grad(true);
             let filled = Filled { disp: input.shallow_clone(), gate_logit: gate_logit.shallow_clone(), target };
             let training = FillTraining { filled, input: input.shallow_clone(), label: label.shallow_clone() };
-            training.loss(where_open).backward();
+            training.loss(taught).backward();
             let grad = training.filled.target.grad();
-            (0..4).map(|x| grad.double_value(&[0, 0, 0, x])).collect::<Vec<f64>>()
+            (0..6).map(|x| grad.double_value(&[0, 0, 0, x])).collect::<Vec<f64>>()
         };
-        // The L1 mean over the taught pixels: −1 at x 1 (5 < 7) alone; where open, x 1 and x 2
-        // share it, −½ and +½ (5 > 3).
-        assert_eq!(choice_grad(false), vec![0.0, -1.0, 0.0, 0.0]);
-        assert_eq!(choice_grad(true), vec![0.0, -0.5, 0.5, 0.0]);
+        let close = |got: Vec<f64>, expected: [f64; 6]| {
+            let near = got.iter().zip(expected).all(|(g, e)| (g - e).abs() < 1e-6);
+            assert!(near, "{got:?}, by hand {expected:?}");
+        };
+        // The L1 mean over the taught pixels: −1 at x 1 (5 < 7) alone; where open, x 1 to 4 share
+        // one mean, −¼ and +¼ (5 > 3); apart, the move is a mean of its own (−1) beside the mean
+        // over the three pixels that stay (+⅓ each).
+        close(choice_grad(ChoiceTaught::Moved), [0.0, -1.0, 0.0, 0.0, 0.0, 0.0]);
+        close(choice_grad(ChoiceTaught::Open), [0.0, -0.25, 0.25, 0.25, 0.25, 0.0]);
+        let third = 1.0 / 3.0;
+        close(choice_grad(ChoiceTaught::OpenApart), [0.0, -1.0, third, third, third, 0.0]);
     }
 
     /// A scene of 8 rows: background at 2 px, a near box at 6 px over left x 20..30 (right x
@@ -272,7 +297,7 @@ mod tests {
         let stage = LearnedFill::new(vs.root(), 8, false);
         let filled = stage.forward(&images, &disp, FillPick::Mean);
         assert!(filled.disp.equal(&disp), "a fresh stage moved the disparity");
-        FillTraining { filled, input: disp, label }.loss(false).backward();
+        FillTraining { filled, input: disp, label }.loss(ChoiceTaught::Moved).backward();
         let grad = |name: &str| vs.variables()[name].grad().abs().sum(Kind::Float).double_value(&[]);
         assert!(grad("gate.weight") > 0.0, "the label does not reach the gate");
         assert!(grad("choice.query.weight") > 0.0, "the label does not reach the choice");
@@ -291,7 +316,8 @@ mod tests {
         for _ in 0..100 {
             let (input, label) = (disp.shallow_clone(), label.shallow_clone());
             opt.backward_step(
-                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }.loss(false),
+                &FillTraining { filled: stage.forward(&images, &disp, FillPick::Mean), input, label }
+                    .loss(ChoiceTaught::Moved),
             );
         }
         let out = tch::no_grad(|| stage.forward(&images, &disp, FillPick::Top).disp);
