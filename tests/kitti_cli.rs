@@ -3,6 +3,7 @@ mod common;
 use common::{hnet, text};
 use hnet::data::kitti::fixture::{wall_depth, write_fixture};
 use std::path::Path;
+use std::process::Output;
 use tch::{Device, Kind, Tensor};
 
 const SPLIT: &str = "2011_09_26/2011_09_26_drive_0002_sync 0000000001 l\n\
@@ -26,6 +27,16 @@ fn setup(factor: f64) -> (tempfile::TempDir, String, String) {
     (dir, split.display().to_string(), root.display().to_string())
 }
 
+/// `hnet eval --split SPLIT --data-path ROOT ARGS…`.
+fn eval(split: &str, root: &str, args: &[&str]) -> Output {
+    hnet(&[&["eval", "--split", split, "--data-path", root][..], args].concat())
+}
+
+/// A path as a command-line argument.
+fn arg(p: &Path) -> &str {
+    p.to_str().unwrap()
+}
+
 fn read_json(p: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
 }
@@ -45,19 +56,7 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     }
     let (json, per) = (dir.path().join("m.json"), dir.path().join("per.jsonl"));
     let npy = dir.path().join("disps.npy");
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--pred-disps",
-        npy.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-        "--per-image",
-        per.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy), "--json", arg(&json), "--per-image", arg(&per)]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("abs_rel") && text(&o).contains("3 images"), "{}", text(&o));
     let v = read_json(&json);
@@ -73,46 +72,27 @@ fn export_gt_then_eval_uses_the_cache_and_writes_results() {
     assert!(lines[2]["name"].as_str().unwrap().contains("2011_10_03_drive_0047_sync 0000000002"));
     // Median scaling undoes the 1.1 and reports the ratio; CSV per-image output.
     let csv = dir.path().join("per.csv");
-    let o = hnet(&[
-        "eval",
-        "--split",
+    let o = eval(
         &split,
-        "--data-path",
         &root,
-        "--pred-disps",
-        npy.to_str().unwrap(),
-        "--median-scaling",
-        "--json",
-        json.to_str().unwrap(),
-        "--per-image",
-        csv.to_str().unwrap(),
-    ]);
+        &["--pred-disps", arg(&npy), "--median-scaling", "--json", arg(&json), "--per-image", arg(&csv)],
+    );
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("median scaling ratio: mean 0.909"), "{}", text(&o));
     assert!(read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5);
     assert_eq!(std::fs::read_to_string(&csv).unwrap().lines().count(), 4);
     // monodepth2's names: --eval-mono scales as --median-scaling does, --eval-stereo does not scale,
     // and asking for both is refused.
-    let base = [
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--pred-disps",
-        npy.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ];
-    let o = hnet(&[&base[..], &["--eval-mono"]].concat());
+    let scored = ["--pred-disps", arg(&npy), "--json", arg(&json)];
+    let o = eval(&split, &root, &[&scored[..], &["--eval-mono"]].concat());
     assert!(o.status.success() && read_json(&json)["abs_rel"].as_f64().unwrap() < 1e-5, "{}", text(&o));
-    let o = hnet(&[&base[..], &["--eval-stereo"]].concat());
+    let o = eval(&split, &root, &[&scored[..], &["--eval-stereo"]].concat());
     assert!(o.status.success() && (read_json(&json)["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{}", text(&o));
     // `--json` alone: the same JSON on standard output, instead of the table.
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap(), "--json"]);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy), "--json"]);
     let stdout: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap_or_else(|e| panic!("{e}: {}", text(&o)));
     assert!(o.status.success() && (stdout["abs_rel"].as_f64().unwrap() - 0.1).abs() < 1e-5, "{}", text(&o));
-    let o = hnet(&[&base[..], &["--eval-stereo", "--eval-mono"]].concat());
+    let o = eval(&split, &root, &[&scored[..], &["--eval-stereo", "--eval-mono"]].concat());
     assert!(!o.status.success() && text(&o).contains("--eval-stereo"), "{}", text(&o));
 }
 
@@ -132,17 +112,7 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
     assert!(o.status.success(), "{}", text(&o));
     let json = dir.path().join("m.json");
     let npy = dir.path().join("disps.npy");
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--pred-disps",
-        npy.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy), "--json", arg(&json)]);
     assert!(o.status.success(), "{}", text(&o));
     assert!((read_json(&json)["abs_rel"].as_f64().unwrap() - 0.45).abs() < 1e-4, "{}", read_json(&json));
     // One map too many, or a missing one, is refused with the folder or the file named.
@@ -177,33 +147,11 @@ fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let (saved, a, b) = (dir.path().join("pred.npy"), dir.path().join("a.json"), dir.path().join("b.json"));
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--checkpoint",
-        run.to_str().unwrap(),
-        "--save-pred-disps",
-        saved.to_str().unwrap(),
-        "--json",
-        a.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--checkpoint", arg(&run), "--save-pred-disps", arg(&saved), "--json", arg(&a)]);
     assert!(o.status.success(), "{}", text(&o));
     // monodepth2's layout: N×H×W at the network's input size, in split order.
     assert_eq!(Tensor::read_npy(&saved).unwrap().size(), vec![3, 64, 96]);
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--pred-disps",
-        saved.to_str().unwrap(),
-        "--json",
-        b.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--pred-disps", arg(&saved), "--json", arg(&b)]);
     assert!(o.status.success(), "{}", text(&o));
     for k in ["abs_rel", "sq_rel", "rmse", "a1"] {
         let (x, y) = (read_json(&a)[k].as_f64().unwrap(), read_json(&b)[k].as_f64().unwrap());
@@ -215,18 +163,7 @@ fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
     // --post-process: the last 5 % of the columns keep the direct estimate, the first ones take
     // the mirrored pair's, which differs.
     let pp = dir.path().join("pp.npy");
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--checkpoint",
-        run.to_str().unwrap(),
-        "--post-process",
-        "--save-pred-disps",
-        pp.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--checkpoint", arg(&run), "--post-process", "--save-pred-disps", arg(&pp)]);
     assert!(o.status.success(), "{}", text(&o));
     let (plain, pp) = (Tensor::read_npy(&saved).unwrap(), Tensor::read_npy(&pp).unwrap());
     let cols = |t: &Tensor, from: i64, n: i64| t.narrow(2, from, n);
@@ -237,17 +174,7 @@ fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
         "post-processing changed the right side by {right_side}, the left by {left_side}"
     );
     // Saving needs a checkpoint to predict with.
-    let o = hnet(&[
-        "eval",
-        "--split",
-        &split,
-        "--data-path",
-        &root,
-        "--pred-disps",
-        saved.to_str().unwrap(),
-        "--save-pred-disps",
-        saved.to_str().unwrap(),
-    ]);
+    let o = eval(&split, &root, &["--pred-disps", arg(&saved), "--save-pred-disps", arg(&saved)]);
     assert!(!o.status.success() && text(&o).contains("--save-pred-disps"), "{}", text(&o));
 }
 
@@ -259,8 +186,7 @@ fn missing_frames_fail_with_a_list_or_are_skipped() {
     )
     .unwrap();
     let npy = dir.path().join("disps.npy");
-    let base = ["eval", "--split", &split, "--data-path", &root, "--pred-disps", npy.to_str().unwrap()];
-    let o = hnet(&base);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy)]);
     assert!(!o.status.success());
     assert!(
         text(&o).contains("1 of 3 test frames") && text(&o).contains("velodyne_points/data/0000000005.bin"),
@@ -268,21 +194,19 @@ fn missing_frames_fail_with_a_list_or_are_skipped() {
         text(&o)
     );
     let json = dir.path().join("m.json");
-    let mut args = base.to_vec();
-    args.extend(["--skip-missing", "--json", json.to_str().unwrap()]);
-    let o = hnet(&args);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy), "--skip-missing", "--json", arg(&json)]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("skipped 1 frames"), "{}", text(&o));
     let v = read_json(&json);
     assert_eq!((v["n"].as_u64(), v["skipped"].as_u64()), (Some(2), Some(1)));
     assert!(v["abs_rel"].as_f64().unwrap() < 1e-5);
     // The built-in Eigen split against a tree that lacks almost all of it.
-    let o = hnet(&["eval", "--split", "eigen", "--data-path", &root, "--pred-disps", npy.to_str().unwrap()]);
+    let o = eval("eigen", &root, &["--pred-disps", arg(&npy)]);
     assert!(!o.status.success() && text(&o).contains("697 of 697 test frames"), "{}", text(&o));
     // export-gt with --skip-missing records the gap; eval then needs --skip-missing too.
     let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--skip-missing"]);
     assert!(o.status.success() && text(&o).contains("skipped 1"), "{}", text(&o));
-    let o = hnet(&base);
+    let o = eval(&split, &root, &["--pred-disps", arg(&npy)]);
     assert!(!o.status.success() && text(&o).contains("records 1 frames as missing"), "{}", text(&o));
 }
 
@@ -291,36 +215,22 @@ fn bad_inputs_fail_cleanly() {
     let (dir, split, root) = setup(1.0);
     let npy = dir.path().join("disps.npy");
     let out = dir.path().join("m.json");
-    let eval = |extra: &[&str], pred: &Path| {
-        let mut a = vec![
-            "eval",
-            "--split",
-            &split,
-            "--data-path",
-            &root,
-            "--pred-disps",
-            pred.to_str().unwrap(),
-            "--json",
-            out.to_str().unwrap(),
-        ];
-        a.extend_from_slice(extra);
-        hnet(&a)
-    };
+    let score = |pred: &Path| eval(&split, &root, &["--pred-disps", arg(pred), "--json", arg(&out)]);
     // Wrong count and wrong rank of the .npy.
     let two = dir.path().join("two.npy");
     Tensor::ones([2, 8, 8], (Kind::Float, Device::Cpu)).write_npy(&two).unwrap();
-    let o = eval(&[], &two);
+    let o = score(&two);
     assert!(!o.status.success() && text(&o).contains("hold 2 maps") && text(&o).contains("3 frames"), "{}", text(&o));
     let flat = dir.path().join("flat.npy");
     Tensor::ones([3, 8], (Kind::Float, Device::Cpu)).write_npy(&flat).unwrap();
-    let o = eval(&[], &flat);
+    let o = score(&flat);
     assert!(!o.status.success() && text(&o).contains("N×H×W"), "{}", text(&o));
     assert!(!out.exists(), "no output after a failure");
     // Corrupt velodyne scan.
     let scan = Path::new(&root).join("2011_09_26/2011_09_26_drive_0002_sync/velodyne_points/data/0000000001.bin");
     let good = std::fs::read(&scan).unwrap();
     std::fs::write(&scan, &good[..good.len() - 3]).unwrap();
-    let o = eval(&[], &npy);
+    let o = score(&npy);
     assert!(
         !o.status.success() && text(&o).contains("0000000001.bin") && text(&o).contains("multiple of 16"),
         "{}",
@@ -334,12 +244,12 @@ fn bad_inputs_fail_cleanly() {
     let calib = Path::new(&root).join("2011_10_03/calib_velo_to_cam.txt");
     let t = std::fs::read_to_string(&calib).unwrap();
     std::fs::write(&calib, t.replace("R: ", "Q: ")).unwrap();
-    let o = eval(&[], &npy);
+    let o = score(&npy);
     assert!(!o.status.success() && text(&o).contains("2011_10_03/calib_velo_to_cam.txt has no key R"), "{}", text(&o));
     std::fs::write(&calib, t).unwrap();
-    assert!(eval(&[], &npy).status.success());
+    assert!(score(&npy).status.success());
     // A missing checkpoint is named; the pairs split wants its own inputs; unknown split.
-    let o = hnet(&["eval", "--split", &split, "--data-path", &root, "--checkpoint", "no/such/run"]);
+    let o = eval(&split, &root, &["--checkpoint", "no/such/run"]);
     assert!(!o.status.success() && text(&o).contains("no/such/run"), "{}", text(&o));
     let o = hnet(&["eval", "--split", "pairs", "--pred-disps", "x.npy"]);
     assert!(!o.status.success() && text(&o).contains("--data-path"), "{}", text(&o));
@@ -368,17 +278,7 @@ fn cityscapes_eval_from_npy() {
     Tensor::stack(&maps, 0).write_npy(&npy).unwrap();
     let json = dir.path().join("c.json");
     let root = dir.path().display().to_string();
-    let o = hnet(&[
-        "eval",
-        "--split",
-        "cityscapes",
-        "--data-path",
-        &root,
-        "--pred-disps",
-        npy.to_str().unwrap(),
-        "--json",
-        json.to_str().unwrap(),
-    ]);
+    let o = eval("cityscapes", &root, &["--pred-disps", arg(&npy), "--json", arg(&json)]);
     assert!(o.status.success(), "{}", text(&o));
     let v = read_json(&json);
     // 16-bit disparity quantisation leaves a tiny error.
@@ -392,24 +292,12 @@ fn a_missing_calibration_file_or_nan_predictions_fail_cleanly() {
     let out = dir.path().join("m.json");
     let good = dir.path().join("good.npy");
     Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu)).write_npy(&good).unwrap();
-    let eval = |pred: &Path| {
-        hnet(&[
-            "eval",
-            "--split",
-            &split,
-            "--data-path",
-            &root,
-            "--pred-disps",
-            pred.to_str().unwrap(),
-            "--json",
-            out.to_str().unwrap(),
-        ])
-    };
+    let score = |pred: &Path| eval(&split, &root, &["--pred-disps", arg(pred), "--json", arg(&out)]);
     let nan = dir.path().join("nan.npy");
     let t = Tensor::ones([3, 8, 8], (Kind::Float, Device::Cpu));
     let _ = t.get(2).get(0).get(0).fill_(f64::NAN);
     t.write_npy(&nan).unwrap();
-    let o = eval(&nan);
+    let o = score(&nan);
     assert!(
         !o.status.success()
             && text(&o).contains("map 2")
@@ -420,7 +308,7 @@ fn a_missing_calibration_file_or_nan_predictions_fail_cleanly() {
     );
     let calib = Path::new(&root).join("2011_09_26/calib_cam_to_cam.txt");
     std::fs::remove_file(&calib).unwrap();
-    let o = eval(&good);
+    let o = score(&good);
     assert!(
         !o.status.success() && text(&o).contains("calib_cam_to_cam.txt") && !text(&o).contains("panicked"),
         "{}",
