@@ -1,7 +1,7 @@
 //! End-to-end command-line behaviour: `hnet train` writes a run, `hnet predict` writes depth maps
 //! a person can open, `hnet eval --split pairs` scores them, and bad input fails cleanly.
 mod common;
-use common::{hnet, hnet_logged, text};
+use common::{backbone_run, hnet, hnet_logged, text};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use tch::{Device, Kind, Tensor};
@@ -13,22 +13,7 @@ fn files_in(dir: &Path) -> Vec<PathBuf> {
 /// A one-step `backbone` run at 64×96 on the synthetic world, and a synthetic folder of pairs.
 fn trained_run(dir: &Path) -> (PathBuf, PathBuf) {
     let run = dir.join("run");
-    let o = hnet(&[
-        "train",
-        "--variant",
-        "backbone",
-        "--height",
-        "64",
-        "--width",
-        "96",
-        "--batch-size",
-        "1",
-        "--max-steps",
-        "1",
-        "--no-progress",
-        "--run-dir",
-        run.to_str().unwrap(),
-    ]);
+    let o = hnet(&backbone_run(&run, "1"));
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("validation"), "{}", text(&o));
     let pairs = dir.join("pairs");
@@ -277,24 +262,9 @@ fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
         // A run folder each: a fresh run may not start where another left its checkpoints.
         runs.set(runs.get() + 1);
         let run = dir.path().join(format!("run{}", runs.get()));
-        let mut a = vec![
-            "train",
-            "--variant",
-            "backbone",
-            "--data",
-            &data,
-            "--height",
-            "64",
-            "--width",
-            "96",
-            "--batch-size",
-            "1",
-            "--max-steps",
-            "1",
-            "--no-progress",
-        ];
+        let mut a = backbone_run(&run, "1");
+        a.extend_from_slice(&["--data", &data]);
         a.extend_from_slice(extra);
-        a.extend_from_slice(&["--run-dir", run.to_str().unwrap()]);
         hnet(&a)
     };
     let o = train(&[]);
@@ -324,22 +294,7 @@ fn ctrl_c_saves_a_checkpoint_and_exits_130() {
     let dir = tempfile::tempdir().unwrap();
     let run = dir.path().join("run");
     let mut child = Command::new(env!("CARGO_BIN_EXE_hnet"))
-        .args([
-            "train",
-            "--variant",
-            "backbone",
-            "--height",
-            "64",
-            "--width",
-            "96",
-            "--batch-size",
-            "1",
-            "--max-steps",
-            "100000",
-            "--no-progress",
-            "--run-dir",
-            run.to_str().unwrap(),
-        ])
+        .args(backbone_run(&run, "100000"))
         .env("HNET_LOG", "warn")
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())

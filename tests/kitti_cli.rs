@@ -1,6 +1,6 @@
 //! End-to-end `hnet export-gt` and `hnet eval` on a small synthetic KITTI-format tree.
 mod common;
-use common::{hnet, text};
+use common::{backbone_run, hnet, text};
 use hnet::data::kitti::fixture::{wall_depth, write_fixture};
 use std::path::Path;
 use std::process::Output;
@@ -129,22 +129,7 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
 fn a_checkpoints_saved_disparities_score_as_the_checkpoint_does() {
     let (dir, split, root) = setup(1.0);
     let run = dir.path().join("run");
-    let o = hnet(&[
-        "train",
-        "--variant",
-        "backbone",
-        "--height",
-        "64",
-        "--width",
-        "96",
-        "--batch-size",
-        "1",
-        "--max-steps",
-        "1",
-        "--no-progress",
-        "--run-dir",
-        run.to_str().unwrap(),
-    ]);
+    let o = hnet(&backbone_run(&run, "1"));
     assert!(o.status.success(), "{}", text(&o));
     let (saved, a, b) = (dir.path().join("pred.npy"), dir.path().join("a.json"), dir.path().join("b.json"));
     let o = eval(&split, &root, &["--checkpoint", arg(&run), "--save-pred-disps", arg(&saved), "--json", arg(&a)]);

@@ -1,5 +1,6 @@
 //! Helpers shared by the command-line tests (each test file includes this module).
 #![allow(dead_code)] // not every test file uses every helper
+use std::path::Path;
 use std::process::{Command, Output};
 
 /// Runs the `hnet` binary with `args`, logging only warnings and errors.
@@ -15,4 +16,12 @@ pub fn hnet_logged(args: &[&str]) -> Output {
 /// stdout and stderr of a run, as text.
 pub fn text(o: &Output) -> String {
     format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+}
+
+/// `hnet train` arguments for a `backbone` run of `steps` steps at 64×96, batch 1, without a
+/// progress bar, into `run`: the smallest run that writes a checkpoint.
+pub fn backbone_run<'a>(run: &'a Path, steps: &'a str) -> Vec<&'a str> {
+    let size = ["--height", "64", "--width", "96", "--batch-size", "1"];
+    let rest = ["--max-steps", steps, "--no-progress", "--run-dir", run.to_str().unwrap()];
+    [&["train", "--variant", "backbone"][..], &size, &rest].concat()
 }
