@@ -2,7 +2,7 @@
 //! disparity error, and the attention picture's peak at the first encoder attention level lands
 //! near the true match.
 mod common;
-use common::{hnet, hnet_logged, text};
+use common::{arg, hnet, hnet_logged, text};
 use std::path::{Path, PathBuf};
 use tch::{Kind, Tensor};
 
@@ -15,8 +15,7 @@ fn json(p: &Path) -> serde_json::Value {
 fn pair_with_truth(dir: &Path, width: i64, height: i64) -> (PathBuf, PathBuf, PathBuf, Tensor) {
     let pair = dir.join("pair");
     let (w, h) = (width.to_string(), height.to_string());
-    let o =
-        hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--seed", "7", "--width", &w, "--height", &h]);
+    let o = hnet(&["synth", "--out", arg(&pair), "--count", "1", "--seed", "7", "--width", &w, "--height", &h]);
     assert!(o.status.success(), "{}", text(&o));
     let calib = json(&pair.join("calib.json"));
     let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
@@ -38,9 +37,9 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
         "--variant",
         "hnet",
         "--left",
-        l.to_str().unwrap(),
+        arg(&l),
         "--right",
-        r.to_str().unwrap(),
+        arg(&r),
         "--steps",
         "30",
         "--crop-height",
@@ -48,9 +47,9 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
         "--crop-width",
         "96",
         "--gt-disp-file",
-        gt_path.to_str().unwrap(),
+        arg(&gt_path),
         "--out",
-        run.to_str().unwrap(),
+        arg(&run),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     // Off a terminal, progress comes as log lines: every third step of 30, and the last.
@@ -71,13 +70,13 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
         let o = hnet(&[
             "predict",
             "--checkpoint",
-            run.to_str().unwrap(),
+            arg(&run),
             "--left",
-            l.to_str().unwrap(),
+            arg(&l),
             "--right",
-            r.to_str().unwrap(),
+            arg(&r),
             "--out",
-            out.to_str().unwrap(),
+            arg(&out),
             "--attention",
             &format!("{x},{y}"),
         ]);
@@ -101,43 +100,25 @@ fn adaptation_improves_the_pair_and_attention_finds_the_match() {
 fn adapt_rejects_bad_input() {
     let dir = tempfile::tempdir().unwrap();
     let pair = dir.path().join("pair");
-    assert!(hnet(&["synth", "--out", pair.to_str().unwrap(), "--count", "1", "--width", "64", "--height", "32"])
-        .status
-        .success());
+    assert!(hnet(&["synth", "--out", arg(&pair), "--count", "1", "--width", "64", "--height", "32"]).status.success());
     let (l, r) = (pair.join("left/000000.png"), pair.join("right/000000.png"));
     let out = dir.path().join("out");
     let small = dir.path().join("small.png");
     image::RgbImage::new(40, 32).save(&small).unwrap();
     let run = |extra: &[&str]| {
-        let mut a = vec!["adapt", "--out", out.to_str().unwrap(), "--steps", "1"];
+        let mut a = vec!["adapt", "--out", arg(&out), "--steps", "1"];
         a.extend_from_slice(extra);
         hnet(&a)
     };
-    let o = run(&["--from-scratch", "--left", l.to_str().unwrap(), "--right", small.to_str().unwrap()]);
+    let o = run(&["--from-scratch", "--left", arg(&l), "--right", arg(&small)]);
     assert!(!o.status.success() && text(&o).contains("small.png"), "{}", text(&o));
-    let o = run(&[
-        "--from-scratch",
-        "--left",
-        l.to_str().unwrap(),
-        "--right",
-        r.to_str().unwrap(),
-        "--gt-disp",
-        "/no/gt.pfm",
-    ]);
+    let o = run(&["--from-scratch", "--left", arg(&l), "--right", arg(&r), "--gt-disp", "/no/gt.pfm"]);
     assert!(!o.status.success() && text(&o).contains("/no/gt.pfm"), "{}", text(&o));
     let wrong = dir.path().join("wrong.npy");
     tch::Tensor::zeros([8, 8], (Kind::Float, tch::Device::Cpu)).write_npy(&wrong).unwrap();
-    let o = run(&[
-        "--from-scratch",
-        "--left",
-        l.to_str().unwrap(),
-        "--right",
-        r.to_str().unwrap(),
-        "--gt-disp",
-        wrong.to_str().unwrap(),
-    ]);
+    let o = run(&["--from-scratch", "--left", arg(&l), "--right", arg(&r), "--gt-disp", arg(&wrong)]);
     assert!(!o.status.success() && text(&o).contains("wrong.npy"), "{}", text(&o));
-    let o = run(&["--left", l.to_str().unwrap(), "--right", r.to_str().unwrap()]);
+    let o = run(&["--left", arg(&l), "--right", arg(&r)]);
     assert!(!o.status.success() && text(&o).contains("--checkpoint"), "{}", text(&o));
     assert!(!out.exists(), "nothing written on bad input");
 }
@@ -157,9 +138,9 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
         args.extend_from_slice(start);
         args.extend_from_slice(&[
             "--left",
-            l.to_str().unwrap(),
+            arg(&l),
             "--right",
-            r.to_str().unwrap(),
+            arg(&r),
             "--steps",
             "2",
             "--crop-height",
@@ -167,13 +148,13 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
             "--crop-width",
             "64",
             "--gt-disp-file",
-            gt_path.to_str().unwrap(),
+            arg(&gt_path),
             "--out",
-            out.to_str().unwrap(),
+            arg(&out),
         ]);
         hnet_logged(&args)
     };
-    let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", cfg.to_str().unwrap()], out);
+    let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", arg(&cfg)], out);
     let o = adapt(&cfg, &run);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("network alone, after"), "{}", text(&o));
@@ -195,7 +176,7 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     };
     assert!((band(&run) - 0.2 * 64.0 / 96.0).abs() < 1e-9, "{saved}");
     let again = dir.path().join("again");
-    let o = adapt_from(&["--checkpoint", run.to_str().unwrap()], &again);
+    let o = adapt_from(&["--checkpoint", arg(&run)], &again);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
         text(&o).contains("band: 13 px, model.disparity_band 0.1333 of the pair, 0.2000 of a crop"),
@@ -212,6 +193,6 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
     assert!(!o.status.success() && text(&o).contains("proxy_wieght"), "{}", text(&o));
     assert!(!out.exists());
     // --config is for a fresh network only.
-    let o = hnet(&["adapt", "--checkpoint", run.to_str().unwrap(), "--config", cfg.to_str().unwrap()]);
+    let o = hnet(&["adapt", "--checkpoint", arg(&run), "--config", arg(&cfg)]);
     assert!(!o.status.success() && text(&o).contains("--config"), "{}", text(&o));
 }

@@ -1,7 +1,7 @@
 //! End-to-end command-line behaviour: `hnet train` writes a run, `hnet predict` writes depth maps
 //! a person can open, `hnet eval --split pairs` scores them, and bad input fails cleanly.
 mod common;
-use common::{backbone_run, hnet, hnet_logged, text};
+use common::{arg, backbone_run, hnet, hnet_logged, text};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use tch::{Device, Kind, Tensor};
@@ -17,7 +17,7 @@ fn trained_run(dir: &Path) -> (PathBuf, PathBuf) {
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("validation"), "{}", text(&o));
     let pairs = dir.join("pairs");
-    let o = hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "2", "--width", "80", "--height", "48"]);
+    let o = hnet(&["synth", "--out", arg(&pairs), "--count", "2", "--width", "80", "--height", "48"]);
     assert!(o.status.success(), "{}", text(&o));
     (run, pairs)
 }
@@ -40,13 +40,13 @@ fn train_predict_and_eval_end_to_end() {
     let o = hnet(&[
         "predict",
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--left",
-        l.to_str().unwrap(),
+        arg(&l),
         "--right",
-        r.to_str().unwrap(),
+        arg(&r),
         "--out",
-        out.to_str().unwrap(),
+        arg(&out),
         "--both",
     ]);
     assert!(o.status.success(), "{}", text(&o));
@@ -75,15 +75,15 @@ fn train_predict_and_eval_end_to_end() {
     let o = hnet(&[
         "predict",
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--left",
-        l.to_str().unwrap(),
+        arg(&l),
         "--right",
-        r.to_str().unwrap(),
+        arg(&r),
         "--out",
-        out_rig.to_str().unwrap(),
+        arg(&out_rig),
         "--calib",
-        rig.to_str().unwrap(),
+        arg(&rig),
         "--fx",
         "50",
     ]);
@@ -99,13 +99,13 @@ fn train_predict_and_eval_end_to_end() {
     let o = hnet(&[
         "predict",
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--left",
-        l.to_str().unwrap(),
+        arg(&l),
         "--right",
-        r.to_str().unwrap(),
+        arg(&r),
         "--out",
-        out_rig.to_str().unwrap(),
+        arg(&out_rig),
         "--baseline=-1",
     ]);
     assert!(!o.status.success() && text(&o).contains("--baseline"), "{}", text(&o));
@@ -115,13 +115,13 @@ fn train_predict_and_eval_end_to_end() {
     let o = hnet(&[
         "predict",
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--left",
         pairs.join("left").to_str().unwrap(),
         "--right",
         pairs.join("right").to_str().unwrap(),
         "--out",
-        out2.to_str().unwrap(),
+        arg(&out2),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(files_in(&out2).len(), 6);
@@ -143,13 +143,13 @@ fn train_predict_and_eval_end_to_end() {
         "--split",
         "pairs",
         "--data-path",
-        pairs.to_str().unwrap(),
+        arg(&pairs),
         "--gt-disp-dir",
-        gt.to_str().unwrap(),
+        arg(&gt),
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--json",
-        json.to_str().unwrap(),
+        arg(&json),
     ]);
     assert!(o.status.success(), "{}", text(&o));
     let report: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
@@ -176,17 +176,7 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     let (run, pairs) = trained_run(dir.path());
     let out = dir.path().join("never");
     let predict = |l: &Path, r: &Path| {
-        hnet(&[
-            "predict",
-            "--checkpoint",
-            run.to_str().unwrap(),
-            "--left",
-            l.to_str().unwrap(),
-            "--right",
-            r.to_str().unwrap(),
-            "--out",
-            out.to_str().unwrap(),
-        ])
+        hnet(&["predict", "--checkpoint", arg(&run), "--left", arg(&l), "--right", arg(&r), "--out", arg(&out)])
     };
     let left = pairs.join("left/000000.png");
     let o = predict(&left, &dir.path().join("missing_right.png"));
@@ -212,11 +202,11 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
         "--checkpoint",
         "/no/such/run",
         "--left",
-        left.to_str().unwrap(),
+        arg(&left),
         "--right",
-        left.to_str().unwrap(),
+        arg(&left),
         "--out",
-        out.to_str().unwrap(),
+        arg(&out),
     ]);
     assert!(!o.status.success() && text(&o).contains("/no/such/run"), "{}", text(&o));
 
@@ -230,8 +220,7 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
         ("{not json", "bad.json"),
     ] {
         std::fs::write(&cfg, body).unwrap();
-        let o =
-            hnet(&["train", "--config", cfg.to_str().unwrap(), "--run-dir", dir.path().join("r").to_str().unwrap()]);
+        let o = hnet(&["train", "--config", arg(&cfg), "--run-dir", dir.path().join("r").to_str().unwrap()]);
         assert!(
             !o.status.success() && text(&o).contains(needle) && text(&o).contains("bad.json"),
             "{body}: {}",
@@ -253,9 +242,7 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
 fn trains_on_a_folder_of_pairs_and_lists_bad_ones() {
     let dir = tempfile::tempdir().unwrap();
     let pairs = dir.path().join("rig");
-    assert!(hnet(&["synth", "--out", pairs.to_str().unwrap(), "--count", "3", "--width", "80", "--height", "48"])
-        .status
-        .success());
+    assert!(hnet(&["synth", "--out", arg(&pairs), "--count", "3", "--width", "80", "--height", "48"]).status.success());
     let data = format!("pairs:{}", pairs.display());
     let runs = std::cell::Cell::new(0);
     let train = |extra: &[&str]| {
@@ -324,12 +311,7 @@ fn diagnose_scores_the_plans_and_tells_stereo_from_a_monocular_prior() {
     // `hnet diagnose --from-scratch` of `variant` at 96×64 on `count` pairs; its JSON report.
     let diagnose = |variant: &str, count: &str, more: &[&str]| -> serde_json::Value {
         let size = ["--width", "96", "--height", "64", "--count", count];
-        let args = [
-            &["diagnose", "--from-scratch", "--variant", variant][..],
-            &size,
-            more,
-            &["--json", json.to_str().unwrap()],
-        ];
+        let args = [&["diagnose", "--from-scratch", "--variant", variant][..], &size, more, &["--json", arg(&json)]];
         let o = hnet(&args.concat());
         assert!(o.status.success(), "{}", text(&o));
         serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap()
@@ -393,7 +375,7 @@ fn a_size_that_cannot_fit_in_memory_is_refused_with_the_number() {
         "1",
         "--no-progress",
         "--run-dir",
-        run.to_str().unwrap(),
+        arg(&run),
     ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("GiB") && t.contains("4096×2048") && !t.contains("panicked"), "{t}");
@@ -423,7 +405,7 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
         "96",
         "--no-progress",
         "--run-dir",
-        run.to_str().unwrap(),
+        arg(&run),
     ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("empty") && !t.contains("panicked"), "{t}");
@@ -448,7 +430,7 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
         "96",
         "--no-progress",
         "--run-dir",
-        run.to_str().unwrap(),
+        arg(&run),
     ]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("a.png") && !t.contains("panicked"), "{t}");
@@ -489,32 +471,11 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
     )
     .unwrap();
     let run = dir.path().join("run");
-    let o = hnet(&[
-        "train",
-        "--config",
-        cfg.to_str().unwrap(),
-        "--max-steps",
-        "0",
-        "--no-progress",
-        "--run-dir",
-        run.to_str().unwrap(),
-    ]);
+    let o = hnet(&["train", "--config", arg(&cfg), "--max-steps", "0", "--no-progress", "--run-dir", arg(&run)]);
     assert!(o.status.success(), "{}", text(&o));
     // One 640×480 pair: 4:3 at five times the rows the checkpoint was trained on.
     let pairs = dir.path().join("pairs");
-    let o = hnet(&[
-        "synth",
-        "--out",
-        pairs.to_str().unwrap(),
-        "--count",
-        "1",
-        "--width",
-        "640",
-        "--height",
-        "480",
-        "--seed",
-        "31",
-    ]);
+    let o = hnet(&["synth", "--out", arg(&pairs), "--count", "1", "--width", "640", "--height", "480", "--seed", "31"]);
     assert!(o.status.success(), "{}", text(&o));
     let calib: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
@@ -524,13 +485,13 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
         let o = hnet(&[
             "predict",
             "--checkpoint",
-            run.to_str().unwrap(),
+            arg(&run),
             "--left",
             pairs.join("left/000000.png").to_str().unwrap(),
             "--right",
             pairs.join("right/000000.png").to_str().unwrap(),
             "--out",
-            out.to_str().unwrap(),
+            arg(&out),
             "--fx",
             &fx,
             "--baseline",
@@ -546,7 +507,7 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
     let o = hnet(&[
         "predict",
         "--checkpoint",
-        run.to_str().unwrap(),
+        arg(&run),
         "--left",
         "x.png",
         "--right",
@@ -565,8 +526,8 @@ fn a_run_starts_from_another_run_s_weights_with_a_fresh_step_count() {
     let (run, _) = trained_run(dir.path());
     let next = dir.path().join("next");
     let mut args = vec!["train", "--variant", "backbone", "--height", "64", "--width", "96", "--batch-size", "1"];
-    args.extend(["--max-steps", "0", "--no-progress", "--run-dir", next.to_str().unwrap()]);
-    let o = hnet_logged(&[&args[..], &["--init-from", run.to_str().unwrap()]].concat());
+    args.extend(["--max-steps", "0", "--no-progress", "--run-dir", arg(&next)]);
+    let o = hnet_logged(&[&args[..], &["--init-from", arg(&run)]].concat());
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("tensors copied"), "{}", text(&o));
     let load = |run: &Path| {
@@ -581,8 +542,8 @@ fn a_run_starts_from_another_run_s_weights_with_a_fresh_step_count() {
 
     let (missing, other) = (dir.path().join("no-such-run"), dir.path().join("other"));
     args.pop();
-    args.push(other.to_str().unwrap());
-    let o = hnet(&[&args[..], &["--init-from", missing.to_str().unwrap()]].concat());
+    args.push(arg(&other));
+    let o = hnet(&[&args[..], &["--init-from", arg(&missing)]].concat());
     assert!(!o.status.success() && text(&o).contains("no-such-run"), "{}", text(&o));
     assert!(!text(&o).contains("panicked") && !other.join("checkpoints").exists(), "{}", text(&o));
 }
@@ -599,11 +560,9 @@ fn a_resumed_run_may_change_its_post_processing_but_not_its_network() {
     };
     let run = dir.path().join("run");
     let train = |cfg: &Path, resume: bool| {
-        let run = run.to_str().unwrap();
+        let run = arg(&run);
         let start = if resume { ["--resume", run] } else { ["--run-dir", run] };
-        hnet_logged(
-            &[&["train", "--config", cfg.to_str().unwrap(), "--max-steps", "0", "--no-progress"], &start[..]].concat(),
-        )
+        hnet_logged(&[&["train", "--config", arg(&cfg), "--max-steps", "0", "--no-progress"], &start[..]].concat())
     };
     let o = train(&config("plan.json", ""), false);
     assert!(o.status.success(), "{}", text(&o));

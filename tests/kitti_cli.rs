@@ -1,6 +1,6 @@
 //! End-to-end `hnet export-gt` and `hnet eval` on a small synthetic KITTI-format tree.
 mod common;
-use common::{backbone_run, hnet, text};
+use common::{arg, backbone_run, hnet, text};
 use hnet::data::kitti::fixture::{wall_depth, write_fixture};
 use std::path::Path;
 use std::process::Output;
@@ -30,11 +30,6 @@ fn setup(factor: f64) -> (tempfile::TempDir, String, String) {
 /// `hnet eval --split SPLIT --data-path ROOT ARGS…`.
 fn eval(split: &str, root: &str, args: &[&str]) -> Output {
     hnet(&[&["eval", "--split", split, "--data-path", root][..], args].concat())
-}
-
-/// A path as a command-line argument.
-fn arg(p: &Path) -> &str {
-    p.to_str().unwrap()
 }
 
 fn read_json(p: &Path) -> serde_json::Value {
@@ -108,7 +103,7 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
             .write_npy(maps.join(format!("{i:06}.npy")))
             .unwrap();
     }
-    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", arg(&maps)]);
     assert!(o.status.success(), "{}", text(&o));
     let json = dir.path().join("m.json");
     let npy = dir.path().join("disps.npy");
@@ -117,11 +112,11 @@ fn ground_truth_made_elsewhere_is_imported_in_split_order() {
     assert!((read_json(&json)["abs_rel"].as_f64().unwrap() - 0.45).abs() < 1e-4, "{}", read_json(&json));
     // One map too many, or a missing one, is refused with the folder or the file named.
     Tensor::zeros([4, 4], (Kind::Float, Device::Cpu)).write_npy(maps.join("000003.npy")).unwrap();
-    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", arg(&maps)]);
     assert!(!o.status.success() && text(&o).contains("holds 4 .npy maps but the split has 3"), "{}", text(&o));
     std::fs::rename(maps.join("000001.npy"), maps.join("extra.npy")).unwrap();
     std::fs::remove_file(maps.join("000003.npy")).unwrap();
-    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", maps.to_str().unwrap()]);
+    let o = hnet(&["export-gt", "--split", &split, "--data-path", &root, "--from-npy", arg(&maps)]);
     assert!(!o.status.success() && text(&o).contains("000001.npy"), "{}", text(&o));
 }
 

@@ -22,6 +22,11 @@ pub fn text(o: &Output) -> String {
 /// progress bar, into `run`: the smallest run that writes a checkpoint.
 pub fn backbone_run<'a>(run: &'a Path, steps: &'a str) -> Vec<&'a str> {
     let size = ["--height", "64", "--width", "96", "--batch-size", "1"];
-    let rest = ["--max-steps", steps, "--no-progress", "--run-dir", run.to_str().unwrap()];
+    let rest = ["--max-steps", steps, "--no-progress", "--run-dir", arg(run)];
     [&["train", "--variant", "backbone"][..], &size, &rest].concat()
+}
+
+/// A path as a command-line argument (the tests' temporary paths are UTF-8).
+pub fn arg(p: &Path) -> &str {
+    p.to_str().unwrap()
 }
