@@ -150,11 +150,11 @@ fn adapt_from_a_config_scores_the_network_alone_too() {
             "--gt-disp-file",
             arg(&gt_path),
             "--out",
-            arg(&out),
+            arg(out),
         ]);
         hnet_logged(&args)
     };
-    let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", arg(&cfg)], out);
+    let adapt = |cfg: &Path, out: &Path| adapt_from(&["--from-scratch", "--config", arg(cfg)], out);
     let o = adapt(&cfg, &run);
     assert!(o.status.success(), "{}", text(&o));
     assert!(text(&o).contains("network alone, after"), "{}", text(&o));

@@ -176,7 +176,7 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     let (run, pairs) = trained_run(dir.path());
     let out = dir.path().join("never");
     let predict = |l: &Path, r: &Path| {
-        hnet(&["predict", "--checkpoint", arg(&run), "--left", arg(&l), "--right", arg(&r), "--out", arg(&out)])
+        hnet(&["predict", "--checkpoint", arg(&run), "--left", arg(l), "--right", arg(r), "--out", arg(&out)])
     };
     let left = pairs.join("left/000000.png");
     let o = predict(&left, &dir.path().join("missing_right.png"));
@@ -562,7 +562,7 @@ fn a_resumed_run_may_change_its_post_processing_but_not_its_network() {
     let train = |cfg: &Path, resume: bool| {
         let run = arg(&run);
         let start = if resume { ["--resume", run] } else { ["--run-dir", run] };
-        hnet_logged(&[&["train", "--config", arg(&cfg), "--max-steps", "0", "--no-progress"], &start[..]].concat())
+        hnet_logged(&[&["train", "--config", arg(cfg), "--max-steps", "0", "--no-progress"], &start[..]].concat())
     };
     let o = train(&config("plan.json", ""), false);
     assert!(o.status.success(), "{}", text(&o));
