@@ -253,6 +253,27 @@ fn learned_features_learn_from_the_hinge_alone_the_decoder_from_its_own_output()
 }
 
 #[test]
+fn inference_sweeps_of_the_learned_propagation_change_inference_and_leave_training_alone() {
+    tch::manual_seed(12);
+    let vs = nn::VarStore::new(Device::Cpu);
+    let cfg =
+        ModelConfig::preset(Variant::HnetPlan).with_plan(|p| (p.fine_features, p.fine_propagation_rounds) = (8, 1));
+    let net = HNet::new(&vs.root(), &cfg);
+    let (l, r) = images(1, 64, 128);
+    let more = cfg.clone().with_plan(|p| p.fine_inference_rounds = 4);
+    let run = |c: &ModelConfig, mode: Mode| {
+        let stages = c.network_only();
+        tch::no_grad(|| net.forward_inner(&stages, &l, &r, mode, 128, None)).disps[0].copy()
+    };
+    let moved = |a: Tensor, b: Tensor| (a - b).abs().max().double_value(&[]);
+    assert!(moved(run(&cfg, Mode::Infer), run(&more, Mode::Infer)) > 1e-4, "four sweeps read as one does");
+    assert_eq!(moved(run(&cfg, Mode::Train), run(&more, Mode::Train)), 0.0, "training ran the inference sweeps");
+    // Four sweeps at inference are four sweeps in training too: the key is a number of sweeps.
+    let four = cfg.clone().with_plan(|p| p.fine_propagation_rounds = 4);
+    assert_eq!(moved(run(&four, Mode::Infer), run(&more, Mode::Infer)), 0.0);
+}
+
+#[test]
 fn the_iterative_refinement_gives_the_output_and_every_iteration_reaches_the_loss() {
     tch::manual_seed(13);
     let vs = nn::VarStore::new(Device::Cpu);

@@ -87,6 +87,13 @@ pub(super) struct ModelKeys {
     /// step; 0..=8, needs `fine_features`.
     #[serde(default)]
     fine_propagation_rounds: i64,
+    /// Sweeps of that propagation at inference, where they differ from training's (RAFT-Stereo
+    /// runs more iterations at inference than in training): each sweep keeps a pixel's disparity
+    /// or takes a better-matching neighbour's, so more sweeps converge further. It reads the same
+    /// weights, so it can be changed in a checkpoint's `checkpoint.json`. 0 = as in training;
+    /// 0..=8, needs `fine_features`.
+    #[serde(default)]
+    fine_inference_rounds: i64,
     /// Learned edge-aware refinement of the full-resolution disparity (`model/plan/edge.rs`,
     /// StereoNet's), this many channels: a dilated residual network sees each view's image, its
     /// disparity and the photometric error of the other view warped by it, and corrects the
@@ -166,6 +173,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 refine_radius: k.refine_radius,
                 fine_features: k.fine_features,
                 fine_propagation_rounds: k.fine_propagation_rounds,
+                fine_inference_rounds: k.fine_inference_rounds,
                 edge_refinement: k.edge_refinement,
                 edge_cost_radius: k.edge_cost_radius,
                 edge_cost_readout: k.edge_cost_readout,
@@ -187,6 +195,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("refine_radius", k.refine_radius != 0),
                     ("fine_features", k.fine_features != 0),
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
+                    ("fine_inference_rounds", k.fine_inference_rounds != 0),
                     ("edge_refinement", k.edge_refinement != 0),
                     ("edge_cost_radius", k.edge_cost_radius != 0),
                     ("edge_cost_readout", k.edge_cost_readout),
@@ -261,6 +270,7 @@ impl From<ModelConfig> for ModelKeys {
             window_min_texture: p.window_min_texture,
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,
+            fine_inference_rounds: p.fine_inference_rounds,
             edge_refinement: p.edge_refinement,
             edge_cost_radius: p.edge_cost_radius,
             edge_cost_readout: p.edge_cost_readout,

@@ -14,6 +14,8 @@ pub struct PlanConfig {
     pub refine_radius: i64,
     pub fine_features: i64,
     pub fine_propagation_rounds: i64,
+    /// Sweeps of the learned features' propagation at inference; 0 = `fine_propagation_rounds`.
+    pub fine_inference_rounds: i64,
     pub edge_refinement: i64,
     pub edge_cost_radius: i64,
     pub edge_cost_readout: bool,
@@ -40,6 +42,7 @@ impl PlanConfig {
             refine_radius: 0,
             fine_features: 0,
             fine_propagation_rounds: 0,
+            fine_inference_rounds: 0,
             edge_refinement: 0,
             edge_cost_radius: 0,
             edge_cost_readout: false,
@@ -103,6 +106,12 @@ impl PlanConfig {
         if self.fine_propagation_rounds > 0 && self.fine_features == 0 {
             bail!("model.fine_propagation_rounds compares learned features: set model.fine_features");
         }
+        if !(0..=8).contains(&self.fine_inference_rounds) {
+            bail!("model.fine_inference_rounds must be in 0..=8, got {}", self.fine_inference_rounds);
+        }
+        if self.fine_inference_rounds > 0 && self.fine_features == 0 {
+            bail!("model.fine_inference_rounds compares learned features: set model.fine_features");
+        }
         if !(0..=64).contains(&self.edge_refinement) {
             bail!("model.edge_refinement must be in 0..=64 channels, got {}", self.edge_refinement);
         }
@@ -147,5 +156,14 @@ impl PlanConfig {
             || self.lr_check > 0.0
             || self.median_filter > 0
             || self.border_fill
+    }
+
+    /// Sweeps of the learned features' propagation: `fine_propagation_rounds` in training, and at
+    /// inference `fine_inference_rounds` where it is set.
+    pub fn fine_rounds(&self, inference: bool) -> i64 {
+        match (inference, self.fine_inference_rounds) {
+            (true, rounds) if rounds > 0 => rounds,
+            _ => self.fine_propagation_rounds,
+        }
     }
 }
