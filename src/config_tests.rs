@@ -127,6 +127,11 @@ fn wrong_types_and_out_of_range_values_name_the_key() {
             "model.fine_inference_rounds",
         ),
         (r#"{"variant":"hnet","model":{"fine_inference_rounds":2}}"#, "model.plan_readout"),
+        (r#"{"variant":"hnet-plan","model":{"fine_inference_jumps":[1]}}"#, "model.fine_features"),
+        (
+            r#"{"variant":"hnet-plan","model":{"fine_features":8,"fine_inference_jumps":[2,0]}}"#,
+            "model.fine_inference_jumps",
+        ),
         (r#"{"variant":"hnet-plan","train":{"refinement_lr_scale":0}}"#, "train.refinement_lr_scale"),
         (r#"{"variant":"hnet","train":{"cross_view_lr_scale":101}}"#, "train.cross_view_lr_scale"),
         (r#"{"variant":"hnet-plan","train":{"learned_fill_lr_scale":0}}"#, "train.learned_fill_lr_scale"),

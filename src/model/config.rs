@@ -367,12 +367,10 @@ impl ModelConfig {
         } else {
             (((self.side_padding as f64 * k) / 32.0).round().max(1.0) as i64 * 32).min(256)
         };
+        let scale = |jumps: &[i64]| jumps.iter().map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64)).collect();
         let plan = self.plan.as_ref().map(|p| PlanConfig {
-            propagation_jumps: p
-                .propagation_jumps
-                .iter()
-                .map(|&j| ((j as f64 * k).round() as i64).clamp(1, 64))
-                .collect(),
+            propagation_jumps: scale(&p.propagation_jumps),
+            fine_inference_jumps: scale(&p.fine_inference_jumps),
             ..p.clone()
         });
         ModelConfig { side_padding, plan, ..self.clone() }
@@ -394,5 +392,27 @@ impl ModelConfig {
     /// True when attention blocks are built.
     pub fn has_attention(&self) -> bool {
         self.matching != Matching::None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn jumps_in_pixels_scale_with_the_width_and_fractions_do_not() {
+        let cfg = ModelConfig::preset(Variant::HnetPlan).with_plan(|p| {
+            (p.fine_features, p.propagation_jumps, p.fine_inference_jumps) = (8, vec![32, 16, 2], vec![8, 1]);
+        });
+        let wider = cfg.for_width(320, 640);
+        let plan = wider.plan.as_ref().unwrap();
+        assert_eq!(plan.propagation_jumps, [64, 32, 4]);
+        assert_eq!(plan.fine_inference_jumps, [16, 2]);
+        assert_eq!(wider.disparity_band, cfg.disparity_band);
+        // Narrower, a jump never falls under one pixel; no inference jumps stay none.
+        let narrow = cfg.with_plan(|p| p.fine_inference_jumps.clear()).for_width(320, 80);
+        let plan = narrow.plan.as_ref().unwrap();
+        assert_eq!(plan.propagation_jumps, [8, 4, 1]);
+        assert!(plan.fine_inference_jumps.is_empty());
     }
 }

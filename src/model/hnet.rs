@@ -263,8 +263,8 @@ impl HNet {
         let (mut fine_features, mut decoder_full) = (None, None);
         if let (Some(fine), Some(plan)) = (&self.fine, plan) {
             let feats = time("fine features", || fine.forward(&x));
-            let rounds = plan.fine_rounds(mode == Mode::Infer);
-            let matched = self.match_on_fine_features(&feats, &disps[0], plan, rounds, &units);
+            let (jumps, rounds) = plan.fine_propagation(mode == Mode::Infer);
+            let matched = self.match_on_fine_features(&feats, &disps[0], plan, (jumps, rounds), &units);
             decoder_full = Some(sides.crop(std::mem::replace(&mut disps[0], matched)));
             fine_features = Some(sides.crop(feats));
         }
@@ -400,7 +400,7 @@ impl HNet {
     }
 
     /// The decoder's full-resolution disparity (network units, padded grid) propagated (`rounds`
-    /// sweeps) and stepped on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
+    /// sweeps of `jumps`) and stepped on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
     /// Features and disparity are detached here. The features learn from the proxy's hinge alone
     /// ([`crate::loss::proxy::Proxy::feature_margin`]), as MC-CNN's from labelled matches: the
     /// photometric loss reached them only through the last ±2 px step and made them worse. Through
@@ -411,12 +411,11 @@ impl HNet {
         feats: &Tensor,
         disp: &Tensor,
         plan: &PlanConfig,
-        rounds: i64,
+        (jumps, rounds): (&[i64], i64),
         units: &Units,
     ) -> Tensor {
         let unit = units.full_res();
         let (feats, disp) = (&feats.detach(), &disp.detach());
-        let jumps = &plan.propagation_jumps;
         let px = time("propagation", || propagate_on_features(feats, &(disp / unit), WINDOW, jumps, rounds));
         time("refinement", || refine(feats, &px, plan.refine_radius, WINDOW)) * unit
     }

@@ -253,7 +253,7 @@ fn learned_features_learn_from_the_hinge_alone_the_decoder_from_its_own_output()
 }
 
 #[test]
-fn inference_sweeps_of_the_learned_propagation_change_inference_and_leave_training_alone() {
+fn inference_sweeps_and_jumps_of_the_learned_propagation_change_inference_and_leave_training_alone() {
     tch::manual_seed(12);
     let vs = nn::VarStore::new(Device::Cpu);
     let cfg =
@@ -271,6 +271,12 @@ fn inference_sweeps_of_the_learned_propagation_change_inference_and_leave_traini
     // Four sweeps at inference are four sweeps in training too: the key is a number of sweeps.
     let four = cfg.clone().with_plan(|p| p.fine_propagation_rounds = 4);
     assert_eq!(moved(run(&four, Mode::Infer), run(&more, Mode::Infer)), 0.0);
+    // The same for the jumps: 1 px jumps at inference only.
+    let ones = cfg.clone().with_plan(|p| p.fine_inference_jumps = vec![1, 1, 1]);
+    assert!(moved(run(&cfg, Mode::Infer), run(&ones, Mode::Infer)) > 1e-4, "the inference jumps were not used");
+    assert_eq!(moved(run(&cfg, Mode::Train), run(&ones, Mode::Train)), 0.0, "training ran the inference jumps");
+    let trained_on_ones = cfg.clone().with_plan(|p| p.propagation_jumps = vec![1, 1, 1]);
+    assert_eq!(moved(run(&trained_on_ones, Mode::Infer), run(&ones, Mode::Infer)), 0.0);
 }
 
 #[test]

@@ -94,6 +94,11 @@ pub(super) struct ModelKeys {
     /// 0..=8, needs `fine_features`.
     #[serde(default)]
     fine_inference_rounds: i64,
+    /// The jumps in image pixels of those sweeps at inference (1..=64 each, at most 8), where they
+    /// differ from `propagation_jumps`, which training's sweeps run: a last jump of 1 px settles
+    /// outlines that 2 px steps over. Empty = `propagation_jumps`; needs `fine_features`.
+    #[serde(default)]
+    fine_inference_jumps: Vec<i64>,
     /// Learned edge-aware refinement of the full-resolution disparity (`model/plan/edge.rs`,
     /// StereoNet's), this many channels: a dilated residual network sees each view's image, its
     /// disparity and the photometric error of the other view warped by it, and corrects the
@@ -174,6 +179,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                 fine_features: k.fine_features,
                 fine_propagation_rounds: k.fine_propagation_rounds,
                 fine_inference_rounds: k.fine_inference_rounds,
+                fine_inference_jumps: k.fine_inference_jumps,
                 edge_refinement: k.edge_refinement,
                 edge_cost_radius: k.edge_cost_radius,
                 edge_cost_readout: k.edge_cost_readout,
@@ -196,6 +202,7 @@ impl TryFrom<ModelKeys> for ModelConfig {
                     ("fine_features", k.fine_features != 0),
                     ("fine_propagation_rounds", k.fine_propagation_rounds != 0),
                     ("fine_inference_rounds", k.fine_inference_rounds != 0),
+                    ("fine_inference_jumps", !k.fine_inference_jumps.is_empty()),
                     ("edge_refinement", k.edge_refinement != 0),
                     ("edge_cost_radius", k.edge_cost_radius != 0),
                     ("edge_cost_readout", k.edge_cost_readout),
@@ -271,6 +278,7 @@ impl From<ModelConfig> for ModelKeys {
             fine_features: p.fine_features,
             fine_propagation_rounds: p.fine_propagation_rounds,
             fine_inference_rounds: p.fine_inference_rounds,
+            fine_inference_jumps: p.fine_inference_jumps,
             edge_refinement: p.edge_refinement,
             edge_cost_radius: p.edge_cost_radius,
             edge_cost_readout: p.edge_cost_readout,

@@ -16,6 +16,8 @@ pub struct PlanConfig {
     pub fine_propagation_rounds: i64,
     /// Sweeps of the learned features' propagation at inference; 0 = `fine_propagation_rounds`.
     pub fine_inference_rounds: i64,
+    /// Their jumps at inference; empty = `propagation_jumps`.
+    pub fine_inference_jumps: Vec<i64>,
     pub edge_refinement: i64,
     pub edge_cost_radius: i64,
     pub edge_cost_readout: bool,
@@ -43,6 +45,7 @@ impl PlanConfig {
             fine_features: 0,
             fine_propagation_rounds: 0,
             fine_inference_rounds: 0,
+            fine_inference_jumps: Vec::new(),
             edge_refinement: 0,
             edge_cost_radius: 0,
             edge_cost_readout: false,
@@ -73,14 +76,21 @@ impl PlanConfig {
         if !(0..=8).contains(&self.propagation_rounds) {
             bail!("model.propagation_rounds must be in 0..=8, got {}", self.propagation_rounds);
         }
-        if self.propagation_jumps.is_empty()
-            || self.propagation_jumps.len() > 8
-            || self.propagation_jumps.iter().any(|j| !(1..=64).contains(j))
-        {
+        let jumps_out_of_range = |jumps: &[i64]| jumps.len() > 8 || jumps.iter().any(|j| !(1..=64).contains(j));
+        if self.propagation_jumps.is_empty() || jumps_out_of_range(&self.propagation_jumps) {
             bail!(
                 "model.propagation_jumps must list 1 to 8 distances in 1..=64 pixels, got {:?}",
                 self.propagation_jumps
             );
+        }
+        if jumps_out_of_range(&self.fine_inference_jumps) {
+            bail!(
+                "model.fine_inference_jumps must list at most 8 distances in 1..=64 pixels, got {:?}",
+                self.fine_inference_jumps
+            );
+        }
+        if !self.fine_inference_jumps.is_empty() && self.fine_features == 0 {
+            bail!("model.fine_inference_jumps compares learned features: set model.fine_features");
         }
         if self.propagation_rounds > 0 && self.refine_image_patch == 0 {
             bail!("model.propagation_rounds compares image windows: set model.refine_image_patch");
@@ -158,12 +168,18 @@ impl PlanConfig {
             || self.border_fill
     }
 
-    /// Sweeps of the learned features' propagation: `fine_propagation_rounds` in training, and at
-    /// inference `fine_inference_rounds` where it is set.
-    pub fn fine_rounds(&self, inference: bool) -> i64 {
-        match (inference, self.fine_inference_rounds) {
-            (true, rounds) if rounds > 0 => rounds,
-            _ => self.fine_propagation_rounds,
-        }
+    /// The learned features' propagation, its jumps and sweeps: `propagation_jumps` and
+    /// `fine_propagation_rounds` in training, and at inference `fine_inference_jumps` and
+    /// `fine_inference_rounds` where they are set.
+    pub fn fine_propagation(&self, inference: bool) -> (&[i64], i64) {
+        let jumps = match inference && !self.fine_inference_jumps.is_empty() {
+            true => &self.fine_inference_jumps,
+            false => &self.propagation_jumps,
+        };
+        let rounds = match inference && self.fine_inference_rounds > 0 {
+            true => self.fine_inference_rounds,
+            false => self.fine_propagation_rounds,
+        };
+        (jumps, rounds)
     }
 }
