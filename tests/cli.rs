@@ -117,9 +117,9 @@ fn train_predict_and_eval_end_to_end() {
         "--checkpoint",
         arg(&run),
         "--left",
-        pairs.join("left").to_str().unwrap(),
+        arg(&pairs.join("left")),
         "--right",
-        pairs.join("right").to_str().unwrap(),
+        arg(&pairs.join("right")),
         "--out",
         arg(&out2),
     ]);
@@ -220,7 +220,7 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
         ("{not json", "bad.json"),
     ] {
         std::fs::write(&cfg, body).unwrap();
-        let o = hnet(&["train", "--config", arg(&cfg), "--run-dir", dir.path().join("r").to_str().unwrap()]);
+        let o = hnet(&["train", "--config", arg(&cfg), "--run-dir", arg(&dir.path().join("r"))]);
         assert!(
             !o.status.success() && text(&o).contains(needle) && text(&o).contains("bad.json"),
             "{body}: {}",
@@ -487,9 +487,9 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
             "--checkpoint",
             arg(&run),
             "--left",
-            pairs.join("left/000000.png").to_str().unwrap(),
+            arg(&pairs.join("left/000000.png")),
             "--right",
-            pairs.join("right/000000.png").to_str().unwrap(),
+            arg(&pairs.join("right/000000.png")),
             "--out",
             arg(&out),
             "--fx",

@@ -263,8 +263,8 @@ impl HNet {
         let (mut fine_features, mut decoder_full) = (None, None);
         if let (Some(fine), Some(plan)) = (&self.fine, plan) {
             let feats = time("fine features", || fine.forward(&x));
-            let (jumps, rounds) = plan.fine_propagation(mode == Mode::Infer);
-            let matched = self.match_on_fine_features(&feats, &disps[0], plan, (jumps, rounds), &units);
+            let propagation = plan.fine_propagation(mode == Mode::Infer);
+            let matched = self.match_on_fine_features(&feats, &disps[0], plan, propagation, &units);
             decoder_full = Some(sides.crop(std::mem::replace(&mut disps[0], matched)));
             fine_features = Some(sides.crop(feats));
         }
@@ -400,7 +400,8 @@ impl HNet {
     }
 
     /// The decoder's full-resolution disparity (network units, padded grid) propagated (`rounds`
-    /// sweeps of `jumps`) and stepped on learned full-resolution features (`model/plan/fine.rs`): the network's last, learned stage.
+    /// sweeps of `jumps`) and stepped on learned full-resolution features (`model/plan/fine.rs`):
+    /// the network's last, learned stage.
     /// Features and disparity are detached here. The features learn from the proxy's hinge alone
     /// ([`crate::loss::proxy::Proxy::feature_margin`]), as MC-CNN's from labelled matches: the
     /// photometric loss reached them only through the last ±2 px step and made them worse. Through
