@@ -16,18 +16,7 @@ fn train_predict_and_eval_end_to_end() {
     // One pair, both views.
     let out = dir.path().join("out");
     let (l, r) = (pairs.join("left/000000.png"), pairs.join("right/000000.png"));
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        arg(&run),
-        "--left",
-        arg(&l),
-        "--right",
-        arg(&r),
-        "--out",
-        arg(&out),
-        "--both",
-    ]);
+    let o = predict(arg(&run), arg(&l), arg(&r), arg(&out), &["--both"]);
     assert!(o.status.success(), "{}", text(&o));
     for name in ["000000_depth.png", "000000_depth16.png", "000000_depth.npy", "000000_right_depth.png"] {
         assert!(out.join(name).is_file(), "{name} missing");
@@ -51,21 +40,7 @@ fn train_predict_and_eval_end_to_end() {
     let rig = dir.path().join("rig.json");
     std::fs::write(&rig, r#"{"fx": 100.0, "baseline": 0.2, "doffs": 5.0}"#).unwrap();
     let out_rig = dir.path().join("out_rig");
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        arg(&run),
-        "--left",
-        arg(&l),
-        "--right",
-        arg(&r),
-        "--out",
-        arg(&out_rig),
-        "--calib",
-        arg(&rig),
-        "--fx",
-        "50",
-    ]);
+    let o = predict(arg(&run), arg(&l), arg(&r), arg(&out_rig), &["--calib", arg(&rig), "--fx", "50"]);
     assert!(o.status.success(), "{}", text(&o));
     let disp_px = depth.reciprocal() * (0.58 * 80.0 * 0.54);
     let expected = (disp_px + 5.0).reciprocal() * (50.0 * 0.2);
@@ -75,33 +50,12 @@ fn train_predict_and_eval_end_to_end() {
         "depth with doffs: max error {}",
         (&with_rig - &expected).abs().max().double_value(&[])
     );
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        arg(&run),
-        "--left",
-        arg(&l),
-        "--right",
-        arg(&r),
-        "--out",
-        arg(&out_rig),
-        "--baseline=-1",
-    ]);
+    let o = predict(arg(&run), arg(&l), arg(&r), arg(&out_rig), &["--baseline=-1"]);
     assert!(!o.status.success() && text(&o).contains("--baseline"), "{}", text(&o));
 
     // Two folders of pairs.
     let out2 = dir.path().join("out2");
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        arg(&run),
-        "--left",
-        arg(&pairs.join("left")),
-        "--right",
-        arg(&pairs.join("right")),
-        "--out",
-        arg(&out2),
-    ]);
+    let o = predict(arg(&run), arg(&pairs.join("left")), arg(&pairs.join("right")), arg(&out2), &[]);
     assert!(o.status.success(), "{}", text(&o));
     assert_eq!(files_in(&out2).len(), 6);
 
@@ -225,40 +179,18 @@ fn predict_runs_at_the_pairs_own_size_and_beats_the_squashed_prediction() {
     let (fx, baseline) = (calib["fx"].to_string(), calib["baseline"].to_string());
     let score = |size: &str| {
         let out = dir.path().join(format!("out-{size}"));
-        let o = hnet(&[
-            "predict",
-            "--checkpoint",
+        let o = predict(
             arg(&run),
-            "--left",
             arg(&pairs.join("left/000000.png")),
-            "--right",
             arg(&pairs.join("right/000000.png")),
-            "--out",
             arg(&out),
-            "--fx",
-            &fx,
-            "--baseline",
-            &baseline,
-            "--size",
-            size,
-        ]);
+            &["--fx", &fx, "--baseline", &baseline, "--size", size],
+        );
         assert!(o.status.success(), "--size {size}: {}", text(&o));
         abs_rel(&out.join("000000_depth.npy"), &pairs.join("depth_left/000000.png"))
     };
     let (native, squashed) = (score("native"), score("train"));
     assert!(native < squashed, "native abs_rel {native:.4} is not below the squashed prediction's {squashed:.4}");
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        arg(&run),
-        "--left",
-        "x.png",
-        "--right",
-        "y.png",
-        "--out",
-        "o",
-        "--size",
-        "12x9000",
-    ]);
+    let o = predict(arg(&run), "x.png", "y.png", "o", &["--size", "12x9000"]);
     assert!(!o.status.success() && text(&o).contains("--size") && !text(&o).contains("panicked"), "{}", text(&o));
 }

@@ -6,39 +6,27 @@ fn bad_inputs_fail_cleanly_and_write_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let (run, pairs) = trained_run(dir.path());
     let out = dir.path().join("never");
-    let predict = |l: &Path, r: &Path| {
-        hnet(&["predict", "--checkpoint", arg(&run), "--left", arg(l), "--right", arg(r), "--out", arg(&out)])
-    };
+    let predict_pair = |l: &Path, r: &Path| predict(arg(&run), arg(l), arg(r), arg(&out), &[]);
     let left = pairs.join("left/000000.png");
-    let o = predict(&left, &dir.path().join("missing_right.png"));
+    let o = predict_pair(&left, &dir.path().join("missing_right.png"));
     assert!(!o.status.success() && text(&o).contains("missing_right.png"), "{}", text(&o));
     // Mismatched sizes.
     let small = dir.path().join("small.png");
     image::RgbImage::new(40, 30).save(&small).unwrap();
-    let o = predict(&left, &small);
+    let o = predict_pair(&left, &small);
     assert!(!o.status.success() && text(&o).contains("small.png") && text(&o).contains("differ"), "{}", text(&o));
     // Corrupt image.
     let corrupt = dir.path().join("corrupt.png");
     std::fs::write(&corrupt, b"\x89PNG\r\n garbage").unwrap();
-    let o = predict(&corrupt, &left);
+    let o = predict_pair(&corrupt, &left);
     assert!(!o.status.success() && text(&o).contains("corrupt.png"), "{}", text(&o));
     // A left image without a partner in folder mode.
     std::fs::copy(&left, pairs.join("left/lonely.png")).unwrap();
-    let o = predict(&pairs.join("left"), &pairs.join("right"));
+    let o = predict_pair(&pairs.join("left"), &pairs.join("right"));
     assert!(!o.status.success() && text(&o).contains("lonely.png"), "{}", text(&o));
     assert!(files_in(&out).is_empty(), "nothing may be written on bad input");
     // Missing checkpoint.
-    let o = hnet(&[
-        "predict",
-        "--checkpoint",
-        "/no/such/run",
-        "--left",
-        arg(&left),
-        "--right",
-        arg(&left),
-        "--out",
-        arg(&out),
-    ]);
+    let o = predict("/no/such/run", arg(&left), arg(&left), arg(&out), &[]);
     assert!(!o.status.success() && text(&o).contains("/no/such/run"), "{}", text(&o));
 
     // Bad configs name the key and the file; exit non-zero without a panic.
@@ -108,21 +96,12 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
     std::fs::create_dir_all(empty.join("left")).unwrap();
     std::fs::create_dir_all(empty.join("right")).unwrap();
     let run = dir.path().join("run");
-    let data = format!("pairs:{}", empty.display());
-    let o = hnet(&[
-        "train",
-        "--variant",
-        "backbone",
-        "--data",
-        &data,
-        "--height",
-        "64",
-        "--width",
-        "96",
-        "--no-progress",
-        "--run-dir",
-        arg(&run),
-    ]);
+    let train_on = |folder: &Path, extra: &[&str]| {
+        let data = format!("pairs:{}", folder.display());
+        let size = ["--height", "64", "--width", "96", "--no-progress", "--run-dir", arg(&run)];
+        hnet(&[&["train", "--variant", "backbone", "--data", &data][..], extra, &size].concat())
+    };
+    let o = train_on(&empty, &[]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("empty") && !t.contains("panicked"), "{t}");
     // Every pair broken: a left image without a partner and a corrupt pair.
@@ -132,22 +111,7 @@ fn empty_or_all_bad_pair_folders_and_non_utf8_paths_are_clear_errors() {
     std::fs::write(bad.join("left/a.png"), b"not a png").unwrap();
     std::fs::write(bad.join("right/a.png"), b"not a png either").unwrap();
     std::fs::write(bad.join("left/b.png"), b"alone").unwrap();
-    let data = format!("pairs:{}", bad.display());
-    let o = hnet(&[
-        "train",
-        "--variant",
-        "backbone",
-        "--data",
-        &data,
-        "--skip-bad",
-        "--height",
-        "64",
-        "--width",
-        "96",
-        "--no-progress",
-        "--run-dir",
-        arg(&run),
-    ]);
+    let o = train_on(&bad, &["--skip-bad"]);
     let t = text(&o);
     assert!(!o.status.success() && t.contains("a.png") && !t.contains("panicked"), "{t}");
     // A file name that is not UTF-8.

@@ -6,7 +6,7 @@
 mod common;
 use common::{arg, backbone_run, hnet, hnet_logged, text};
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 use tch::{Kind, Tensor};
 
 fn files_in(dir: &Path) -> Vec<PathBuf> {
@@ -23,6 +23,12 @@ fn trained_run(dir: &Path) -> (PathBuf, PathBuf) {
     let o = hnet(&["synth", "--out", arg(&pairs), "--count", "2", "--width", "80", "--height", "48"]);
     assert!(o.status.success(), "{}", text(&o));
     (run, pairs)
+}
+
+/// `hnet predict` of `left` and `right` by the run `run` into `out`, with `extra` arguments.
+fn predict(run: &str, left: &str, right: &str, out: &str, extra: &[&str]) -> Output {
+    let base = ["predict", "--checkpoint", run, "--left", left, "--right", right, "--out", out];
+    hnet(&[&base[..], extra].concat())
 }
 
 /// abs_rel of a predicted depth map against a synthetic ground truth (KITTI's 16-bit PNG, /256).
