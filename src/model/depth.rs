@@ -39,6 +39,29 @@ pub fn disp_to_metric_depth(disp: &Tensor, width: i64, fx_px: f64, baseline: f64
     ((disp_to_pixels(disp, width) + doffs).clamp_min(1e-6)).reciprocal() * (fx_px * baseline)
 }
 
+/// Network disparity units on the padded input: d = 1/D of an image `disparity_width` wide.
+pub(crate) struct Units {
+    pub padded_w: i64,
+    pub disparity_width: i64,
+}
+
+impl Units {
+    /// Network disparity per pixel of a grid `fw` pixels wide over the padded input.
+    pub fn per_pixel(&self, fw: i64) -> f64 {
+        pixels_to_disp(self.padded_w as f64 / fw as f64, self.disparity_width)
+    }
+
+    /// Network disparity per pixel of the full-resolution padded grid.
+    pub fn full_res(&self) -> f64 {
+        self.per_pixel(self.padded_w)
+    }
+}
+
+/// A disparity in pixels of one grid, upsampled to `fh`×`fw` (and rescaled to its pixels).
+pub(crate) fn upsample_px(px: &Tensor, fh: i64, fw: i64) -> Tensor {
+    px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,7 +8,7 @@ use super::attention::{AttentionConfig, MutualAttention};
 use super::config::{FillPick, ModelConfig, PlanConfig};
 use super::decoder::DECODER_CHANNELS;
 use super::decoder::{DepthDecoder, NUM_SCALES};
-use super::depth::{pixels_to_disp, sigmoid_to_disp};
+use super::depth::{sigmoid_to_disp, upsample_px, Units};
 use super::encoder::{ResnetEncoder, ENCODER_CHANNELS};
 use super::fusion::StereoFusion;
 use super::output::{Attend, Recording};
@@ -57,29 +57,6 @@ pub struct HNet {
 pub enum Mode {
     Train,
     Infer,
-}
-
-/// Network disparity units on the padded input: d = 1/D of an image `disparity_width` wide.
-struct Units {
-    padded_w: i64,
-    disparity_width: i64,
-}
-
-impl Units {
-    /// Network disparity per pixel of a grid `fw` pixels wide over the padded input.
-    fn per_pixel(&self, fw: i64) -> f64 {
-        pixels_to_disp(self.padded_w as f64 / fw as f64, self.disparity_width)
-    }
-
-    /// Network disparity per pixel of the full-resolution padded grid.
-    fn full_res(&self) -> f64 {
-        self.per_pixel(self.padded_w)
-    }
-}
-
-/// A disparity in pixels of one grid, upsampled to `fh`×`fw` (and rescaled to its pixels).
-fn upsample_px(px: &Tensor, fh: i64, fw: i64) -> Tensor {
-    px.upsample_bilinear2d([fh, fw], false, None, None) * (fw as f64 / px.size()[3] as f64)
 }
 
 impl HNet {

@@ -3,6 +3,7 @@ pub mod adam;
 pub mod adapt;
 pub mod average;
 pub mod checkpoint;
+pub mod config;
 pub mod fit;
 pub mod lock;
 pub mod matcher;
