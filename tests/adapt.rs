@@ -2,7 +2,7 @@
 //! disparity error, and the attention picture's peak at the first encoder attention level lands
 //! near the true match.
 mod common;
-use common::{arg, hnet, hnet_logged, text};
+use common::{arg, hnet, hnet_logged, text, true_disparity};
 use std::path::{Path, PathBuf};
 use tch::{Kind, Tensor};
 
@@ -17,12 +17,9 @@ fn pair_with_truth(dir: &Path, width: i64, height: i64) -> (PathBuf, PathBuf, Pa
     let (w, h) = (width.to_string(), height.to_string());
     let o = hnet(&["synth", "--out", arg(&pair), "--count", "1", "--seed", "7", "--width", &w, "--height", &h]);
     assert!(o.status.success(), "{}", text(&o));
-    let calib = json(&pair.join("calib.json"));
-    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
-    let depth = hnet::image_io::load_png16(&pair.join("depth_left/000000.png")).unwrap() / 256.0;
-    let gt = (depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float);
+    let gt = true_disparity(&pair, 0);
     let gt_path = dir.join("gt.npy");
-    gt.to_kind(Kind::Float).write_npy(&gt_path).unwrap();
+    gt.write_npy(&gt_path).unwrap();
     (pair.join("left/000000.png"), pair.join("right/000000.png"), gt_path, gt)
 }
 

@@ -60,15 +60,10 @@ fn train_predict_and_eval_end_to_end() {
     assert_eq!(files_in(&out2).len(), 6);
 
     // Ground-truth disparity from the rendered depth: d = fx·B/Z.
-    let calib: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
-    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
     let gt = dir.path().join("gt");
     std::fs::create_dir_all(&gt).unwrap();
     for i in 0..2 {
-        let raw = hnet::image_io::load_png16(&pairs.join(format!("depth_left/{i:06}.png"))).unwrap() / 256.0;
-        let disp = (raw.clamp_min(1e-3).reciprocal() * fxb) * raw.gt(0.0).to_kind(Kind::Float);
-        disp.to_kind(Kind::Float).write_npy(gt.join(format!("{i:06}.npy"))).unwrap();
+        true_disparity(&pairs, i).write_npy(gt.join(format!("{i:06}.npy"))).unwrap();
     }
     let json = dir.path().join("pairs.json");
     let o = hnet(&[

@@ -4,7 +4,7 @@
 //! (`errors.rs`).
 #[path = "../common/mod.rs"]
 mod common;
-use common::{arg, backbone_run, hnet, hnet_logged, text};
+use common::{arg, backbone_run, hnet, hnet_logged, text, true_disparity};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 use tch::{Kind, Tensor};

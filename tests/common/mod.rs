@@ -2,6 +2,7 @@
 #![allow(dead_code)] // not every test file uses every helper
 use std::path::Path;
 use std::process::{Command, Output};
+use tch::{Kind, Tensor};
 
 /// Runs the `hnet` binary with `args`, logging only warnings and errors.
 pub fn hnet(args: &[&str]) -> Output {
@@ -29,4 +30,14 @@ pub fn backbone_run<'a>(run: &'a Path, steps: &'a str) -> Vec<&'a str> {
 /// A path as a command-line argument (the tests' temporary paths are UTF-8).
 pub fn arg(p: &Path) -> &str {
     p.to_str().unwrap()
+}
+
+/// The left view's true disparity in pixels of pair `index` in `pairs`, a folder `hnet synth`
+/// wrote: d = fx·B/Z from its 16-bit depth (metres × 256) and `calib.json`, 0 where no depth is.
+pub fn true_disparity(pairs: &Path, index: usize) -> Tensor {
+    let calib: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(pairs.join("calib.json")).unwrap()).unwrap();
+    let fxb = calib["fx"].as_f64().unwrap() * calib["baseline"].as_f64().unwrap();
+    let depth = hnet::image_io::load_png16(&pairs.join(format!("depth_left/{index:06}.png"))).unwrap() / 256.0;
+    ((depth.clamp_min(1e-3).reciprocal() * fxb) * depth.gt(0.0).to_kind(Kind::Float)).to_kind(Kind::Float)
 }
